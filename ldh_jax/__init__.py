@@ -1,0 +1,16 @@
+"""ldh_jax: batched JAX kinodynamic RRT with learned decentralized heuristics."""
+
+from ldh_jax.dynamics import clip_norm, edge_check, goal_distance_sq, in_goal, propagate, state_valid
+from ldh_jax.errors import InputError
+from ldh_jax.observation import Observation, ObservationConfig, observe
+from ldh_jax.problem import Instance, Problem, load_instance, save_instance, stack_problems, to_problem
+from ldh_jax.robots import ROBOT_TYPES, RobotType
+from ldh_jax.solution import RobotTrajectory, Solution, load_solution, save_solution
+from ldh_jax.validate import Report, validate
+
+__all__ = [
+    "InputError", "Instance", "Observation", "ObservationConfig", "Problem", "ROBOT_TYPES", "Report",
+    "RobotTrajectory", "RobotType", "Solution", "clip_norm", "edge_check", "goal_distance_sq", "in_goal",
+    "load_instance", "load_solution", "observe", "propagate", "save_instance", "save_solution",
+    "stack_problems", "state_valid", "to_problem", "validate",
+]

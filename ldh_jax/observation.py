@@ -1,0 +1,99 @@
+"""Local observations o^i, shared by the data pipeline, training, rollouts and the planner.
+
+For robot i at joint state x (and a per-robot "goal", which in the planner is x_rand):
+
+* ``goal``: g^i - x^i over position and velocity, the position part clipped to norm r_sense;
+* ``neighbors``: x^j - x^i for the nearest robots with ||p^j - p^i|| <= r_sense;
+* ``obstacles``: (c - p^i, 0, 0) for the nearest boxes, where c is the point of the box
+  *closest* to p^i (for the paper's 1 m cells this carries the same information as the
+  cell centre, and it stays meaningful for long walls of any size). With
+  ``include_walls``, the closest points of the four workspace walls count as obstacles.
+
+Sets are padded to ``max_neighbors``/``max_obstacles``, nearest first, with boolean masks.
+Everything is pure JAX: jit- and vmap-able over robots and maps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from ldh_jax.problem import Problem
+
+ELEMENT_DIM = 4  # every set element and the goal part are [dx, dy, dvx, dvy]
+
+
+@dataclasses.dataclass(frozen=True)
+class ObservationConfig:
+    r_sense: float = 3.0  # sensing radius [m]
+    max_neighbors: int = 6  # padded size of the neighbour set
+    max_obstacles: int = 6  # padded size of the obstacle set
+    include_walls: bool = True  # workspace walls appear as obstacles
+
+
+@struct.dataclass
+class Observation:
+    """Shapes for one robot; batches prepend axes (e.g. [B, N, ...])."""
+
+    goal: jnp.ndarray  # [4]
+    neighbors: jnp.ndarray  # [max_neighbors, 4]
+    neighbor_mask: jnp.ndarray  # [max_neighbors] bool
+    obstacles: jnp.ndarray  # [max_obstacles, 4]
+    obstacle_mask: jnp.ndarray  # [max_obstacles] bool
+
+
+def _clip_norm(v: jnp.ndarray, r: float) -> jnp.ndarray:
+    n = jnp.linalg.norm(v)
+    return v * jnp.minimum(1.0, r / jnp.maximum(n, 1e-12))
+
+
+def _nearest(rel: jnp.ndarray, dist: jnp.ndarray, valid: jnp.ndarray, k: int):
+    """Pick the k nearest valid rows of rel [M, 4] by dist [M]; pad when M < k."""
+    m = rel.shape[0]
+    if m < k:
+        rel = jnp.concatenate([rel, jnp.zeros((k - m, rel.shape[1]), rel.dtype)])
+        dist = jnp.concatenate([dist, jnp.full((k - m,), jnp.inf, dist.dtype)])
+        valid = jnp.concatenate([valid, jnp.zeros((k - m,), bool)])
+    key = jnp.where(valid, dist, jnp.inf)
+    _, idx = jax.lax.top_k(-key, k)
+    mask = valid[idx]
+    return jnp.where(mask[:, None], rel[idx], 0.0), mask
+
+
+def observe_robot(i, x, goal, problem: Problem, cfg: ObservationConfig) -> Observation:
+    """Observation of robot i (int or traced) at joint state x [N, 4] toward goal [N, 4]."""
+    xi = x[i]
+    pi = xi[:2]
+    g = goal[i] - xi
+    g = jnp.concatenate([_clip_norm(g[:2], cfg.r_sense), g[2:]])
+
+    n = x.shape[0]
+    rel = x - xi  # [N, 4]
+    d = jnp.linalg.norm(rel[:, :2], axis=-1)
+    near = (d <= cfg.r_sense) & (jnp.arange(n) != i)
+    neighbors, nmask = _nearest(rel, d, near, cfg.max_neighbors)
+
+    closest = jnp.clip(pi, problem.box_lo, problem.box_hi)  # [M, 2]
+    valid = problem.box_mask
+    if cfg.include_walls:
+        lo, hi = problem.workspace_min, problem.workspace_max
+        walls = jnp.stack([
+            jnp.stack([lo[0], pi[1]]), jnp.stack([hi[0], pi[1]]),
+            jnp.stack([pi[0], lo[1]]), jnp.stack([pi[0], hi[1]]),
+        ])
+        closest = jnp.concatenate([closest, walls])
+        valid = jnp.concatenate([valid, jnp.ones(4, bool)])
+    orel = closest - pi
+    od = jnp.linalg.norm(orel, axis=-1)
+    orel = jnp.concatenate([orel, jnp.zeros_like(orel)], axis=-1)
+    obstacles, omask = _nearest(orel, od, valid & (od <= cfg.r_sense), cfg.max_obstacles)
+    return Observation(g, neighbors, nmask, obstacles, omask)
+
+
+def observe(x: jnp.ndarray, goal: jnp.ndarray, problem: Problem, cfg: ObservationConfig) -> Observation:
+    """Observations of all N robots: x, goal [N, 4] -> Observation with leading [N]."""
+    idx = jnp.arange(x.shape[0])
+    return jax.vmap(observe_robot, in_axes=(0, None, None, None, None))(idx, x, goal, problem, cfg)

@@ -1,0 +1,300 @@
+"""Problem model: instances (host side, numpy) and padded problem pytrees (device side, JAX).
+
+An :class:`Instance` is what an instance file says: workspace, axis-aligned boxes, and N
+robots with start, goal and physical bounds. :func:`to_problem` turns one instance into a
+:class:`Problem` pytree; :func:`stack_problems` pads obstacles and stacks instances with the
+same N into one batched pytree with a leading map axis ``B``, ready for ``jax.vmap``.
+
+Units: metres, seconds. Robot state rows are ``[x, y, vx, vy]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from typing import Any, Sequence
+
+import jax.numpy as jnp
+import numpy as np
+import yaml
+from flax import struct
+
+from ldh_jax.errors import InputError, check_finite
+from ldh_jax.robots import DEFAULT_GOAL_RADIUS, ROBOT_TYPES
+
+PARAMETER_KEYS = ("robot_radius", "max_velocity", "max_acceleration", "goal_radius")
+
+
+@dataclasses.dataclass(frozen=True)
+class Instance:
+    """One planning instance, as read from a db-CBS style YAML file."""
+
+    workspace_min: np.ndarray  # [2]
+    workspace_max: np.ndarray  # [2]
+    box_lo: np.ndarray  # [M, 2] lower-left corners of obstacle boxes
+    box_hi: np.ndarray  # [M, 2] upper-right corners
+    starts: np.ndarray  # [N, 4]
+    goals: np.ndarray  # [N, 4]
+    robot_types: tuple[str, ...]  # [N]
+    radius: np.ndarray  # [N] disc radius
+    max_velocity: np.ndarray  # [N]
+    max_acceleration: np.ndarray  # [N]
+    goal_radius: float = DEFAULT_GOAL_RADIUS  # per-robot squared-distance tolerance
+    name: str = "instance"
+    parameters: dict = dataclasses.field(default_factory=dict)  # the file's overrides
+
+    @property
+    def num_robots(self) -> int:
+        return int(self.starts.shape[0])
+
+    @property
+    def num_obstacles(self) -> int:
+        return int(self.box_lo.shape[0])
+
+    @property
+    def goal_threshold(self) -> float:
+        """Joint goal set threshold: sum_i ||x^i - g^i||^2 <= goal_threshold."""
+        return self.goal_radius * self.num_robots
+
+
+def _field(d: Any, key: str, source: str, path: str) -> Any:
+    if not isinstance(d, dict):
+        raise InputError(source, path or "<root>", "expected a mapping")
+    if key not in d:
+        raise InputError(source, f"{path}.{key}" if path else key, "missing field")
+    return d[key]
+
+
+def _vector(value: Any, length: int, source: str, field: str) -> np.ndarray:
+    if not isinstance(value, (list, tuple)) or len(value) != length:
+        raise InputError(source, field, f"expected a list of {length} numbers, got {value!r}")
+    try:
+        arr = np.asarray([float(v) for v in value], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(source, field, f"expected numbers, got {value!r}") from None
+    check_finite(arr, source, field)
+    return arr
+
+
+def _positive(value: Any, source: str, field: str) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InputError(source, field, f"expected a number, got {value!r}") from None
+    if not math.isfinite(x) or x <= 0:
+        raise InputError(source, field, f"must be a positive finite number, got {value!r}")
+    return x
+
+
+def instance_from_dict(data: Any, source: str = "<dict>", name: str | None = None) -> Instance:
+    """Parse the db-CBS instance layout; raise :class:`InputError` naming the bad field."""
+    env = _field(data, "environment", source, "")
+    wmin = _vector(_field(env, "min", source, "environment"), 2, source, "environment.min")
+    wmax = _vector(_field(env, "max", source, "environment"), 2, source, "environment.max")
+    if np.any(wmax <= wmin):
+        raise InputError(source, "environment.max", "must exceed environment.min")
+    obstacles = env.get("obstacles") or []
+    if not isinstance(obstacles, list):
+        raise InputError(source, "environment.obstacles", "expected a list")
+    lo, hi = [], []
+    for k, ob in enumerate(obstacles):
+        f = f"environment.obstacles[{k}]"
+        kind = _field(ob, "type", source, f)
+        if kind != "box":
+            raise InputError(source, f + ".type", f"unknown obstacle type {kind!r} (only 'box')")
+        c = _vector(_field(ob, "center", source, f), 2, source, f + ".center")
+        s = _vector(_field(ob, "size", source, f), 2, source, f + ".size")
+        if np.any(s <= 0):
+            raise InputError(source, f + ".size", "must be positive")
+        lo.append(c - s / 2)
+        hi.append(c + s / 2)
+
+    params = data.get("parameters") or {}
+    if not isinstance(params, dict):
+        raise InputError(source, "parameters", "expected a mapping")
+    for key in params:
+        if key not in PARAMETER_KEYS:
+            raise InputError(source, f"parameters.{key}", f"unknown parameter (known: {', '.join(PARAMETER_KEYS)})")
+    over = {k: _positive(v, source, f"parameters.{k}") for k, v in params.items()}
+
+    robots = _field(data, "robots", source, "")
+    if not isinstance(robots, list) or len(robots) == 0:
+        raise InputError(source, "robots", "expected a non-empty list of robots (N = 0)")
+    starts, goals, types, radius, vmax, amax = [], [], [], [], [], []
+    for i, r in enumerate(robots):
+        f = f"robots[{i}]"
+        rtype = _field(r, "type", source, f)
+        if rtype not in ROBOT_TYPES:
+            raise InputError(source, f + ".type", f"unknown robot type {rtype!r} (known: {', '.join(ROBOT_TYPES)})")
+        rt = ROBOT_TYPES[rtype]
+        starts.append(_vector(_field(r, "start", source, f), 4, source, f + ".start"))
+        goals.append(_vector(_field(r, "goal", source, f), 4, source, f + ".goal"))
+        types.append(rtype)
+        radius.append(over.get("robot_radius", rt.radius))
+        vmax.append(over.get("max_velocity", rt.max_velocity))
+        amax.append(over.get("max_acceleration", rt.max_acceleration))
+
+    inst = Instance(
+        workspace_min=wmin,
+        workspace_max=wmax,
+        box_lo=np.asarray(lo, dtype=np.float64).reshape(-1, 2),
+        box_hi=np.asarray(hi, dtype=np.float64).reshape(-1, 2),
+        starts=np.stack(starts),
+        goals=np.stack(goals),
+        robot_types=tuple(types),
+        radius=np.asarray(radius),
+        max_velocity=np.asarray(vmax),
+        max_acceleration=np.asarray(amax),
+        goal_radius=over.get("goal_radius", DEFAULT_GOAL_RADIUS),
+        name=name or "instance",
+        parameters=dict(over),
+    )
+    check_endpoints(inst, source)
+    return inst
+
+
+def check_endpoints(inst: Instance, source: str | None = None) -> None:
+    """Starts and goals must lie inside the workspace, off obstacles, apart, within v_max."""
+    from ldh_jax import geometry  # local import: geometry imports nothing from here
+
+    for kind, states in (("start", inst.starts), ("goal", inst.goals)):
+        for i in range(inst.num_robots):
+            f = f"robots[{i}].{kind}"
+            p, v, r = states[i, :2], states[i, 2:], inst.radius[i]
+            if np.any(p - r < inst.workspace_min - 1e-9) or np.any(p + r > inst.workspace_max + 1e-9):
+                raise InputError(source, f, f"robot disc (r={r:g}) at {p.tolist()} is outside the workspace")
+            if np.linalg.norm(v) > inst.max_velocity[i] + 1e-9:
+                raise InputError(source, f, f"speed {np.linalg.norm(v):.3g} exceeds max_velocity {inst.max_velocity[i]:g}")
+            if inst.num_obstacles:
+                d = geometry.np_point_box_distance(p, inst.box_lo, inst.box_hi)
+                k = int(np.argmin(d))
+                if d[k] < r:
+                    raise InputError(source, f, f"robot disc at {p.tolist()} collides with environment.obstacles[{k}]")
+        for i in range(inst.num_robots):
+            for j in range(i + 1, inst.num_robots):
+                gap = np.linalg.norm(states[i, :2] - states[j, :2])
+                if gap < inst.radius[i] + inst.radius[j]:
+                    raise InputError(source, f"robots[{j}].{kind}", f"robot {j} overlaps robot {i} (distance {gap:.3g})")
+
+
+def load_instance(path: str | os.PathLike) -> Instance:
+    """Read an instance file; raise :class:`InputError` (one line, naming file and field)."""
+    path = os.fspath(path)
+    try:
+        with open(path) as fh:
+            data = yaml.safe_load(fh)
+    except OSError as err:
+        raise InputError(path, None, f"cannot read file ({err.strerror})") from None
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"line {mark.line + 1}" if mark else None
+        raise InputError(path, where, "malformed YAML") from None
+    stem = os.path.splitext(os.path.basename(path))[0]
+    return instance_from_dict(data, source=path, name=stem)
+
+
+def instance_to_dict(inst: Instance) -> dict:
+    centers = (inst.box_lo + inst.box_hi) / 2
+    sizes = inst.box_hi - inst.box_lo
+    out = {
+        "environment": {
+            "min": [float(x) for x in inst.workspace_min],
+            "max": [float(x) for x in inst.workspace_max],
+            "obstacles": [
+                {"type": "box", "center": [float(x) for x in c], "size": [float(x) for x in s]}
+                for c, s in zip(centers, sizes)
+            ],
+        },
+        "robots": [
+            {"type": t, "start": [float(x) for x in s], "goal": [float(x) for x in g]}
+            for t, s, g in zip(inst.robot_types, inst.starts, inst.goals)
+        ],
+    }
+    if inst.parameters:
+        out["parameters"] = {k: float(v) for k, v in inst.parameters.items()}
+    return out
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write via a temporary file and rename, so a crash never leaves half a file."""
+    path = os.fspath(path)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+
+
+def save_instance(inst: Instance, path: str | os.PathLike) -> None:
+    atomic_write_text(path, yaml.safe_dump(instance_to_dict(inst), sort_keys=False, default_flow_style=None))
+
+
+@struct.dataclass
+class Problem:
+    """Device-side problem. Unbatched shapes shown; a batch adds a leading ``B`` axis."""
+
+    workspace_min: jnp.ndarray  # [2]
+    workspace_max: jnp.ndarray  # [2]
+    box_lo: jnp.ndarray  # [M, 2] (padded boxes are masked out)
+    box_hi: jnp.ndarray  # [M, 2]
+    box_mask: jnp.ndarray  # [M] bool, True for real boxes
+    start: jnp.ndarray  # [N, 4]
+    goal: jnp.ndarray  # [N, 4]
+    radius: jnp.ndarray  # [N]
+    max_velocity: jnp.ndarray  # [N]
+    max_acceleration: jnp.ndarray  # [N]
+    goal_threshold: jnp.ndarray  # [] joint goal set: sum_i ||x^i - g^i||^2 <= goal_threshold
+
+    @property
+    def num_robots(self) -> int:
+        return self.start.shape[-2]
+
+
+# Padded boxes sit far outside any workspace; the mask also removes them from every check.
+_PAD_BOX = 1e6
+
+
+def to_problem(inst: Instance, max_obstacles: int | None = None) -> Problem:
+    """Convert one instance, padding its boxes to ``max_obstacles`` (>= 1 so shapes are static)."""
+    m = inst.num_obstacles
+    cap = max(1, m if max_obstacles is None else max_obstacles)
+    if cap < m:
+        raise ValueError(f"max_obstacles={cap} < {m} boxes in {inst.name}")
+    lo = np.full((cap, 2), _PAD_BOX, np.float32)
+    hi = np.full((cap, 2), _PAD_BOX + 1.0, np.float32)
+    lo[:m], hi[:m] = inst.box_lo, inst.box_hi
+    mask = np.zeros(cap, bool)
+    mask[:m] = True
+    f32 = lambda a: jnp.asarray(np.asarray(a, np.float32))  # noqa: E731
+    return Problem(
+        workspace_min=f32(inst.workspace_min),
+        workspace_max=f32(inst.workspace_max),
+        box_lo=f32(lo),
+        box_hi=f32(hi),
+        box_mask=jnp.asarray(mask),
+        start=f32(inst.starts),
+        goal=f32(inst.goals),
+        radius=f32(inst.radius),
+        max_velocity=f32(inst.max_velocity),
+        max_acceleration=f32(inst.max_acceleration),
+        goal_threshold=f32(inst.goal_threshold),
+    )
+
+
+def stack_problems(instances: Sequence[Instance], max_obstacles: int | None = None) -> Problem:
+    """Stack instances with the same robot count into one padded batch ``[B, ...]``."""
+    if not instances:
+        raise ValueError("stack_problems needs at least one instance")
+    ns = {inst.num_robots for inst in instances}
+    if len(ns) != 1:
+        raise ValueError(f"a batch needs one robot count, got {sorted(ns)}; group maps by N first")
+    cap = max_obstacles or max(1, max(inst.num_obstacles for inst in instances))
+    probs = [to_problem(inst, cap) for inst in instances]
+    return jax_tree_stack(probs)
+
+
+def jax_tree_stack(trees: Sequence[Any]) -> Any:
+    import jax
+
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)

@@ -1,0 +1,54 @@
+"""The results table shared by every planner, expert and baseline: one CSV row per map run.
+
+All writers use :data:`RESULT_FIELDS` (extra columns are appended after them), and write
+through :func:`write_results`, which replaces the file atomically.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from typing import Iterable, Mapping
+
+from ldh_jax.problem import atomic_write_text
+
+RESULT_FIELDS = (
+    "map",  # instance name (file stem)
+    "n_robots",
+    "variant",  # NONE / STEER / DISTANCE / BOTH / EXPERT / OMPL-RRT / ...
+    "planner",  # joint / sequential / expert / ompl / rollout
+    "seed",
+    "success",  # 1 when a validated solution was found
+    "reason",  # why not (timeout, max_iterations, collision, ...) or empty
+    "iterations",  # expansions attempted for this map
+    "nodes",  # nodes in the tree (or the peer's vertex count)
+    "wall_time",  # seconds from the batch start to the chunk where it solved
+    "cost",  # sum_i sum_k ||u_k^i||^2 dt_k
+    "makespan",  # seconds
+    "solution",  # path of the solution file, relative to the output directory
+)
+
+
+def write_results(path: str | os.PathLike, rows: Iterable[Mapping]) -> None:
+    rows = list(rows)
+    extra = sorted({k for r in rows for k in r} - set(RESULT_FIELDS))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(RESULT_FIELDS) + extra, extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: _fmt(v) for k, v in r.items()})
+    atomic_write_text(path, buf.getvalue())
+
+
+def read_results(path: str | os.PathLike) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _fmt(v):
+    if isinstance(v, bool):
+        return int(v)
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    return v
