@@ -1,0 +1,79 @@
+"""Sharded observation -> target datasets (npz), shared by the expert data and the rollouts.
+
+A shard is one ``.npz`` holding padded observations (the fields of
+:class:`ldh_jax.observation.Observation`, with a leading point axis ``P``), a ``target``
+array ([P, 2] accelerations for steer, [P] cost-to-go for distance), and ``obs_config``,
+the JSON of the :class:`ObservationConfig` that made them. Shards are written atomically
+(temporary file, then rename), so a file that exists is complete.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import json
+import os
+import zipfile
+
+import numpy as np
+
+from ldh_jax.errors import InputError
+from ldh_jax.observation import Observation, ObservationConfig
+
+OBS_FIELDS = ("goal", "neighbors", "neighbor_mask", "obstacles", "obstacle_mask")
+
+
+def write_shard(path: str, obs: Observation, target: np.ndarray, obs_cfg: ObservationConfig, **extra) -> None:
+    """Write one shard atomically. ``extra`` arrays (e.g. map ids) are stored alongside."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    arrays = {f: np.asarray(getattr(obs, f)) for f in OBS_FIELDS}
+    arrays["target"] = np.asarray(target, np.float32)
+    arrays["obs_config"] = np.asarray(json.dumps(dataclasses.asdict(obs_cfg)))
+    arrays.update({k: np.asarray(v) for k, v in extra.items()})
+    tmp = f"{path}.tmp{os.getpid()}.npz"
+    np.savez_compressed(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def read_shard(path: str) -> tuple[Observation, np.ndarray, ObservationConfig]:
+    """Read one shard; corrupt or incomplete files raise :class:`InputError` naming the field."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [f for f in OBS_FIELDS + ("target", "obs_config") if f not in z.files]
+            if missing:
+                raise InputError(path, missing[0], "missing array in shard")
+            arrays = {f: z[f] for f in OBS_FIELDS + ("target",)}
+            cfg = ObservationConfig(**json.loads(str(z["obs_config"])))
+    except InputError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, TypeError) as err:
+        raise InputError(path, None, f"corrupt or unreadable shard ({type(err).__name__})") from None
+    p = len(arrays["target"])
+    for f in OBS_FIELDS:
+        if len(arrays[f]) != p:
+            raise InputError(path, f, f"has {len(arrays[f])} rows, target has {p}")
+    if not all(np.all(np.isfinite(arrays[f])) for f in ("goal", "neighbors", "obstacles", "target")):
+        raise InputError(path, "target", "shard contains NaN or inf")
+    return Observation(**{f: arrays[f] for f in OBS_FIELDS}), arrays["target"], cfg
+
+
+def list_shards(directory: str) -> list[str]:
+    return sorted(glob.glob(os.path.join(directory, "**", "*.npz"), recursive=True))
+
+
+def load_shards(directory: str) -> tuple[Observation, np.ndarray, ObservationConfig]:
+    """Concatenate every shard under ``directory``; all must share one ObservationConfig."""
+    paths = list_shards(directory)
+    if not paths:
+        raise InputError(directory, None, "no data shards (*.npz) found")
+    obs_list, targets, cfg = [], [], None
+    for path in paths:
+        obs, target, c = read_shard(path)
+        if cfg is None:
+            cfg = c
+        elif c != cfg:
+            raise InputError(path, "obs_config", f"{c} differs from the first shard's {cfg}")
+        obs_list.append(obs)
+        targets.append(target)
+    cat = {f: np.concatenate([getattr(o, f) for o in obs_list]) for f in OBS_FIELDS}
+    return Observation(**cat), np.concatenate(targets), cfg
