@@ -75,6 +75,19 @@ class Solution:
         return dataclasses.replace(sol, cost=sol.computed_cost)
 
 
+def positions_at(traj: RobotTrajectory, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position [T, 2] at each time, and the robot's own edge index there (parked after end)."""
+    t_nodes = np.concatenate([[0.0], np.cumsum(traj.durations)])
+    k = np.clip(np.searchsorted(t_nodes, times, side="right") - 1, 0, max(len(traj.durations) - 1, 0))
+    if len(traj.durations) == 0:
+        return np.repeat(traj.states[:1, :2], len(times), axis=0), np.zeros(len(times), int)
+    tau = np.clip(times - t_nodes[k], 0.0, traj.durations[k])
+    pos = traj.states[k, :2] + traj.states[k, 2:] * tau[:, None]
+    after = times >= t_nodes[-1]
+    pos[after] = traj.states[-1, :2]
+    return pos, k
+
+
 def _floats(rows: np.ndarray) -> list:
     # repr-exact floats, so a float32 plan written here reads back bit-identical.
     return np.asarray(rows, np.float64).tolist()

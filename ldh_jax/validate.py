@@ -23,7 +23,7 @@ from ldh_jax import geometry
 from ldh_jax.dynamics import BOUND_RTOL
 from ldh_jax.errors import InputError
 from ldh_jax.problem import Instance, load_instance, to_problem
-from ldh_jax.solution import Solution, load_solution
+from ldh_jax.solution import Solution, load_solution, positions_at
 
 START_TOL = 1e-4  # m (and m/s): start states must match the instance
 DYNAMICS_TOL = 1e-4  # states must follow the Euler model to this absolute tolerance
@@ -60,19 +60,6 @@ class Report:
 def _interval_clearances(p0, p1, radius, box_lo, box_hi, box_mask, wmin, wmax):
     f = lambda a, b: geometry.segment_clearances(a, b, radius, box_lo, box_hi, box_mask, wmin, wmax)  # noqa: E731
     return jax.vmap(f)(p0, p1)
-
-
-def _positions_at(traj, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Position [T, 2] at each time, and the robot's own edge index there (parked after end)."""
-    t_nodes = np.concatenate([[0.0], np.cumsum(traj.durations)])
-    k = np.clip(np.searchsorted(t_nodes, times, side="right") - 1, 0, max(len(traj.durations) - 1, 0))
-    if len(traj.durations) == 0:
-        return np.repeat(traj.states[:1, :2], len(times), axis=0), np.zeros(len(times), int)
-    tau = np.clip(times - t_nodes[k], 0.0, traj.durations[k])
-    pos = traj.states[k, :2] + traj.states[k, 2:] * tau[:, None]
-    after = times >= t_nodes[-1]
-    pos[after] = traj.states[-1, :2]
-    return pos, k
 
 
 def validate(inst: Instance, sol: Solution, max_errors: int = 20) -> Report:
@@ -115,7 +102,7 @@ def validate(inst: Instance, sol: Solution, max_errors: int = 20) -> Report:
     grid = np.unique(np.concatenate([np.concatenate([[0.0], np.cumsum(r.durations)]) for r in sol.robots]))
     min_pair = min_obs = np.inf
     times = grid if len(grid) >= 2 else np.array([0.0, 0.0])
-    pos, edge = zip(*(_positions_at(r, times) for r in sol.robots))
+    pos, edge = zip(*(positions_at(r, times) for r in sol.robots))
     pos = np.stack(pos, axis=1)  # [T, N, 2]
     edge = np.stack(edge, axis=1)  # [T, N]
     prob = to_problem(inst)
