@@ -1,0 +1,250 @@
+"""Learned heads as pure functions: checkpoints -> ``SteerFn`` / ``DistanceFn``.
+
+A head checkpoint is an Orbax ``CheckpointManager`` directory whose steps hold the items
+
+* ``params``: the model's pure-dict parameters (``nnx.to_pure_dict``);
+* ``meta``: JSON with ``model_config``, ``obs_config`` and free-form ``info``;
+* ``train`` (training checkpoints only): optimizer state and epoch, for resuming.
+
+A training workdir (``W/checkpoints``) and an exported head (``ldh_jax/pretrained/steer``)
+both load here; the best step by validation loss is used when metrics were saved.
+
+``SteerFn``: Observation with leading axes [...] -> accelerations [..., 2] (‖u‖ < a_max).
+``DistanceFn``: Observation [...] -> cost-to-go [...] (>= 0).
+Both are jitted functions of the observation only, so the planner can call them inside
+its own ``jit``/``vmap`` with one network call per step.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import json
+import logging
+import os
+from importlib import resources
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import orbax.checkpoint as ocp
+
+from ldh_jax.errors import InputError
+from ldh_jax.models import ModelConfig, abstract_state, apply_params
+from ldh_jax.observation import Observation, ObservationConfig
+
+SteerFn = Callable[[Observation], jnp.ndarray]
+DistanceFn = Callable[[Observation], jnp.ndarray]
+
+PARAMS, TRAIN, META = "params", "train", "meta"
+CHECKPOINT_SUBDIR = "checkpoints"  # inside a training workdir
+
+
+def pretrained_dir(kind: str) -> str:
+    """Directory of the shipped head ``kind`` ("steer" or "distance") inside the package."""
+    return str(resources.files("ldh_jax") / "pretrained" / kind)
+
+
+@dataclasses.dataclass(frozen=True)
+class Head:
+    model_cfg: ModelConfig
+    obs_cfg: ObservationConfig
+    params: Any  # pure dict of arrays
+    step: int
+    path: str
+    info: dict
+
+    def __call__(self, obs: Observation) -> jnp.ndarray:
+        _check_shapes(self.model_cfg, obs)
+        return _apply_jit(self.model_cfg, self.params, obs)
+
+    @property
+    def fn(self) -> Callable[[Observation], jnp.ndarray]:
+        """A pure function of the observation with the parameters bound as arguments."""
+        return functools.partial(_bound_apply, self.model_cfg, self.params)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _apply_jit(cfg: ModelConfig, params, obs: Observation) -> jnp.ndarray:
+    return apply_params(cfg, params, obs)
+
+
+def _bound_apply(cfg: ModelConfig, params, obs: Observation) -> jnp.ndarray:
+    _check_shapes(cfg, obs)
+    return _apply_jit(cfg, params, obs)
+
+
+def _check_shapes(cfg: ModelConfig, obs: Observation) -> None:
+    kn, ko = obs.neighbors.shape[-2], obs.obstacles.shape[-2]
+    if (kn, ko) != (cfg.max_neighbors, cfg.max_obstacles):
+        raise ValueError(
+            f"observation has {kn} neighbour and {ko} obstacle slots; the model expects "
+            f"max_neighbors={cfg.max_neighbors}, max_obstacles={cfg.max_obstacles}"
+        )
+
+
+def resolve_checkpoint_dir(path: str | os.PathLike) -> str:
+    """A workdir (with ``checkpoints/``) or a checkpoint directory -> the checkpoint directory."""
+    path = os.path.abspath(os.fspath(path))
+    sub = os.path.join(path, CHECKPOINT_SUBDIR)
+    return sub if os.path.isdir(sub) else path
+
+
+def make_manager(directory: str, *, train: bool, read_only: bool = False) -> ocp.CheckpointManager:
+    """A manager keeping the latest and the best (lowest ``val_loss``) steps."""
+    names = (PARAMS, TRAIN, META) if train else (PARAMS, META)
+    policy = ocp.checkpoint_managers.AnyPreservationPolicy([
+        ocp.checkpoint_managers.LatestN(n=1),
+        ocp.checkpoint_managers.BestN(get_metric_fn=lambda m: m["val_loss"], reverse=True, n=1),
+    ])
+    options = ocp.CheckpointManagerOptions(
+        preservation_policy=policy, enable_async_checkpointing=False, read_only=read_only, create=not read_only,
+    )
+    return ocp.CheckpointManager(directory, options=options, item_names=names)
+
+
+def best_step(mngr: ocp.CheckpointManager) -> int | None:
+    """Step with the lowest saved ``val_loss`` (the latest when none carries metrics)."""
+    steps = mngr.all_steps()
+    scored = []
+    for s in steps:
+        m = mngr.metrics(s)
+        if m and "val_loss" in m:
+            scored.append((float(m["val_loss"]), s))
+    if scored:
+        return min(scored)[1]
+    return max(steps) if steps else None
+
+
+def read_meta(mngr: ocp.CheckpointManager, step: int, source: str) -> dict:
+    try:
+        meta = mngr.restore(step, args=ocp.args.Composite(**{META: ocp.args.JsonRestore()}))[META]
+    except Exception as err:  # Orbax raises many types for damaged files
+        raise InputError(source, META, f"corrupt or unreadable checkpoint metadata at step {step} ({type(err).__name__})") from None
+    if not isinstance(meta, dict) or "model_config" not in meta or "obs_config" not in meta:
+        raise InputError(source, META, "checkpoint metadata lacks model_config/obs_config")
+    return meta
+
+
+@contextlib.contextmanager
+def _quiet_absl():
+    """Orbax logs a warning for every read-only manager; loading a head is not news."""
+    logger = logging.getLogger("absl")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
+def load_head(path: str | os.PathLike, kind: str | None = None, obs_cfg: ObservationConfig | None = None,
+              step: int | None = None) -> Head:
+    """Load a head checkpoint; clear :class:`InputError` for missing/corrupt/mismatched ones.
+
+    Args:
+      path: a training workdir, its ``checkpoints/`` directory, or an exported head.
+      kind: "steer" or "distance"; checked against the checkpoint when given.
+      obs_cfg: the ObservationConfig the caller will feed; must equal the training one.
+      step: a particular step (default: best by validation loss).
+    """
+    with _quiet_absl():
+        return _load_head(path, kind, obs_cfg, step)
+
+
+def _load_head(path, kind, obs_cfg, step) -> Head:
+    directory = resolve_checkpoint_dir(path)
+    if not os.path.isdir(directory):
+        raise InputError(str(path), None, "no such checkpoint directory")
+    try:
+        mngr = ocp.CheckpointManager(directory, options=ocp.CheckpointManagerOptions(read_only=True, create=False))
+        steps = mngr.all_steps()
+    except Exception as err:
+        raise InputError(directory, None, f"not a readable checkpoint directory ({type(err).__name__})") from None
+    if not steps:
+        raise InputError(directory, None, "no checkpoint steps found (was training run?)")
+    train = os.path.isdir(os.path.join(directory, str(steps[-1]), TRAIN))
+    mngr = make_manager(directory, train=train, read_only=True)
+    step = best_step(mngr) if step is None else step
+    if step not in mngr.all_steps():
+        raise InputError(directory, None, f"no checkpoint step {step} (have {list(mngr.all_steps())})")
+    meta = read_meta(mngr, step, directory)
+    try:
+        model_cfg = ModelConfig.from_dict(meta["model_config"])
+        saved_obs = ObservationConfig(**meta["obs_config"])
+    except (TypeError, ValueError) as err:
+        raise InputError(directory, META, f"bad model/observation config ({err})") from None
+    if kind is not None and model_cfg.kind != kind:
+        raise InputError(directory, "model_config.kind", f"is {model_cfg.kind!r}, expected {kind!r}")
+    if obs_cfg is not None and obs_cfg != saved_obs:
+        raise InputError(directory, "obs_config", f"the head was trained on {saved_obs}, but {obs_cfg} was given")
+    try:
+        model_cfg.check_observation_config(saved_obs)
+    except ValueError as err:
+        raise InputError(directory, "obs_config", str(err)) from None
+    abstract = _pure_abstract(model_cfg)
+    try:
+        params = mngr.restore(step, args=ocp.args.Composite(**{PARAMS: ocp.args.StandardRestore(abstract)}))[PARAMS]
+    except Exception as err:
+        raise InputError(directory, PARAMS, f"corrupt checkpoint parameters at step {step} ({type(err).__name__}: "
+                                            f"{str(err).splitlines()[0][:200] if str(err) else ''})") from None
+    _check_params(params, abstract, directory)
+    return Head(model_cfg, saved_obs, params, int(step), directory, dict(meta.get("info") or {}))
+
+
+def _pure_abstract(cfg: ModelConfig):
+    from flax import nnx
+
+    return nnx.to_pure_dict(abstract_state(cfg))
+
+
+def _check_params(params, abstract, source: str) -> None:
+    got = jax.tree.map(lambda a: (tuple(a.shape), str(a.dtype)), params)
+    want = jax.tree.map(lambda a: (tuple(a.shape), str(a.dtype)), abstract)
+    if got != want:
+        raise InputError(source, PARAMS, "parameter shapes do not match the model config")
+    if not all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(params)):
+        raise InputError(source, PARAMS, "parameters contain NaN or inf")
+
+
+def save_head(directory: str | os.PathLike, params, model_cfg: ModelConfig, obs_cfg: ObservationConfig,
+              info: dict | None = None, step: int = 0) -> str:
+    """Export params as a minimal head checkpoint (no optimizer state) at ``directory``."""
+    directory = os.path.abspath(os.fspath(directory))
+    mngr = make_manager(directory, train=False)
+    mngr.save(step, args=ocp.args.Composite(**{
+        PARAMS: ocp.args.StandardSave(params),
+        META: ocp.args.JsonSave(head_meta(model_cfg, obs_cfg, info)),
+    }), force=True)
+    mngr.wait_until_finished()
+    mngr.close()
+    return directory
+
+
+def head_meta(model_cfg: ModelConfig, obs_cfg: ObservationConfig, info: dict | None = None) -> dict:
+    return {
+        "model_config": dataclasses.asdict(model_cfg),
+        "obs_config": dataclasses.asdict(obs_cfg),
+        "info": json.loads(json.dumps(info or {})),
+    }
+
+
+def export_head(workdir: str | os.PathLike, out_dir: str | os.PathLike, info: dict | None = None) -> str:
+    """Copy the best step of a training workdir into a small shippable head directory."""
+    head = load_head(workdir)
+    merged = {**head.info, **(info or {})}
+    return save_head(out_dir, head.params, head.model_cfg, head.obs_cfg, merged)
+
+
+def load_steer(path: str | os.PathLike | None = None, obs_cfg: ObservationConfig | None = None) -> SteerFn:
+    return load_head(path or pretrained_dir("steer"), "steer", obs_cfg).fn
+
+
+def load_distance(path: str | os.PathLike | None = None, obs_cfg: ObservationConfig | None = None) -> DistanceFn:
+    return load_head(path or pretrained_dir("distance"), "distance", obs_cfg).fn
+
+
+def load_default_heads(obs_cfg: ObservationConfig | None = None) -> tuple[SteerFn, DistanceFn]:
+    """The shipped (steer, distance) heads from ``ldh_jax/pretrained``."""
+    return load_steer(None, obs_cfg), load_distance(None, obs_cfg)

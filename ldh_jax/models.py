@@ -1,0 +1,153 @@
+"""Deep Sets heads on padded local observations (Flax NNX).
+
+    H(o) = Ψ([ρ_Ω(Σ_k φ_Ω(o_k)); ρ_V(Σ_j φ_V(o_j)); o_goal])
+
+The sums run over the *unmasked* obstacle (Ω) and neighbour (V) elements only, so padded
+rows never change the output and the result is invariant to the order of each set.
+
+* steer: out = 2, an acceleration bounded by construction, ``‖u‖ < max_acceleration``
+  (a radial tanh squash keeps the direction and is smooth at 0);
+* distance: out = 1, a cost-to-go made non-negative by a softplus.
+
+Inputs are rescaled by fixed physical constants (positions by ``position_scale``,
+velocities by ``velocity_scale``) rather than by data statistics: every input is a bounded
+physical quantity (positions clipped to r_sense, speeds ≤ v_max), so fixed scales bring
+them to O(1) and keep a checkpoint self-describing through its :class:`ModelConfig`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from flax import nnx
+
+from ldh_jax.observation import ELEMENT_DIM, Observation, ObservationConfig
+
+KINDS = ("steer", "distance")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    kind: str = "steer"  # "steer" (out 2, bounded) or "distance" (out 1, >= 0)
+    phi_hidden: tuple[int, ...] = (64,)  # φ: 4 -> 64 -> latent
+    rho_hidden: tuple[int, ...] = (64,)  # ρ: latent -> 64 -> latent
+    psi_hidden: tuple[int, ...] = (64,)  # Ψ: 2*latent + 4 -> 64 -> out
+    latent: int = 16  # width of φ and ρ outputs
+    max_neighbors: int = 6  # must match the ObservationConfig of the data
+    max_obstacles: int = 6
+    max_acceleration: float = 0.5  # steer bound [m/s^2]
+    position_scale: float = 3.0  # [m], r_sense
+    velocity_scale: float = 0.5  # [m/s], v_max
+    distance_scale: float = 1.0  # distance output unit (cost-to-go in m^2/s^3)
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"ModelConfig.kind must be one of {KINDS}, got {self.kind!r}")
+
+    @property
+    def out_dim(self) -> int:
+        return 2 if self.kind == "steer" else 1
+
+    def check_observation_config(self, obs_cfg: ObservationConfig) -> None:
+        """Raise ValueError when observations of ``obs_cfg`` do not fit this model."""
+        if (obs_cfg.max_neighbors, obs_cfg.max_obstacles) != (self.max_neighbors, self.max_obstacles):
+            raise ValueError(
+                f"observation sizes (max_neighbors={obs_cfg.max_neighbors}, max_obstacles={obs_cfg.max_obstacles})"
+                f" do not match the model (max_neighbors={self.max_neighbors}, max_obstacles={self.max_obstacles})"
+            )
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ModelConfig":
+        d = dict(d)
+        for k in ("phi_hidden", "rho_hidden", "psi_hidden"):
+            if k in d:
+                d[k] = tuple(d[k])
+        return cls(**d)
+
+
+def config_for(kind: str, obs_cfg: ObservationConfig, **overrides) -> ModelConfig:
+    """A ModelConfig whose set sizes match ``obs_cfg``."""
+    return ModelConfig(kind=kind, max_neighbors=obs_cfg.max_neighbors, max_obstacles=obs_cfg.max_obstacles,
+                       position_scale=obs_cfg.r_sense, **overrides)
+
+
+class MLP(nnx.Module):
+    """ReLU between layers, none after the last (the caller adds its own head)."""
+
+    def __init__(self, sizes: tuple[int, ...], *, rngs: nnx.Rngs):
+        # Named attributes rather than a list: the checkpoint's keys stay strings.
+        self.depth = len(sizes) - 1
+        for k in range(self.depth):
+            setattr(self, f"linear{k}", nnx.Linear(sizes[k], sizes[k + 1], rngs=rngs))
+
+    def __call__(self, x):
+        for k in range(self.depth):
+            x = getattr(self, f"linear{k}")(x)
+            if k < self.depth - 1:
+                x = nnx.relu(x)
+        return x
+
+
+def _masked_sum(h: jnp.ndarray, mask: jnp.ndarray) -> jnp.ndarray:
+    """Sum h [..., K, D] over K where mask [..., K] is True."""
+    return jnp.sum(jnp.where(mask[..., None], h, 0.0), axis=-2)
+
+
+class DeepSets(nnx.Module):
+    """Observation with any leading axes [...] -> [..., 2] (steer) or [...] (distance)."""
+
+    def __init__(self, cfg: ModelConfig, *, rngs: nnx.Rngs):
+        self.cfg = cfg
+        z = cfg.latent
+        self.phi_obstacle = MLP((ELEMENT_DIM, *cfg.phi_hidden, z), rngs=rngs)
+        self.rho_obstacle = MLP((z, *cfg.rho_hidden, z), rngs=rngs)
+        self.phi_neighbor = MLP((ELEMENT_DIM, *cfg.phi_hidden, z), rngs=rngs)
+        self.rho_neighbor = MLP((z, *cfg.rho_hidden, z), rngs=rngs)
+        self.psi = MLP((2 * z + ELEMENT_DIM, *cfg.psi_hidden, cfg.out_dim), rngs=rngs)
+
+    def _scale(self, e: jnp.ndarray) -> jnp.ndarray:
+        s = jnp.asarray([self.cfg.position_scale] * 2 + [self.cfg.velocity_scale] * 2, e.dtype)
+        return e / s
+
+    def features(self, obs: Observation) -> jnp.ndarray:
+        """The raw Ψ output [..., out_dim] before the bounding head."""
+        # φ's last layer is linear, so it is followed by the ReLU that GLAS puts before the sum.
+        h_o = nnx.relu(self.phi_obstacle(self._scale(obs.obstacles)))
+        h_v = nnx.relu(self.phi_neighbor(self._scale(obs.neighbors)))
+        s_o = nnx.relu(self.rho_obstacle(_masked_sum(h_o, obs.obstacle_mask)))
+        s_v = nnx.relu(self.rho_neighbor(_masked_sum(h_v, obs.neighbor_mask)))
+        return self.psi(jnp.concatenate([s_o, s_v, self._scale(obs.goal)], axis=-1))
+
+    def __call__(self, obs: Observation) -> jnp.ndarray:
+        z = self.features(obs)
+        if self.cfg.kind == "steer":
+            return bound_norm(z, self.cfg.max_acceleration)
+        return self.cfg.distance_scale * jax.nn.softplus(z[..., 0])
+
+
+def bound_norm(z: jnp.ndarray, bound: float) -> jnp.ndarray:
+    """Radial squash z [..., 2] -> bound * tanh(‖z‖) z/‖z‖, so ‖out‖ < bound."""
+    n = jnp.sqrt(jnp.sum(z**2, axis=-1, keepdims=True) + 1e-12)
+    return bound * jnp.tanh(n) / n * z
+
+
+def init_model(cfg: ModelConfig, seed: int) -> DeepSets:
+    return DeepSets(cfg, rngs=nnx.Rngs(seed))
+
+
+def abstract_state(cfg: ModelConfig) -> nnx.State:
+    """The model's state as ShapeDtypeStructs (no parameter values computed)."""
+    return nnx.state(nnx.eval_shape(lambda: DeepSets(cfg, rngs=nnx.Rngs(0))))
+
+
+def apply_params(cfg: ModelConfig, params: dict, obs: Observation) -> jnp.ndarray:
+    """Pure function of the pure-dict params (``nnx.to_pure_dict``): jit- and grad-friendly."""
+    graphdef, state = nnx.split(nnx.eval_shape(lambda: DeepSets(cfg, rngs=nnx.Rngs(0))))
+    nnx.replace_by_pure_dict(state, params)
+    return nnx.merge(graphdef, state)(obs)
+
+
+def init_params(cfg: ModelConfig, seed: int) -> dict:
+    return nnx.to_pure_dict(nnx.state(init_model(cfg, seed)))

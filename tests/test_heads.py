@@ -1,0 +1,110 @@
+"""Head checkpoints -> pure SteerFn/DistanceFn, and clear errors for bad checkpoints."""
+
+from __future__ import annotations
+
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ldh_jax.errors import InputError
+from ldh_jax.heads import load_default_heads, load_distance, load_head, load_steer, pretrained_dir, save_head
+from ldh_jax.models import ModelConfig, apply_params, init_params
+from ldh_jax.observation import Observation, ObservationConfig
+
+
+def obs_batch(lead=(3, 4), k=6, seed=0):
+    rng = np.random.default_rng(seed)
+    f = lambda *s: jnp.asarray(rng.normal(size=(*lead, *s)), jnp.float32)  # noqa: E731
+    m = lambda: jnp.asarray(rng.random((*lead, k)) < 0.5)  # noqa: E731
+    return Observation(f(4), f(k, 4), m(), f(k, 4), m())
+
+
+@pytest.fixture
+def steer_dir(tmp_path):
+    cfg = ModelConfig(kind="steer")
+    params = init_params(cfg, 3)
+    path = save_head(tmp_path / "steer", params, cfg, ObservationConfig(), {"note": "test"})
+    return path, cfg, params
+
+
+def test_round_trip_gives_a_pure_jittable_function(steer_dir):
+    path, cfg, params = steer_dir
+    steer = load_steer(path, ObservationConfig())
+    obs = obs_batch()
+    want = apply_params(cfg, params, obs)
+    np.testing.assert_allclose(steer(obs), want, atol=1e-6)
+    # Usable inside someone else's jit and vmap (the planner's use).
+    outer = jax.jit(jax.vmap(lambda o: jnp.sum(steer(o) ** 2)))
+    np.testing.assert_allclose(outer(obs), jnp.sum(want**2, axis=(-2, -1)), rtol=1e-5)
+    head = load_head(path)
+    assert head.info["note"] == "test" and head.model_cfg == cfg
+
+
+def test_distance_head_loads_as_distance_fn(tmp_path):
+    cfg = ModelConfig(kind="distance", distance_scale=2.0)
+    path = save_head(tmp_path / "d", init_params(cfg, 0), cfg, ObservationConfig())
+    d = load_distance(path)(obs_batch())
+    assert d.shape == (3, 4) and float(jnp.min(d)) >= 0
+    with pytest.raises(InputError, match="kind"):
+        load_steer(path)
+
+
+def test_missing_and_empty_checkpoints(tmp_path):
+    with pytest.raises(InputError, match="no such checkpoint"):
+        load_head(tmp_path / "nope")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="no checkpoint steps"):
+        load_head(tmp_path / "empty")
+
+
+def test_corrupt_checkpoint(steer_dir):
+    path = steer_dir[0]
+    hits = 0
+    for root, _, files in os.walk(os.path.join(path, "0", "params")):
+        for f in files:
+            with open(os.path.join(root, f), "wb") as fh:
+                fh.write(b"\x00garbage")
+            hits += 1
+    assert hits
+    with pytest.raises(InputError, match="corrupt"):
+        load_head(path)
+
+
+def test_corrupt_metadata(steer_dir):
+    path = steer_dir[0]
+    meta_dir = os.path.join(path, "0", "meta")
+    for f in os.listdir(meta_dir):
+        with open(os.path.join(meta_dir, f), "w") as fh:
+            fh.write("{not json")
+    with pytest.raises(InputError, match="meta"):
+        load_head(path)
+
+
+def test_observation_config_mismatch(steer_dir):
+    path = steer_dir[0]
+    with pytest.raises(InputError, match="obs_config"):
+        load_steer(path, ObservationConfig(max_neighbors=4))
+    with pytest.raises(InputError, match="obs_config"):
+        load_steer(path, ObservationConfig(r_sense=2.0))
+    steer = load_steer(path)
+    with pytest.raises(ValueError, match="max_neighbors=6"):
+        steer(obs_batch(k=4))
+
+
+def test_model_config_that_does_not_fit_its_observations(tmp_path):
+    cfg = ModelConfig(max_neighbors=4)
+    path = save_head(tmp_path / "bad", init_params(cfg, 0), cfg, ObservationConfig())
+    with pytest.raises(InputError, match="do not match"):
+        load_head(path)
+
+
+@pytest.mark.skipif(not os.path.isdir(pretrained_dir("steer")), reason="no shipped heads in this checkout")
+def test_shipped_heads_load():
+    steer, distance = load_default_heads(ObservationConfig())
+    obs = obs_batch()
+    assert steer(obs).shape == (3, 4, 2)
+    assert float(jnp.max(jnp.linalg.norm(steer(obs), axis=-1))) <= 0.5
+    assert distance(obs).shape == (3, 4)

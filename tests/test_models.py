@@ -1,0 +1,109 @@
+"""Deep Sets heads: masking and permutation invariance, output bounds, shapes, configs."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ldh_jax.models import ModelConfig, apply_params, bound_norm, config_for, init_params
+from ldh_jax.observation import Observation, ObservationConfig
+
+K = 6
+
+
+def random_obs(rng, lead=(5,), k=K):
+    f = lambda *s: jnp.asarray(rng.normal(size=(*lead, *s)), jnp.float32)  # noqa: E731
+    return Observation(
+        goal=f(4), neighbors=f(k, 4), neighbor_mask=jnp.asarray(rng.random((*lead, k)) < 0.5),
+        obstacles=f(k, 4), obstacle_mask=jnp.asarray(rng.random((*lead, k)) < 0.5),
+    )
+
+
+@pytest.fixture(params=["steer", "distance"])
+def head(request):
+    cfg = ModelConfig(kind=request.param)
+    params = init_params(cfg, 0)
+    return cfg, params, jax.jit(lambda p, o: apply_params(cfg, p, o))
+
+
+def test_padded_elements_do_not_change_outputs(head):
+    cfg, params, f = head
+    rng = np.random.default_rng(0)
+    obs = random_obs(rng)
+    junk = random_obs(rng)
+    # Overwrite every masked-out row with unrelated values.
+    changed = obs.replace(
+        neighbors=jnp.where(obs.neighbor_mask[..., None], obs.neighbors, 100 * junk.neighbors),
+        obstacles=jnp.where(obs.obstacle_mask[..., None], obs.obstacles, 100 * junk.obstacles),
+    )
+    np.testing.assert_allclose(f(params, obs), f(params, changed), rtol=1e-6, atol=1e-6)
+
+
+def test_set_order_does_not_change_outputs(head):
+    cfg, params, f = head
+    rng = np.random.default_rng(1)
+    obs = random_obs(rng)
+    pn, po = rng.permutation(K), rng.permutation(K)
+    perm = obs.replace(neighbors=obs.neighbors[:, pn], neighbor_mask=obs.neighbor_mask[:, pn],
+                       obstacles=obs.obstacles[:, po], obstacle_mask=obs.obstacle_mask[:, po])
+    np.testing.assert_allclose(f(params, obs), f(params, perm), rtol=1e-5, atol=1e-6)
+
+
+def test_outputs_change_with_real_elements(head):
+    cfg, params, f = head
+    obs = random_obs(np.random.default_rng(2))
+    moved = obs.replace(neighbors=obs.neighbors + 1.0, neighbor_mask=jnp.ones_like(obs.neighbor_mask))
+    assert not np.allclose(f(params, obs), f(params, moved))
+
+
+def test_steer_is_bounded_and_distance_nonnegative():
+    rng = np.random.default_rng(3)
+    obs = random_obs(rng, lead=(64,))
+    big = obs.replace(goal=obs.goal * 1e3, neighbors=obs.neighbors * 1e3)
+    for seed in range(3):
+        s = ModelConfig(kind="steer", max_acceleration=0.5)
+        u = apply_params(s, init_params(s, seed), big)
+        assert u.shape == (64, 2)
+        assert float(jnp.max(jnp.linalg.norm(u, axis=-1))) <= 0.5 + 1e-6
+        d = ModelConfig(kind="distance")
+        c = apply_params(d, init_params(d, seed), big)
+        assert c.shape == (64,) and float(jnp.min(c)) >= 0.0
+
+
+def test_bound_norm_keeps_direction_and_is_smooth_at_zero():
+    z = jnp.asarray([[3.0, 4.0], [0.0, 0.0], [1e-8, 0.0]])
+    u = bound_norm(z, 0.5)
+    np.testing.assert_allclose(u[0] / jnp.linalg.norm(u[0]), [0.6, 0.8], rtol=1e-6)
+    np.testing.assert_allclose(u[1], [0.0, 0.0])
+    g = jax.grad(lambda v: jnp.sum(bound_norm(v, 0.5)))(jnp.zeros(2))
+    assert np.all(np.isfinite(g))
+
+
+def test_any_leading_axes():
+    cfg = ModelConfig()
+    params = init_params(cfg, 0)
+    obs = random_obs(np.random.default_rng(4), lead=(2, 3, 4))
+    assert apply_params(cfg, params, obs).shape == (2, 3, 4, 2)
+    flat = jax.tree.map(lambda a: a.reshape(24, *a.shape[3:]), obs)
+    np.testing.assert_allclose(apply_params(cfg, params, obs).reshape(24, 2), apply_params(cfg, params, flat), atol=1e-6)
+
+
+def test_default_sizes_follow_the_paper():
+    p = init_params(ModelConfig(), 0)
+    assert p["phi_obstacle"]["linear0"]["kernel"].shape == (4, 64)
+    assert p["phi_obstacle"]["linear1"]["kernel"].shape == (64, 16)
+    assert p["rho_neighbor"]["linear0"]["kernel"].shape == (16, 64)
+    assert p["psi"]["linear0"]["kernel"].shape == (36, 64)
+    assert p["psi"]["linear1"]["kernel"].shape == (64, 2)
+
+
+def test_configs():
+    with pytest.raises(ValueError, match="kind"):
+        ModelConfig(kind="value")
+    cfg = config_for("distance", ObservationConfig(max_neighbors=3, max_obstacles=5))
+    assert (cfg.max_neighbors, cfg.max_obstacles, cfg.out_dim) == (3, 5, 1)
+    with pytest.raises(ValueError, match="max_neighbors"):
+        ModelConfig().check_observation_config(ObservationConfig(max_neighbors=3))
+    assert ModelConfig.from_dict({"kind": "steer", "phi_hidden": [32, 32]}).phi_hidden == (32, 32)

@@ -1,0 +1,144 @@
+"""Training loop on tiny synthetic shards: smoke test, exact resume, bad input, distance."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ldh_jax.errors import InputError
+from ldh_jax.generate import generate_maps
+from ldh_jax.heads import save_head
+from ldh_jax.models import ModelConfig, init_params
+from ldh_jax.observation import ObservationConfig, observe
+from ldh_jax.problem import to_problem
+from train import distance as distance_cli
+from train import steer as steer_cli
+from train.shards import write_shard
+from train.trainer import TrainConfig, load_dataset, train
+
+
+def pd_label(obs):
+    u = 0.25 * obs.goal[..., :2] + 1.0 * obs.goal[..., 2:]
+    n = jnp.linalg.norm(u, axis=-1, keepdims=True)
+    return u * jnp.minimum(1.0, 0.45 / jnp.maximum(n, 1e-9))
+
+
+def write_synthetic_shards(directory, maps=4, per_map=40, seed=0, cfg=ObservationConfig()):
+    """Real observations of random states on generated maps, labelled by a PD rule."""
+    rng = np.random.default_rng(seed)
+    for k, inst in enumerate(generate_maps(3, 0.1, maps, seed)):
+        p = to_problem(inst)
+        pos = rng.uniform(0.5, 7.5, (per_map, 3, 2))
+        vel = rng.uniform(-0.3, 0.3, (per_map, 3, 2))
+        xs = jnp.asarray(np.concatenate([pos, vel], -1), jnp.float32)
+        obs = jax.vmap(lambda x: observe(x, p.goal, p, cfg))(xs)
+        obs = jax.tree.map(lambda a: np.asarray(a).reshape(-1, *a.shape[2:]), obs)
+        write_shard(os.path.join(directory, f"shard_{k:03d}.npz"), obs, np.asarray(pd_label(obs)), cfg)
+
+
+@pytest.fixture(scope="module")
+def shards(tmp_path_factory):
+    d = tmp_path_factory.mktemp("shards")
+    write_synthetic_shards(str(d))
+    return str(d)
+
+
+TINY = TrainConfig(batch_size=64, epochs=4, plateau_patience=1)
+
+
+def test_one_epoch_smoke_through_the_cli(shards, tmp_path):
+    w = tmp_path / "w"
+    assert steer_cli.main(["--data", shards, "--workdir", str(w), "--epochs", "1", "--eval-maps", "0"]) == 0
+    rows = [json.loads(line) for line in open(w / "metrics.jsonl")]
+    assert len(rows) == 1 and np.isfinite(rows[0]["val_loss"])
+    assert (w / "loss.png").stat().st_size > 0
+    summary = json.load(open(w / "summary.json"))
+    assert summary["points"] == 4 * 40 * 3 and summary["best_epoch"] == 1
+
+
+def test_interrupted_training_resumes_to_the_same_parameters(shards, tmp_path):
+    data = load_dataset(shards)
+    cfg = ModelConfig()
+    full = train(data, cfg, TINY, str(tmp_path / "full"), progress=False)
+    part = train(data, cfg, TINY, str(tmp_path / "resumed"), stop_after=2, progress=False)
+    assert len(part.history) == 2
+    resumed = train(data, cfg, TINY, str(tmp_path / "resumed"), progress=False)
+    assert [h["epoch"] for h in resumed.history] == [1, 2, 3, 4]
+    assert [h["val_loss"] for h in resumed.history] == [h["val_loss"] for h in full.history]
+    for a, b in zip(jax.tree.leaves(full.params), jax.tree.leaves(resumed.params)):
+        np.testing.assert_array_equal(a, b)
+    assert full.history[-1]["val_loss"] < full.history[0]["val_loss"]
+    lines = open(tmp_path / "resumed" / "metrics.jsonl").read().splitlines()
+    assert len(lines) == 4
+    # A finished run called again trains nothing more and returns the same best params.
+    again = train(data, cfg, TINY, str(tmp_path / "resumed"), progress=False)
+    assert again.best_epoch == full.best_epoch
+
+
+def test_same_seed_same_result_other_seed_differs(shards, tmp_path):
+    data = load_dataset(shards)
+    one = dict(batch_size=64, epochs=1)
+    a = train(data, ModelConfig(), TrainConfig(**one), str(tmp_path / "a"), progress=False)
+    b = train(data, ModelConfig(), TrainConfig(**one), str(tmp_path / "b"), progress=False)
+    c = train(data, ModelConfig(), TrainConfig(seed=1, **one), str(tmp_path / "c"), progress=False)
+    assert a.history[0]["val_loss"] == b.history[0]["val_loss"] != c.history[0]["val_loss"]
+
+
+def test_workdir_from_another_config_is_refused(shards, tmp_path):
+    data = load_dataset(shards)
+    train(data, ModelConfig(), TrainConfig(batch_size=64, epochs=1), str(tmp_path / "w"), progress=False)
+    with pytest.raises(InputError, match="train_config"):
+        train(data, ModelConfig(), TrainConfig(batch_size=32, epochs=1), str(tmp_path / "w"), progress=False)
+    with pytest.raises(InputError, match="model_config"):
+        train(data, ModelConfig(latent=8), TrainConfig(batch_size=64, epochs=1), str(tmp_path / "w"), progress=False)
+
+
+def test_model_that_does_not_fit_the_data(shards, tmp_path):
+    with pytest.raises(InputError, match="max_neighbors"):
+        train(load_dataset(shards), ModelConfig(max_neighbors=3), TINY, str(tmp_path / "w"), progress=False)
+
+
+def test_missing_and_corrupt_shards(tmp_path, capsys):
+    assert steer_cli.main(["--data", str(tmp_path / "none"), "--workdir", str(tmp_path / "w")]) == 2
+    assert "no data shards" in capsys.readouterr().err
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "x.npz").write_bytes(b"PK\x03\x04 not really a zip")
+    assert steer_cli.main(["--data", str(bad), "--workdir", str(tmp_path / "w")]) == 2
+    assert "corrupt" in capsys.readouterr().err
+
+
+def pd_steer_params(cfg: ModelConfig, kp=0.25, kd=1.0):
+    """Deep Sets weights that compute bound_norm(2 (kp g_pos + kd g_vel)) exactly: a PD policy."""
+    params = jax.tree.map(jnp.zeros_like, init_params(cfg, 0))
+    w0 = np.zeros(params["psi"]["linear0"]["kernel"].shape, np.float32)
+    w1 = np.zeros(params["psi"]["linear1"]["kernel"].shape, np.float32)
+    goal0 = 2 * cfg.latent  # Ψ's input is [s_obstacles; s_neighbors; goal / scale]
+    gains = [kp * cfg.position_scale] * 2 + [kd * cfg.velocity_scale] * 2
+    for d in range(4):  # relu(x) - relu(-x) = x through the hidden layer
+        w0[goal0 + d, 2 * d], w0[goal0 + d, 2 * d + 1] = 1.0, -1.0
+        w1[2 * d, d % 2], w1[2 * d + 1, d % 2] = 2 * gains[d], -2 * gains[d]
+    params["psi"]["linear0"]["kernel"] = jnp.asarray(w0)
+    params["psi"]["linear1"]["kernel"] = jnp.asarray(w1)
+    return params
+
+
+def test_distance_pipeline_end_to_end_and_resume(tmp_path):
+    cfg = ModelConfig(kind="steer")
+    steer_w = save_head(tmp_path / "steer", pd_steer_params(cfg), cfg, ObservationConfig())
+    w = tmp_path / "dist"
+    kw = dict(maps=6, heldout_maps=3, configs=((1, 0.0), (2, 0.0)), progress=False, epochs=3, batch_size=64)
+    part = distance_cli.train_distance(str(steer_w), str(w), stop_after=1, **kw)
+    assert part["epochs_done"] == 1 and "spearman" not in part
+    s = distance_cli.train_distance(str(steer_w), str(w), **kw)
+    assert s["epochs_done"] == 3 and s["points"] > 0
+    assert -1.0 <= s["spearman"] <= 1.0
+    assert sum(v["success"] for v in s["train_rollouts"].values()) > 0
+    # Labels: cost-to-go is non-negative, and 0 at each successful trajectory's end.
+    data = load_dataset(str(w / "data"))
+    assert float(data.target.min()) >= 0.0 and np.any(data.target == 0.0)

@@ -1,0 +1,204 @@
+"""End to end: expert data -> steer -> rollouts -> distance -> evaluation, in one command.
+
+``python -m train.all --out DIR [--data EXISTING] [--robots 4 8] [--density 0.1 0.2]
+[--maps N] [--config small|paper] [--export ldh_jax/pretrained]``
+
+``python -m train.all --out X --export ldh_jax/pretrained --export-only STEER_W DISTANCE_W``
+exports two finished workdirs without training.
+
+Stages write under DIR and are each resumable, so rerunning the command after an
+interrupt continues where it stopped:
+
+* ``DIR/data``: expert shards from ``train.data`` (skipped with ``--data``);
+* ``DIR/steer``: steer head + closed-loop evaluation on held-out maps;
+* ``DIR/rollouts``: the steer head rolled out on the held-out maps, as solution files;
+* ``DIR/distance``: distance head on cost-to-go labels + Spearman on held-out rollouts;
+* ``DIR/summary.json``, and with ``--export`` the two heads and their ``CARD.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+from ldh_jax.errors import InputError
+from ldh_jax.generate import generate_maps
+from ldh_jax.heads import export_head
+from ldh_jax.problem import save_instance
+from train.rollout import EVAL_SEED, format_eval
+from train.trainer import CONFIGS
+
+
+def run_data(out: str, robots, densities, maps: int, seed: int, workers: int) -> str:
+    try:
+        from train import data as data_mod
+    except ImportError as err:
+        raise InputError(None, "train.data", f"the expert data pipeline is not available ({err}); pass --data DIR") from None
+    argv = ["--robots", *map(str, robots), "--density", *map(str, densities), "--maps", str(maps),
+            "--out", out, "--seed", str(seed), "--workers", str(workers)]
+    rc = data_mod.main(argv)
+    if rc:
+        raise InputError(out, None, f"train.data exited with status {rc}")
+    return out
+
+
+def run_all(out: str, *, data: str | None, robots, densities, maps: int, config: str, seed: int, workers: int,
+            eval_maps: int, distance_maps: int, heldout_maps: int, epochs: int | None, export: str | None) -> dict:
+    from train.distance import train_distance
+    from train.rollout import run_files
+    from train.steer import train_steer
+    from ldh_jax.heads import load_head
+    from ldh_jax.rollout import RolloutConfig
+
+    os.makedirs(out, exist_ok=True)
+    over = {} if epochs is None else {"epochs": epochs}
+    timings = {}
+    t = time.perf_counter()
+    data_dir = data or run_data(os.path.join(out, "data"), robots, densities, maps, seed, workers)
+    timings["data"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    steer_w = os.path.join(out, "steer")
+    steer = train_steer(data_dir, steer_w, config, seed, eval_maps=eval_maps, **over)
+    timings["steer"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    maps_dir = os.path.join(out, "eval_maps")
+    paths = []
+    for n in robots:
+        for d in densities:
+            for inst in generate_maps(n, d, min(eval_maps, 10), EVAL_SEED):
+                path = os.path.join(maps_dir, inst.name + ".yaml")
+                save_instance(inst, path)
+                paths.append(path)
+    head = load_head(steer_w, "steer")
+    rows = run_files(paths, os.path.join(out, "rollouts"), steer_w, RolloutConfig(obs=head.obs_cfg), seed)
+    timings["rollouts"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    configs = tuple((n, d) for n in robots for d in densities)
+    dist = train_distance(steer_w, os.path.join(out, "distance"), config, seed, maps=distance_maps,
+                          heldout_maps=heldout_maps, configs=configs, **over)
+    timings["distance"] = time.perf_counter() - t
+
+    summary = {
+        "steer": {k: v for k, v in steer.items()},
+        "rollouts": {"maps": len(rows), "success": sum(bool(r["success"]) for r in rows)},
+        "distance": {k: v for k, v in dist.items() if k not in ("train_rollouts", "heldout_rollouts")},
+        "seconds": timings,
+    }
+    with open(os.path.join(out, "summary.json"), "w") as fh:
+        json.dump(summary, fh, indent=2)
+    if export:
+        export_pretrained(steer_w, os.path.join(out, "distance"), export, steer, dist)
+    return summary
+
+
+def export_pretrained(steer_w: str, distance_w: str, dest: str, steer: dict, dist: dict) -> None:
+    """Write ``dest/steer``, ``dest/distance`` (best steps only, no optimizer state), ``dest/CARD.md``."""
+    import shutil
+
+    for kind, w, s in (("steer", steer_w, steer), ("distance", distance_w, dist)):
+        target = os.path.join(dest, kind)
+        if os.path.exists(target):
+            shutil.rmtree(target)
+        keep = {k: s[k] for k in ("points", "n_train", "n_val", "best_epoch", "best_val_loss", "config", "seed")
+                if k in s}
+        for k in ("closed_loop", "spearman", "heldout_points"):
+            if k in s:
+                keep[k] = s[k]
+        export_head(w, target, {"summary": keep})
+    with open(os.path.join(dest, "CARD.md"), "w") as fh:
+        fh.write(card_text(steer, dist))
+
+
+def card_text(steer: dict, dist: dict) -> str:
+    lines = [
+        "# Shipped heads: steer and distance (Deep Sets, Flax NNX)",
+        "",
+        "Loaded by `ldh_jax.heads.load_default_heads()`. Architecture: φ 4→64→16, ρ 16→64→16,",
+        "Ψ 36→64→out, ReLU, masked sums over ≤ 6 neighbours and ≤ 6 obstacles (r_sense 3 m).",
+        "",
+        "## Steer",
+        f"- Data: {steer['points']} expert (observation, acceleration) pairs from `train.data`"
+        f" ({steer['n_train']} train / {steer['n_val']} validation, split by point).",
+        f"- Config: `{steer['config']}`, seed {steer['seed']}; best validation MSE"
+        f" {steer['best_val_loss']:.4g} at epoch {steer['best_epoch']}; final train MSE {steer['final_train_loss']:.4g};"
+        f" {steer['train_seconds_total']:.0f} s of training.",
+    ]
+    if "closed_loop" in steer:
+        lines += ["- Closed-loop success of the steer policy alone (dt 0.5 s, per-robot goal, exact collision"
+                  f" checks) on held-out generated maps (seed {steer.get('eval_seed', EVAL_SEED)}):", "",
+                  format_eval(steer["closed_loop"]), ""]
+    ok = sum(v["success"] for v in dist["train_rollouts"].values())
+    tot = sum(v["maps"] for v in dist["train_rollouts"].values())
+    lines += [
+        "## Distance",
+        f"- Data: {dist['points']} cost-to-go points (Σ‖u‖²Δt to the end) from {ok}/{tot} successful steer"
+        " rollouts on training maps; failed rollouts are dropped.",
+        f"- Config: `{dist['config']}`, output unit {dist['distance_scale']}; best validation MSE"
+        f" {dist['best_val_loss']:.4g} at epoch {dist['best_epoch']}.",
+    ]
+    if "spearman" in dist:
+        lines.append(f"- Spearman rank correlation on {dist['heldout_points']} held-out rollout points:"
+                     f" {dist['spearman']:.3f}.")
+    return "\n".join(lines) + "\n"
+
+
+def _summary(workdir: str) -> dict:
+    path = os.path.join(workdir, "summary.json")
+    try:
+        with open(path) as fh:
+            return json.load(fh)
+    except (OSError, json.JSONDecodeError) as err:
+        raise InputError(path, None, f"missing or unreadable training summary ({type(err).__name__})") from None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m train.all", description=__doc__.split("\n")[0])
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--data", default=None, help="existing expert shards (skips the data stage)")
+    ap.add_argument("--robots", type=int, nargs="+", default=[4, 8])
+    ap.add_argument("--density", type=float, nargs="+", default=[0.1, 0.2])
+    ap.add_argument("--maps", type=int, default=50, help="expert maps per (robots, density)")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--config", default="small", choices=sorted(CONFIGS))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--epochs", type=int, default=None, help="override both heads' epoch counts")
+    ap.add_argument("--eval-maps", type=int, default=20, help="held-out maps per config for closed loop")
+    ap.add_argument("--distance-maps", type=int, default=200, help="rollout maps per config for distance labels")
+    ap.add_argument("--heldout-maps", type=int, default=40)
+    ap.add_argument("--export", default=None, help="write the heads and CARD.md here (e.g. ldh_jax/pretrained)")
+    ap.add_argument("--export-only", nargs=2, metavar=("STEER_W", "DISTANCE_W"), default=None,
+                    help="only export two finished workdirs (train.steer / train.distance) to --export")
+    args = ap.parse_args(argv)
+    try:
+        if args.export_only:
+            if not args.export:
+                raise InputError(None, "--export", "required with --export-only")
+            steer_w, dist_w = args.export_only
+            export_pretrained(steer_w, dist_w, args.export, _summary(steer_w), _summary(dist_w))
+            print(f"exported heads and CARD.md to {args.export}")
+            return 0
+        s = run_all(args.out, data=args.data, robots=args.robots, densities=args.density, maps=args.maps,
+                    config=args.config, seed=args.seed, workers=args.workers, eval_maps=args.eval_maps,
+                    distance_maps=args.distance_maps, heldout_maps=args.heldout_maps, epochs=args.epochs,
+                    export=args.export)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    st, di = s["steer"], s["distance"]
+    print(f"steer: {st['points']} points, val MSE {st['best_val_loss']:.4g}")
+    if "closed_loop" in st:
+        print(format_eval(st["closed_loop"]))
+    print(f"rollouts: {s['rollouts']['success']}/{s['rollouts']['maps']} held-out maps solved by steer alone")
+    print(f"distance: {di['points']} points, val MSE {di['best_val_loss']:.4g}, Spearman {di.get('spearman', float('nan')):.3f}")
+    print(f"wrote {args.out}/summary.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

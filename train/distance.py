@@ -1,0 +1,193 @@
+"""Train the distance head on cost-to-go labels from closed-loop steer rollouts.
+
+``python -m train.distance --steer W --workdir W2 [--maps M] [--config small|paper]``
+
+1. Roll out the trained steer policy alone on generated training maps (batched in JAX,
+   :mod:`ldh_jax.rollout`).
+2. Label every robot observation o^i(x_t) of a *successful* rollout with its cost-to-go
+   Σ_{t'≥t} ‖u^i_t'‖² Δt to the end of the trajectory (0 at the final, in-goal state).
+   Failed rollouts (collision or timeout) are dropped: their trajectories never reach the
+   goal, so the sum up to the failure is no cost-to-goal, and it would teach the head
+   that states just before a crash are cheap. Their counts are reported.
+3. Write the points as shards (``W2/data``; a rerun reuses them), train the distance head
+   with the shared trainer (checkpoints, resume), and report the Spearman rank correlation
+   of predicted against true cost-to-go on rollouts of held-out maps (``W2/heldout``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.stats import spearmanr
+from tqdm import tqdm
+
+from ldh_jax.errors import InputError
+from ldh_jax.generate import generate_maps
+from ldh_jax.heads import load_head
+from ldh_jax.models import config_for
+from ldh_jax.observation import Observation, ObservationConfig, observe
+from ldh_jax.problem import stack_problems
+from ldh_jax.rollout import RolloutConfig, cost_to_go, make_rollout_fn
+from train.rollout import EVAL_CONFIGS, EVAL_SEED
+from train.shards import list_shards, write_shard
+from train.trainer import CONFIGS, Dataset, load_dataset, train
+
+HELDOUT_SEED = EVAL_SEED + 1
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4))
+def _label(states, controls, num_steps, obs_cfg: ObservationConfig, dt: float, problems):
+    """Observations [B, T+1, N] and cost-to-go [B, T+1, N] of rollouts; valid [B, T+1]."""
+    obs = jax.vmap(lambda xs, p: jax.vmap(lambda x: observe(x, p.goal, p, obs_cfg))(xs))(states, problems)
+    ctg = jax.vmap(lambda u, k: cost_to_go(u, k, dt))(controls, num_steps)  # [B, T, N]
+    ctg = jnp.concatenate([ctg, jnp.zeros_like(ctg[:, :1])], axis=1)
+    valid = jnp.arange(states.shape[1])[None, :] <= num_steps[:, None]
+    return obs, ctg, valid
+
+
+def rollout_points(policy, maps, cfg: RolloutConfig, batch: int = 128):
+    """Cost-to-go points of the successful rollouts of ``maps`` (one robot count).
+
+    Returns (Observation [P], target [P], map index [P], counts dict).
+    """
+    fn = make_rollout_fn(policy, cfg)
+    cap = max(1, max(m.num_obstacles for m in maps))
+    obs_parts, tgt_parts, id_parts = [], [], []
+    counts = {"maps": len(maps), "success": 0, "collision": 0, "timeout": 0}
+    for start in range(0, len(maps), batch):
+        chunk = maps[start:start + batch]
+        padded = chunk + [chunk[-1]] * (min(batch, len(maps)) - len(chunk))
+        probs = stack_problems(padded, cap)
+        res = fn(probs)
+        obs, ctg, valid = _label(res.states, res.controls, res.num_steps, cfg.obs, cfg.dt, probs)
+        ok = np.asarray(res.success)[: len(chunk)]
+        reason = np.asarray(res.reason)[: len(chunk)]
+        counts["success"] += int(ok.sum())
+        counts["collision"] += int(np.sum(reason == 2))
+        counts["timeout"] += int(np.sum(reason == 3))
+        keep = np.asarray(valid)[: len(chunk)] & ok[:, None]  # [b, T+1]
+        n = probs.num_robots
+        rows = np.repeat(keep[..., None], n, axis=-1)  # [b, T+1, N]
+        obs_np = jax.tree.map(lambda a: np.asarray(a)[: len(chunk)][rows], obs)
+        obs_parts.append(obs_np)
+        tgt_parts.append(np.asarray(ctg)[: len(chunk)][rows])
+        ids = np.broadcast_to(np.arange(start, start + len(chunk))[:, None, None], rows.shape)
+        id_parts.append(ids[rows])
+    cat = jax.tree.map(lambda *a: np.concatenate(a), *obs_parts)
+    return cat, np.concatenate(tgt_parts), np.concatenate(id_parts), counts
+
+
+def build_rollout_shards(policy, out_dir: str, configs, maps_per_config: int, seed: int, cfg: RolloutConfig,
+                         progress: bool = True) -> dict:
+    """One shard per (robots, density); existing shards are kept (resumable). Returns counts."""
+    stats = {}
+    for n, d in tqdm(configs, desc="rollouts", disable=not progress):
+        name = f"rollouts_n{n}_d{int(round(d * 100)):02d}_s{seed}_m{maps_per_config}"
+        path = os.path.join(out_dir, name + ".npz")
+        meta_path = os.path.join(out_dir, name + ".json")
+        if os.path.exists(path) and os.path.exists(meta_path):
+            with open(meta_path) as fh:
+                stats[name] = json.load(fh)
+            continue
+        t0 = time.perf_counter()
+        maps = generate_maps(n, d, maps_per_config, seed)
+        obs, tgt, ids, counts = rollout_points(policy, maps, cfg)
+        counts.update(points=int(len(tgt)), seconds=time.perf_counter() - t0, robots=n, density=d)
+        write_shard(path, obs, tgt, cfg.obs, map_index=ids)
+        with open(meta_path, "w") as fh:
+            json.dump(counts, fh)
+        stats[name] = counts
+    return stats
+
+
+def predict(head, obs: Observation, chunk: int = 65536) -> np.ndarray:
+    out = []
+    p = len(obs.goal)
+    for s in range(0, p, chunk):
+        part = jax.tree.map(lambda a: jnp.asarray(a[s:s + chunk]), obs)
+        m = len(part.goal)
+        if m < chunk and p > chunk:  # pad the tail: one compiled shape
+            part = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], chunk - m, 0)]), part)
+        out.append(np.asarray(head(part))[:m])
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def train_distance(steer: str, workdir: str, config: str = "small", seed: int = 0, *, maps: int = 200,
+                   heldout_maps: int = 40, configs=EVAL_CONFIGS, stop_after: int | None = None,
+                   progress: bool = True, **overrides) -> dict:
+    steer_head = load_head(steer, "steer")
+    cfg = RolloutConfig(obs=steer_head.obs_cfg)
+    os.makedirs(workdir, exist_ok=True)
+    data_dir = os.path.join(workdir, "data")
+    held_dir = os.path.join(workdir, "heldout")
+    t0 = time.perf_counter()
+    train_stats = build_rollout_shards(steer_head.fn, data_dir, configs, maps, seed, cfg, progress)
+    held_stats = build_rollout_shards(steer_head.fn, held_dir, configs, heldout_maps, HELDOUT_SEED, cfg, progress)
+    rollout_seconds = time.perf_counter() - t0
+    if not list_shards(data_dir) or sum(s["points"] for s in train_stats.values()) == 0:
+        raise InputError(data_dir, None, "no successful steer rollouts, so no cost-to-go points to train on")
+    data = load_dataset(data_dir)
+    train_cfg = dataclasses.replace(CONFIGS[config], seed=seed, **overrides)
+    # Output unit: the mean label, rounded, so softplus works near O(1) (fixed in the config).
+    scale = float(f"{max(float(np.mean(data.target)), 1e-3):.2g}")
+    model_cfg = config_for("distance", data.obs_cfg, distance_scale=scale)
+    res = train(data, model_cfg, train_cfg, workdir, stop_after=stop_after, progress=progress,
+                info={"steer": os.path.abspath(steer), "points": data.size, "config": config})
+    summary = {
+        "kind": "distance", "config": config, "seed": seed, "points": data.size, "n_train": res.n_train,
+        "n_val": res.n_val, "best_epoch": res.best_epoch, "best_val_loss": res.best_val_loss,
+        "epochs_done": len(res.history), "train_seconds_total": sum(h["seconds"] for h in res.history),
+        "rollout_seconds_this_call": rollout_seconds, "distance_scale": scale,
+        "train_rollouts": train_stats, "heldout_rollouts": held_stats,
+        "failed_rollouts": "dropped (no cost-to-goal exists for a trajectory that never reaches the goal)",
+    }
+    if len(res.history) >= train_cfg.epochs and list_shards(held_dir):
+        held = load_dataset(held_dir)
+        if held.size > 1:
+            head = load_head(workdir, "distance")
+            pred = predict(head, held.obs)
+            summary["heldout_points"] = held.size
+            summary["spearman"] = float(spearmanr(pred, held.target).statistic)
+            summary["heldout_mse"] = float(np.mean((pred - held.target) ** 2))
+    with open(os.path.join(workdir, "summary.json"), "w") as fh:
+        json.dump(summary, fh, indent=2)
+    return summary
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m train.distance", description="Train the distance head.")
+    ap.add_argument("--steer", required=True, help="steer workdir or checkpoint")
+    ap.add_argument("--workdir", required=True)
+    ap.add_argument("--config", default="small", choices=sorted(CONFIGS))
+    ap.add_argument("--seed", type=int, default=0, help="training-map seed and training seed")
+    ap.add_argument("--maps", type=int, default=200, help="training maps per (robots, density)")
+    ap.add_argument("--heldout-maps", type=int, default=40, help="held-out maps per (robots, density)")
+    ap.add_argument("--epochs", type=int, default=None)
+    args = ap.parse_args(argv)
+    over = {} if args.epochs is None else {"epochs": args.epochs}
+    try:
+        s = train_distance(args.steer, args.workdir, args.config, args.seed, maps=args.maps,
+                           heldout_maps=args.heldout_maps, **over)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    ok = sum(v["success"] for v in s["train_rollouts"].values())
+    tot = sum(v["maps"] for v in s["train_rollouts"].values())
+    print(f"distance: {s['points']} points from {ok}/{tot} successful rollouts, best val MSE"
+          f" {s['best_val_loss']:.4g} at epoch {s['best_epoch']}")
+    if "spearman" in s:
+        print(f"held-out Spearman {s['spearman']:.3f} on {s['heldout_points']} points")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

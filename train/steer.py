@@ -1,0 +1,77 @@
+"""Train the steer head on expert shards, then evaluate it in closed loop.
+
+``python -m train.steer --data DIR --workdir W [--config small|paper] [--seed S]``
+
+Resumable: rerunning with the same workdir continues from the latest checkpoint. The
+closed-loop evaluation (policy alone, held-out generated maps, 4 and 8 robots at density
+0.1 and 0.2) is written to ``W/eval.json`` and printed as a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+from ldh_jax.errors import InputError
+from ldh_jax.heads import load_head
+from ldh_jax.models import config_for
+from ldh_jax.rollout import RolloutConfig
+from train.rollout import EVAL_SEED, closed_loop_eval, format_eval
+from train.trainer import CONFIGS, load_dataset, train
+
+
+def train_steer(data_dir: str, workdir: str, config: str = "small", seed: int = 0, *, eval_maps: int = 20,
+                stop_after: int | None = None, progress: bool = True, **overrides) -> dict:
+    """Train and evaluate; returns the summary also written to ``workdir/summary.json``."""
+    train_cfg = dataclasses.replace(CONFIGS[config], seed=seed, **overrides)
+    data = load_dataset(data_dir)
+    model_cfg = config_for("steer", data.obs_cfg)
+    res = train(data, model_cfg, train_cfg, workdir, stop_after=stop_after, progress=progress,
+                info={"data": os.path.abspath(data_dir), "points": data.size, "config": config})
+    summary = {
+        "kind": "steer", "config": config, "seed": seed, "points": data.size, "n_train": res.n_train,
+        "n_val": res.n_val, "best_epoch": res.best_epoch, "best_val_loss": res.best_val_loss,
+        "final_train_loss": res.history[-1]["train_loss"] if res.history else None,
+        "epochs_done": len(res.history), "train_seconds_this_call": res.train_seconds,
+        "train_seconds_total": sum(h["seconds"] for h in res.history),
+    }
+    if eval_maps and len(res.history) >= train_cfg.epochs:
+        head = load_head(workdir, "steer")
+        t0 = time.perf_counter()
+        table = closed_loop_eval(head.fn, eval_maps, EVAL_SEED, cfg=RolloutConfig(obs=head.obs_cfg))
+        summary["closed_loop"] = table
+        summary["closed_loop_seconds"] = time.perf_counter() - t0
+        summary["eval_seed"] = EVAL_SEED
+    with open(os.path.join(workdir, "summary.json"), "w") as fh:
+        json.dump(summary, fh, indent=2)
+    return summary
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m train.steer", description="Train the steer head (Deep Sets).")
+    ap.add_argument("--data", required=True, help="directory of expert shards (train.data)")
+    ap.add_argument("--workdir", required=True)
+    ap.add_argument("--config", default="small", choices=sorted(CONFIGS))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--epochs", type=int, default=None, help="override the config's epoch count")
+    ap.add_argument("--eval-maps", type=int, default=20, help="held-out maps per (robots, density); 0 skips")
+    args = ap.parse_args(argv)
+    over = {} if args.epochs is None else {"epochs": args.epochs}
+    try:
+        s = train_steer(args.data, args.workdir, args.config, args.seed, eval_maps=args.eval_maps, **over)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"steer: {s['points']} points, best val MSE {s['best_val_loss']:.4g} at epoch {s['best_epoch']},"
+          f" {s['train_seconds_total']:.0f} s of training")
+    if "closed_loop" in s:
+        print(format_eval(s["closed_loop"]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,314 @@
+"""Shared supervised training loop for the steer and distance heads.
+
+``train(data, model_cfg, train_cfg, workdir)`` fits a :class:`ldh_jax.models.DeepSets`
+head with MSE, Adam (lr 1e-3) scaled by optax's reduce-on-plateau on the validation loss,
+one ``lax.scan`` per epoch. Every epoch it saves an Orbax checkpoint (latest and best by
+validation loss are kept) and appends a line to ``workdir/metrics.jsonl``.
+
+Resuming is exact: the split, each epoch's shuffle and the initial parameters are pure
+functions of the seed (``fold_in(key, epoch)``), and the checkpoint holds parameters,
+Adam and plateau state, so a run interrupted after epoch k and restarted gives the same
+parameters as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import orbax.checkpoint as ocp
+from tqdm import tqdm
+
+from ldh_jax.errors import InputError
+from ldh_jax.heads import CHECKPOINT_SUBDIR, META, PARAMS, TRAIN, best_step, head_meta, make_manager, read_meta
+from ldh_jax.models import ModelConfig, apply_params, init_params
+from ldh_jax.observation import Observation, ObservationConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    batch_size: int = 1024  # points per Adam step
+    epochs: int = 20
+    learning_rate: float = 1e-3
+    val_fraction: float = 0.1  # held out, by point
+    plateau_factor: float = 0.5  # lr scale *= factor after `patience` epochs without improvement
+    plateau_patience: int = 3  # epochs
+    plateau_rtol: float = 1e-3
+    min_lr_scale: float = 1e-3
+    max_points: int = 0  # use at most this many points (0: all), a random subset
+    eval_batch_size: int = 16384
+    seed: int = 0
+
+
+CONFIGS = {
+    "small": TrainConfig(),  # minutes on 2 CPU cores for ~1M points
+    "paper": TrainConfig(batch_size=32000, epochs=300, plateau_patience=10, plateau_factor=0.1),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Dataset:
+    obs: Observation  # leading [P]
+    target: np.ndarray  # [P, 2] (steer) or [P] (distance)
+    obs_cfg: ObservationConfig
+
+    @property
+    def size(self) -> int:
+        return int(self.target.shape[0])
+
+
+class TrainResult(NamedTuple):
+    params: Any  # best parameters (pure dict)
+    best_epoch: int
+    best_val_loss: float
+    history: list  # one dict per epoch
+    train_seconds: float  # wall time of the epochs run in this call
+    n_train: int
+    n_val: int
+
+
+def load_dataset(directory: str) -> Dataset:
+    from train.shards import load_shards
+
+    obs, target, cfg = load_shards(directory)
+    return Dataset(obs, target, cfg)
+
+
+def split(n: int, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Deterministic train/val indices for n points."""
+    perm = np.random.default_rng([cfg.seed, 17]).permutation(n)
+    if cfg.max_points:
+        perm = perm[: cfg.max_points]
+    n_val = max(1, int(round(cfg.val_fraction * len(perm))))
+    if len(perm) - n_val < 1:
+        raise InputError(None, "data", f"need at least 2 points to train, got {len(perm)}")
+    return np.sort(perm[n_val:]), np.sort(perm[:n_val])
+
+
+def _take(ds: Dataset, idx: np.ndarray) -> tuple[Observation, jnp.ndarray]:
+    obs = jax.tree.map(lambda a: jnp.asarray(np.asarray(a)[idx]), ds.obs)
+    return obs, jnp.asarray(ds.target[idx], jnp.float32)
+
+
+def _loss(model_cfg: ModelConfig, params, obs, target, weight=None):
+    pred = apply_params(model_cfg, params, obs)
+    err = (pred - target) ** 2
+    if err.ndim > 1:
+        err = jnp.mean(err, axis=-1)
+    if weight is None:
+        return jnp.mean(err)
+    return jnp.sum(err * weight) / jnp.maximum(jnp.sum(weight), 1.0)
+
+
+def _make_fns(model_cfg: ModelConfig, train_cfg: TrainConfig):
+    adam = optax.adam(train_cfg.learning_rate)
+    plateau = optax.contrib.reduce_on_plateau(
+        factor=train_cfg.plateau_factor, patience=train_cfg.plateau_patience, rtol=train_cfg.plateau_rtol,
+        min_scale=train_cfg.min_lr_scale,
+    )
+
+    @jax.jit
+    def epoch(state, obs, target, batches):
+        """One pass: batches [S, batch] of indices into obs/target."""
+        scale = state["plateau"].scale
+
+        def step(carry, idx):
+            params, opt = carry
+            b_obs = jax.tree.map(lambda a: a[idx], obs)
+            loss, grads = jax.value_and_grad(_loss, argnums=1)(model_cfg, params, b_obs, target[idx])
+            updates, opt = adam.update(grads, opt, params)
+            updates = jax.tree.map(lambda u: u * scale, updates)
+            return (optax.apply_updates(params, updates), opt), loss
+
+        (params, opt), losses = jax.lax.scan(step, (state["params"], state["opt"]), batches)
+        return {**state, "params": params, "opt": opt}, jnp.mean(losses)
+
+    @jax.jit
+    def evaluate(params, obs, target, chunks, weight):
+        """Mean loss over chunks [C, chunk] of indices, weight [C, chunk] masks padding."""
+
+        def one(_, xs):
+            idx, w = xs
+            b_obs = jax.tree.map(lambda a: a[idx], obs)
+            err = _loss(model_cfg, params, b_obs, target[idx], w) * jnp.sum(w)
+            return None, err
+
+        _, sums = jax.lax.scan(one, None, (chunks, weight))
+        return jnp.sum(sums) / jnp.sum(weight)
+
+    @jax.jit
+    def plateau_step(state, val_loss):
+        _, p = plateau.update(updates={}, state=state["plateau"], value=val_loss)
+        return {**state, "plateau": p}
+
+    def init(seed):
+        params = init_params(model_cfg, seed)
+        return {"params": params, "opt": adam.init(params), "plateau": plateau.init(params),
+                "epoch": jnp.asarray(0, jnp.int32)}
+
+    return init, epoch, evaluate, plateau_step
+
+
+def _chunks(n: int, size: int) -> tuple[jnp.ndarray, jnp.ndarray]:
+    size = min(size, n)
+    c = -(-n // size)
+    idx = np.arange(c * size)
+    w = (idx < n).astype(np.float32)
+    return jnp.asarray(np.minimum(idx, n - 1).reshape(c, size)), jnp.asarray(w.reshape(c, size))
+
+
+def train(data: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, workdir: str, *,
+          info: dict | None = None, stop_after: int | None = None, progress: bool = True) -> TrainResult:
+    """Train (or resume) in ``workdir``; return the best parameters.
+
+    ``stop_after`` ends the call after that many epochs in total, as an interrupt would;
+    calling again with the same arguments resumes from the latest checkpoint.
+    """
+    try:
+        model_cfg.check_observation_config(data.obs_cfg)
+    except ValueError as err:
+        raise InputError(None, "obs_config", str(err)) from None
+    os.makedirs(workdir, exist_ok=True)
+    tr_idx, va_idx = split(data.size, train_cfg)
+    tr_obs, tr_tgt = _take(data, tr_idx)
+    va_obs, va_tgt = _take(data, va_idx)
+    n_tr = len(tr_idx)
+    bs = min(train_cfg.batch_size, n_tr)
+    steps = n_tr // bs
+    init, epoch_fn, evaluate, plateau_step = _make_fns(model_cfg, train_cfg)
+    va_chunks, va_w = _chunks(len(va_idx), train_cfg.eval_batch_size)
+
+    # JSON round trip, so the comparison on resume sees lists where the configs hold tuples.
+    meta = json.loads(json.dumps(head_meta(model_cfg, data.obs_cfg, {
+        **(info or {}), "train_config": dataclasses.asdict(train_cfg), "n_train": n_tr, "n_val": len(va_idx),
+    })))
+    ckpt_dir = os.path.join(os.path.abspath(workdir), CHECKPOINT_SUBDIR)
+    mngr = make_manager(ckpt_dir, train=True)
+    state = init(train_cfg.seed)
+    history: list[dict] = []
+    metrics_path = os.path.join(workdir, "metrics.jsonl")
+    latest = mngr.latest_step()
+    if latest is not None:
+        state = _restore(mngr, latest, state, meta, ckpt_dir)
+        history = [h for h in _read_jsonl(metrics_path) if h["epoch"] <= latest]
+    _write_jsonl(metrics_path, history)
+
+    start = int(state["epoch"])
+    end = train_cfg.epochs if stop_after is None else min(train_cfg.epochs, stop_after)
+    base_key = jax.random.key(train_cfg.seed)
+    t0 = time.perf_counter()
+    bar = tqdm(range(start, end), initial=start, total=train_cfg.epochs, desc=f"train {model_cfg.kind}",
+               disable=not progress, unit="epoch")
+    for e in bar:
+        perm = jax.random.permutation(jax.random.fold_in(base_key, e), n_tr)
+        batches = perm[: steps * bs].reshape(steps, bs)
+        te = time.perf_counter()
+        state, train_loss = epoch_fn(state, tr_obs, tr_tgt, batches)
+        val_loss = evaluate(state["params"], va_obs, va_tgt, va_chunks, va_w)
+        state = plateau_step(state, val_loss)
+        state = {**state, "epoch": jnp.asarray(e + 1, jnp.int32)}
+        row = {"epoch": e + 1, "train_loss": float(train_loss), "val_loss": float(val_loss),
+               "lr": train_cfg.learning_rate * float(state["plateau"].scale), "seconds": time.perf_counter() - te}
+        # Checkpoint before the metrics line: a line never names an epoch that was not saved.
+        mngr.save(e + 1, args=ocp.args.Composite(**{
+            PARAMS: ocp.args.StandardSave(state["params"]),
+            TRAIN: ocp.args.StandardSave({k: state[k] for k in ("opt", "plateau", "epoch")}),
+            META: ocp.args.JsonSave(meta),
+        }), metrics={"val_loss": row["val_loss"]})
+        mngr.wait_until_finished()
+        history.append(row)
+        _append_jsonl(metrics_path, row)
+        bar.set_postfix(train=f"{row['train_loss']:.4g}", val=f"{row['val_loss']:.4g}")
+    bar.close()
+    seconds = time.perf_counter() - t0
+    plot_losses(history, os.path.join(workdir, "loss.png"), title=f"{model_cfg.kind} head")
+    best = best_step(mngr)
+    if best is None:
+        mngr.close()
+        raise InputError(workdir, None, "no epochs were trained (epochs = 0?)")
+    params = state["params"] if best == int(state["epoch"]) else _restore_params(mngr, best, state["params"])
+    mngr.close()
+    best_val = next((h["val_loss"] for h in history if h["epoch"] == best), float("nan"))
+    return TrainResult(params, best, best_val, history, seconds, n_tr, len(va_idx))
+
+
+def _restore(mngr, step: int, template: dict, meta: dict, source: str) -> dict:
+    saved = read_meta(mngr, step, source)
+    for key in ("model_config", "obs_config"):
+        if saved[key] != meta[key]:
+            raise InputError(source, key, f"the checkpoint was made with {saved[key]}, this run uses {meta[key]};"
+                                          " use a fresh --workdir")
+    # Only the epoch count may change on resume (to train on for longer).
+    strip = lambda c: {k: v for k, v in (c or {}).items() if k != "epochs"}  # noqa: E731
+    if strip(saved["info"].get("train_config")) != strip(meta["info"]["train_config"]):
+        raise InputError(source, "train_config", f"the checkpoint was made with {saved['info'].get('train_config')};"
+                                                 " use a fresh --workdir for another training config")
+    abstract = jax.eval_shape(lambda: template)
+    train_part = {k: abstract[k] for k in ("opt", "plateau", "epoch")}
+    try:
+        out = mngr.restore(step, args=ocp.args.Composite(**{
+            PARAMS: ocp.args.StandardRestore(abstract["params"]),
+            TRAIN: ocp.args.StandardRestore(train_part),
+        }))
+    except Exception as err:
+        raise InputError(source, None, f"corrupt checkpoint at step {step} ({type(err).__name__})") from None
+    return {"params": out[PARAMS], **out[TRAIN]}
+
+
+def _restore_params(mngr, step: int, template):
+    abstract = jax.eval_shape(lambda: template)
+    return mngr.restore(step, args=ocp.args.Composite(**{PARAMS: ocp.args.StandardRestore(abstract)}))[PARAMS]
+
+
+def _read_jsonl(path: str) -> list[dict]:
+    if not os.path.exists(path):
+        return []
+    rows = []
+    with open(path) as fh:
+        for line in fh:
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                break  # a line cut by an interrupt ends the log
+    return rows
+
+
+def _write_jsonl(path: str, rows: list[dict]) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as fh:
+        for r in rows:
+            fh.write(json.dumps(r) + "\n")
+    os.replace(tmp, path)
+
+
+def _append_jsonl(path: str, row: dict) -> None:
+    with open(path, "a") as fh:
+        fh.write(json.dumps(row) + "\n")
+
+
+def plot_losses(history: list[dict], path: str, title: str = "") -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    if history:
+        ep = [h["epoch"] for h in history]
+        ax.plot(ep, [h["train_loss"] for h in history], label="train")
+        ax.plot(ep, [h["val_loss"] for h in history], label="validation")
+        ax.set_yscale("log")
+        ax.legend()
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("MSE")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
