@@ -1,0 +1,196 @@
+"""Grid roadmap of a map and the geometric move-conflict table used by the discrete planner.
+
+Nodes are grid points at spacing ``h`` (default 0.5 m, finer than the 1 m obstacle cells)
+whose disc of radius ``r + margin`` clears every box and the walls; edges join 8-connected
+neighbours whose swept disc clears every box. Starts and goals that are not grid points
+become extra nodes joined to nearby grid nodes. Boxes may have any size and position.
+
+A *move* is one discrete time step of one robot: a wait ``(u, u)`` or an edge ``(u, v)``.
+Two moves taken in the same step *conflict* when their segments come closer than
+``d_safe`` (> 2r). This one geometric rule covers vertex conflicts, swaps, a robot entering
+a node another is leaving, and crossing diagonals, and it is what makes the continuous
+refinement possible: the segments of two robots in one step are then separated by a
+hyperplane with room ``d_safe - 2r`` to spare (see :mod:`ldh_jax.expert.refine`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ldh_jax.problem import Instance
+
+WAIT = 0  # move slot of the wait move in each node's move list
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def point_segment_closest(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest point on segment a->b to p ([..., 2] each) and its distance [...]."""
+    d = b - a
+    dd = np.sum(d * d, axis=-1)
+    s = np.where(dd > 0, np.sum((p - a) * d, axis=-1) / np.where(dd > 0, dd, 1.0), 0.0)
+    q = a + np.clip(s, 0.0, 1.0)[..., None] * d
+    return q, np.linalg.norm(p - q, axis=-1)
+
+
+def segment_segment_closest(a0, a1, b0, b1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact closest points (on a, on b) and distance of 2-D segments ([..., 2] each).
+
+    Non-crossing segments have a closest pair with one point at an end point, so the least
+    of the four end-point projections is exact; crossing segments have distance 0.
+    """
+    cands = []
+    for p, s0, s1, p_on_a in ((a0, b0, b1, True), (a1, b0, b1, True), (b0, a0, a1, False), (b1, a0, a1, False)):
+        q, dist = point_segment_closest(p, s0, s1)
+        cands.append((dist, p, q) if p_on_a else (dist, q, p))
+    dist = np.stack([c[0] for c in cands])  # [4, ...]
+    k = np.argmin(dist, axis=0)
+    pa = np.choose(k[..., None], [c[1] for c in cands]) if np.ndim(k) else cands[int(k)][1]
+    pb = np.choose(k[..., None], [c[2] for c in cands]) if np.ndim(k) else cands[int(k)][2]
+    best = np.min(dist, axis=0)
+    da, db = a1 - a0, b1 - b0
+    o1, o2 = _cross(da, b0 - a0), _cross(da, b1 - a0)
+    o3, o4 = _cross(db, a0 - b0), _cross(db, a1 - b0)
+    crossing = (o1 * o2 < 0) & (o3 * o4 < 0)
+    return pa, pb, np.where(crossing, 0.0, best)
+
+
+def segment_box_clearance(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np.ndarray, samples: int = 17) -> np.ndarray:
+    """Lower bound on the distance from segments p0->p1 [S, 2] to boxes [M, 2] -> [S, M].
+
+    The distance is 1-Lipschitz along the segment, so the sampled minimum minus half the
+    sample spacing is a guaranteed lower bound (conservative by at most that spacing).
+    """
+    s = np.linspace(0.0, 1.0, samples)
+    pts = p0[:, None, :] + s[None, :, None] * (p1 - p0)[:, None, :]  # [S, K, 2]
+    gap = np.maximum(np.maximum(lo[None, None] - pts[:, :, None], pts[:, :, None] - hi[None, None]), 0.0)
+    d = np.sqrt(np.sum(gap * gap, axis=-1)).min(axis=1)  # [S, M]
+    length = np.linalg.norm(p1 - p0, axis=-1)
+    return d - 0.5 * length[:, None] / (samples - 1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Roadmap:
+    """Roadmap and move table of one instance. ``V`` nodes, ``E`` moves (waits included)."""
+
+    positions: np.ndarray  # [V, 2] node positions [m]
+    move_from: np.ndarray  # [E] node a move leaves
+    move_to: np.ndarray  # [E] node a move reaches (== move_from for waits)
+    node_moves: tuple  # [V] arrays of move ids leaving each node, the wait first
+    conflict_keys: np.ndarray  # [C] sorted a * E + b for every conflicting move pair (both orders)
+    conflict_ptr: np.ndarray  # [E + 1] CSR row pointers of the conflict table
+    conflict_idx: np.ndarray  # [C] CSR column indices (moves conflicting with each move)
+    start_nodes: np.ndarray  # [N]
+    goal_nodes: np.ndarray  # [N]
+    d_safe: float  # two moves closer than this conflict [m]
+
+    @property
+    def num_moves(self) -> int:
+        return int(self.move_from.shape[0])
+
+    def conflicting(self, move: int) -> np.ndarray:
+        return self.conflict_idx[self.conflict_ptr[move]:self.conflict_ptr[move + 1]]
+
+    def moves_conflict(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Elementwise: do moves a and b (int arrays, same shape) conflict?"""
+        keys = np.asarray(a, np.int64) * self.num_moves + np.asarray(b, np.int64)
+        pos = np.searchsorted(self.conflict_keys, keys)
+        pos = np.minimum(pos, len(self.conflict_keys) - 1)
+        return self.conflict_keys[pos] == keys
+
+
+def build_roadmap(inst: Instance, spacing: float = 0.5, margin: float = 0.02, d_safe: float = 0.31) -> Roadmap:
+    """Grid roadmap for ``inst`` (see the module docstring).
+
+    Args:
+      spacing: grid step h [m]. margin: extra clearance of nodes and edges beyond the
+        largest robot radius [m]. d_safe: move-conflict distance [m], must exceed 2 r_max.
+    Raises:
+      ValueError: when a start or goal cannot be joined to the roadmap.
+    """
+    r = float(np.max(inst.radius)) + margin
+    wmin, wmax = inst.workspace_min, inst.workspace_max
+    kx = np.arange(int(np.floor((wmax[0] - wmin[0]) / spacing + 1e-9)) + 1)
+    ky = np.arange(int(np.floor((wmax[1] - wmin[1]) / spacing + 1e-9)) + 1)
+    gx, gy = np.meshgrid(wmin[0] + kx * spacing, wmin[1] + ky * spacing, indexing="ij")
+    grid = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    lo, hi = inst.box_lo, inst.box_hi
+
+    def node_ok(p: np.ndarray) -> np.ndarray:
+        inside = np.all((p - r >= wmin - 1e-9) & (p + r <= wmax + 1e-9), axis=1)
+        if len(lo) == 0:
+            return inside
+        return inside & (segment_box_clearance(p, p, lo, hi, samples=2).min(axis=1) >= r)
+
+    def edge_ok(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        if len(lo) == 0 or len(a) == 0:
+            return np.ones(len(a), bool)
+        return segment_box_clearance(a, b, lo, hi).min(axis=1) >= r
+
+    positions = grid[node_ok(grid)]
+    # Starts and goals: reuse a coincident grid node, else add the point as a node. The
+    # robot itself is in free space (checked on load), so only the margin may exclude it.
+    endpoints = np.concatenate([inst.starts[:, :2], inst.goals[:, :2]])
+    ids = []
+    for p in endpoints:
+        d = np.linalg.norm(positions - p, axis=1) if len(positions) else np.array([np.inf])
+        k = int(np.argmin(d))
+        if d[k] < 1e-6:
+            ids.append(k)
+        else:
+            positions = np.concatenate([positions, p[None]])
+            ids.append(len(positions) - 1)
+    n = inst.num_robots
+    num_grid = int(np.sum(node_ok(grid)))
+
+    # Edges: grid 8-neighbours, plus extra nodes to grid nodes (and each other) within 1.5 h.
+    tree = cKDTree(positions)
+    pairs = np.array(sorted(tree.query_pairs(spacing * np.sqrt(2) * 1.01)), dtype=int).reshape(-1, 2)
+    extra = np.arange(num_grid, len(positions))
+    if len(extra):
+        more = [(int(e), int(j)) for e in extra for j in tree.query_ball_point(positions[e], 1.5 * spacing) if j != e]
+        pairs = np.unique(np.sort(np.concatenate([pairs, np.array(more, int).reshape(-1, 2)]), axis=1), axis=0)
+    pairs = pairs[edge_ok(positions[pairs[:, 0]], positions[pairs[:, 1]])] if len(pairs) else pairs
+
+    v = len(positions)
+    src = np.concatenate([np.arange(v), pairs[:, 0], pairs[:, 1]])
+    dst = np.concatenate([np.arange(v), pairs[:, 1], pairs[:, 0]])
+    order = np.lexsort((dst != src, src))  # group by source node, the wait first
+    src, dst = src[order], dst[order]
+    bounds = np.searchsorted(src, np.arange(v + 1))
+    node_moves = tuple(np.arange(bounds[k], bounds[k + 1]) for k in range(v))
+    for k in ids:
+        if len(node_moves[k]) <= 1:
+            raise ValueError(f"start or goal node at {positions[k].tolist()} has no clear edge to the roadmap")
+
+    # Conflicting move pairs: candidates by midpoint proximity, then the exact distance.
+    a0, a1 = positions[src], positions[dst]
+    mid = 0.5 * (a0 + a1)
+    half = 0.5 * np.linalg.norm(a1 - a0, axis=1)
+    reach = 2 * half.max() + d_safe
+    cand = np.array(sorted(cKDTree(mid).query_pairs(reach)), dtype=np.int64).reshape(-1, 2)
+    if len(cand):
+        _, _, dist = segment_segment_closest(a0[cand[:, 0]], a1[cand[:, 0]], a0[cand[:, 1]], a1[cand[:, 1]])
+        cand = cand[dist < d_safe]
+    e = len(src)
+    rows = np.concatenate([np.arange(e), cand[:, 0], cand[:, 1]])
+    cols = np.concatenate([np.arange(e), cand[:, 1], cand[:, 0]])
+    order = np.lexsort((cols, rows))
+    rows, cols = rows[order], cols[order]
+    return Roadmap(
+        positions=positions,
+        move_from=src,
+        move_to=dst,
+        node_moves=node_moves,
+        conflict_keys=rows * e + cols,
+        conflict_ptr=np.searchsorted(rows, np.arange(e + 1)),
+        conflict_idx=cols,
+        start_nodes=np.asarray(ids[:n]),
+        goal_nodes=np.asarray(ids[n:]),
+        d_safe=float(d_safe),
+    )

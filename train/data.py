@@ -1,0 +1,324 @@
+"""Expert demonstration datasets: observation -> expert acceleration, sharded and resumable.
+
+``python -m train.data --robots 4 8 16 --density 0.1 0.2 --maps N --out DIR --seed 0
+--workers W --shard i/n`` generates N paper maps per (robots, density) configuration, runs
+the expert on them in W worker processes (spawn start method: JAX does not survive a fork
+after it has initialised), samples every robot's state and acceleration every 0.5 s,
+computes the observations with the shared :mod:`ldh_jax.observation` module (vmapped JAX)
+and writes one shard of ``maps_per_shard`` maps at a time with :mod:`train.shards`.
+
+Resumable: a shard that exists is complete (atomic writes) and is skipped on a rerun.
+``--shard i/n`` keeps every n-th shard, so a cluster array job can split the work.
+Statistics (points per configuration, action norms, kept/dropped maps and why, and the
+throughput of the run) go to stdout and to ``DIR/manifest.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+import json
+import multiprocessing
+import os
+import sys
+import time
+from typing import Iterable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm import tqdm
+
+from ldh_jax.errors import InputError
+from ldh_jax.expert import ExpertConfig, solve_expert
+from ldh_jax.generate import generate_maps
+from ldh_jax.observation import Observation, ObservationConfig, observe
+from ldh_jax.problem import Instance, atomic_write_text, to_problem
+from train.shards import list_shards, write_shard
+
+SETTINGS_FILE = "settings.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    robots: tuple[int, ...] = (4, 8)
+    densities: tuple[float, ...] = (0.1, 0.2)
+    maps: int = 10  # maps per (robots, density) configuration
+    seed: int = 0
+    maps_per_shard: int = 25
+    sample_period: float = 0.5  # seconds between samples along each trajectory
+    obs: ObservationConfig = ObservationConfig()
+    expert: ExpertConfig = ExpertConfig()
+
+
+@dataclasses.dataclass(frozen=True)
+class ShardSpec:
+    name: str  # file stem, e.g. n8_d20_000025
+    robots: int
+    density: float
+    first: int  # map indices [first, stop)
+    stop: int
+
+
+def config_tag(robots: int, density: float) -> str:
+    return f"n{robots}_d{int(round(density * 100)):02d}"
+
+
+def shard_specs(cfg: DataConfig) -> list[ShardSpec]:
+    out = []
+    for n in cfg.robots:
+        for d in cfg.densities:
+            for first in range(0, cfg.maps, cfg.maps_per_shard):
+                out.append(ShardSpec(f"{config_tag(n, d)}_{first:06d}", n, d, first,
+                                     min(cfg.maps, first + cfg.maps_per_shard)))
+    return out
+
+
+def select(specs: list[ShardSpec], index: int, count: int) -> list[ShardSpec]:
+    return [s for k, s in enumerate(specs) if k % count == index]
+
+
+def sample_map(job: tuple[Instance, ExpertConfig, float]) -> dict:
+    """Worker: run the expert on one map and sample its trajectory every ``period`` s."""
+    inst, expert_cfg, period = job
+    res = solve_expert(inst, expert_cfg)
+    out = {"name": inst.name, "status": res.status, "reason": res.reason, "retries": res.retries,
+           "seconds": res.seconds}
+    if res.kept:
+        sol = res.solution
+        dt = float(sol.robots[0].durations[0])
+        every = max(1, int(round(period / dt)))
+        k = len(sol.robots[0].actions)
+        idx = np.arange(0, k, every)
+        out["states"] = np.stack([r.states[idx] for r in sol.robots], axis=1).astype(np.float32)  # [S, N, 4]
+        out["actions"] = np.stack([r.actions[idx] for r in sol.robots], axis=1).astype(np.float32)  # [S, N, 2]
+        out["times"] = (idx * dt).astype(np.float32)  # [S]
+    return out
+
+
+def make_observer(cfg: ObservationConfig):
+    """Jitted observations of S sampled joint states: x [S, N, 4] -> Observation [S, N, ...]."""
+    return jax.jit(jax.vmap(lambda x, goal, problem: observe(x, goal, problem, cfg), in_axes=(0, None, None)))
+
+
+def _bucket(s: int) -> int:
+    return max(64, 1 << (s - 1).bit_length())  # few shapes, so few compiles
+
+
+def shard_arrays(instances: list[Instance], samples: list[dict], observer, cfg: DataConfig):
+    """Observations, targets and per-point extras of one shard's kept maps."""
+    fields = collections.defaultdict(list)
+    for k, (inst, smp) in enumerate(zip(instances, samples)):
+        if "states" not in smp:
+            continue
+        x = smp["states"]
+        s, n = x.shape[:2]
+        pad = np.concatenate([x, np.repeat(x[-1:], _bucket(s) - s, axis=0)])
+        obs = observer(jnp.asarray(pad), jnp.asarray(inst.goals, jnp.float32),
+                       to_problem(inst, max_obstacles=max(1, inst.num_obstacles)))
+        obs = jax.tree.map(lambda a: np.asarray(a)[:s].reshape((s * n,) + a.shape[2:]), obs)
+        fields["obs"].append(obs)
+        fields["target"].append(smp["actions"].reshape(s * n, 2))
+        fields["map_index"].append(np.full(s * n, k, np.int32))
+        fields["robot"].append(np.tile(np.arange(n, dtype=np.int32), s))
+        fields["time"].append(np.repeat(smp["times"], n))
+    if not fields["obs"]:  # every map dropped: an empty shard still marks the work done
+        c = cfg.obs
+        obs = Observation(np.zeros((0, 4), np.float32), np.zeros((0, c.max_neighbors, 4), np.float32),
+                          np.zeros((0, c.max_neighbors), bool), np.zeros((0, c.max_obstacles, 4), np.float32),
+                          np.zeros((0, c.max_obstacles), bool))
+        extra = {"map_index": np.zeros(0, np.int32), "robot": np.zeros(0, np.int32), "time": np.zeros(0, np.float32)}
+        return obs, np.zeros((0, 2), np.float32), extra
+    obs = jax.tree.map(lambda *a: np.concatenate(a), *fields["obs"])
+    extra = {k: np.concatenate(fields[k]) for k in ("map_index", "robot", "time")}
+    return obs, np.concatenate(fields["target"]), extra
+
+
+def shard_stats(spec: ShardSpec, samples: list[dict], target: np.ndarray) -> dict:
+    norms = np.linalg.norm(target, axis=1) if len(target) else np.zeros(0)
+    return {
+        "name": spec.name, "robots": spec.robots, "density": spec.density, "maps": len(samples),
+        "kept": sum(s["status"] == "kept" for s in samples),
+        "retried": sum(1 for s in samples if s["status"] == "kept" and s["retries"]),
+        "dropped_reasons": dict(collections.Counter(s["reason"].split(":")[0] for s in samples if s["status"] != "kept")),
+        "points": int(len(target)), "expert_seconds": float(sum(s["seconds"] for s in samples)),
+        "action_norm_sum": float(norms.sum()), "action_norm_sq_sum": float(np.sum(norms**2)),
+        "action_norm_max": float(norms.max()) if len(norms) else 0.0,
+        "names": [s["name"] for s in samples],
+    }
+
+
+def read_stats(path: str) -> dict:
+    with np.load(path, allow_pickle=False) as z:
+        return json.loads(str(z["stats_json"]))
+
+
+def aggregate(stats: Iterable[dict]) -> dict:
+    """Dataset statistics per configuration (and in total) from the shards' own stats."""
+    per = collections.defaultdict(lambda: collections.Counter())
+    maxima = collections.defaultdict(float)
+    reasons = collections.defaultdict(collections.Counter)
+    for st in stats:
+        for tag in (config_tag(st["robots"], st["density"]), "total"):
+            c = per[tag]
+            for key in ("maps", "kept", "retried", "points", "expert_seconds", "action_norm_sum", "action_norm_sq_sum"):
+                c[key] += st[key]
+            c["shards"] += 1
+            maxima[tag] = max(maxima[tag], st["action_norm_max"])
+            reasons[tag].update(st["dropped_reasons"])
+    out = {}
+    for tag, c in per.items():
+        p = max(1, c["points"])
+        mean = c["action_norm_sum"] / p
+        out[tag] = {
+            "shards": c["shards"], "maps": c["maps"], "kept": c["kept"], "retried": c["retried"],
+            "dropped": c["maps"] - c["kept"], "dropped_reasons": dict(reasons[tag]),
+            "success_rate": c["kept"] / max(1, c["maps"]), "points": c["points"],
+            "seconds_per_map": c["expert_seconds"] / max(1, c["maps"]),
+            "action_norm_mean": mean, "action_norm_std": float(np.sqrt(max(0.0, c["action_norm_sq_sum"] / p - mean**2))),
+            "action_norm_max": maxima[tag],
+        }
+    return out
+
+
+def _settings(cfg: DataConfig) -> dict:
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def check_settings(out_dir: str, cfg: DataConfig) -> None:
+    """A dataset folder holds one set of settings; a rerun with others would mix datasets."""
+    path = os.path.join(out_dir, SETTINGS_FILE)
+    want = _settings(cfg)
+    if os.path.exists(path):
+        with open(path) as fh:
+            have = json.load(fh)
+        if have != want:
+            diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
+            raise InputError(out_dir, SETTINGS_FILE, f"holds a dataset made with other settings ({', '.join(diff)});"
+                             " use a new --out folder")
+    else:
+        atomic_write_text(path, json.dumps(want, indent=1))
+
+
+def _jobs(pending: list[ShardSpec], cfg: DataConfig):
+    cache: dict = {}
+    for spec in pending:
+        key = (spec.robots, spec.density)
+        if key not in cache:
+            cache[key] = generate_maps(spec.robots, spec.density, cfg.maps, cfg.seed)
+        yield spec, cache[key][spec.first:spec.stop]
+
+
+def build_dataset(out_dir: str, cfg: DataConfig, workers: int = 1, shard: tuple[int, int] = (0, 1),
+                  progress: bool = True) -> dict:
+    """Write every pending shard of this job's slice; return the manifest (also written)."""
+    check_settings(out_dir, cfg)
+    shard_dir = os.path.join(out_dir, "shards")
+    specs = select(shard_specs(cfg), *shard)
+    done = {os.path.splitext(os.path.basename(p))[0] for p in list_shards(shard_dir)} if os.path.isdir(shard_dir) else set()
+    pending = [s for s in specs if s.name not in done]
+    observer = make_observer(cfg.obs)
+    total_maps = sum(s.stop - s.first for s in pending)
+    bar = tqdm(total=total_maps, desc="expert maps", unit="map", disable=not progress)
+    t0 = time.perf_counter()
+    run_maps = run_points = run_kept = 0
+    pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 0 and pending else None
+    try:
+        for spec, instances in _jobs(pending, cfg):
+            jobs = [(inst, cfg.expert, cfg.sample_period) for inst in instances]
+            results = []
+            for res in (pool.imap(sample_map, jobs) if pool else map(sample_map, jobs)):
+                results.append(res)
+                bar.update(1)
+            obs, target, extra = shard_arrays(instances, results, observer, cfg)
+            stats = shard_stats(spec, results, target)
+            write_shard(os.path.join(shard_dir, spec.name + ".npz"), obs, target, cfg.obs,
+                        stats_json=np.asarray(json.dumps(stats)), **extra)
+            run_maps += len(results)
+            run_points += len(target)
+            run_kept += sum(r["status"] == "kept" for r in results)
+            bar.set_postfix(points=run_points, kept=f"{run_kept}/{run_maps}")
+    finally:
+        bar.close()
+        if pool:
+            pool.close()
+            pool.join()
+    seconds = time.perf_counter() - t0
+    all_stats = [read_stats(p) for p in list_shards(shard_dir)]
+    manifest = {
+        "settings": _settings(cfg),
+        "shard_job": f"{shard[0]}/{shard[1]}",
+        "shards_written_this_run": len(pending),
+        "shards_skipped_this_run": len(specs) - len(pending),
+        "throughput": {"workers": workers, "seconds": seconds, "maps": run_maps, "points": run_points,
+                       "maps_per_s": run_maps / seconds if run_maps else 0.0,
+                       "points_per_s": run_points / seconds if run_maps else 0.0},
+        "stats": aggregate(all_stats),
+    }
+    name = "manifest.json" if shard[1] == 1 else f"manifest.shard{shard[0]}of{shard[1]}.json"
+    atomic_write_text(os.path.join(out_dir, name), json.dumps(manifest, indent=1))
+    return manifest
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise InputError(None, "--shard", f"expected i/n with integers, got {text!r}") from None
+    if n < 1 or not 0 <= i < n:
+        raise InputError(None, "--shard", f"need 0 <= i < n, got {text!r}")
+    return i, n
+
+
+def report(manifest: dict) -> str:
+    lines = []
+    for tag, st in sorted(manifest["stats"].items()):
+        why = ", ".join(f"{k} x{v}" for k, v in st["dropped_reasons"].items())
+        lines.append(f"  {tag:8s} maps {st['maps']:5d} kept {st['kept']:5d} ({100 * st['success_rate']:.1f}%)"
+                     f" retried {st['retried']:4d} points {st['points']:8d} |a| mean {st['action_norm_mean']:.3f}"
+                     f" std {st['action_norm_std']:.3f} max {st['action_norm_max']:.3f}"
+                     f" {st['seconds_per_map']:.2f} s/map" + (f" dropped: {why}" if why else ""))
+    tp = manifest["throughput"]
+    lines.append(f"this run: {tp['maps']} maps, {tp['points']} points in {tp['seconds']:.1f} s "
+                 f"({tp['maps_per_s']:.3f} maps/s, {tp['points_per_s']:.1f} points/s, {tp['workers']} workers)")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m train.data", description=__doc__.split("\n")[0])
+    ap.add_argument("--robots", type=int, nargs="+", default=list(DataConfig.robots))
+    ap.add_argument("--density", type=float, nargs="+", default=list(DataConfig.densities))
+    ap.add_argument("--maps", type=int, default=DataConfig.maps, help="maps per (robots, density)")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=1, help="expert worker processes (0: in this process)")
+    ap.add_argument("--shard", default="0/1", help="i/n: this job's share of the shards")
+    ap.add_argument("--maps-per-shard", type=int, default=DataConfig.maps_per_shard)
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    try:
+        shard = parse_shard(args.shard)
+        if any(n < 1 for n in args.robots):
+            raise InputError(None, "--robots", f"robot counts must be >= 1, got {args.robots}")
+        if any(not 0 <= d < 1 for d in args.density):
+            raise InputError(None, "--density", f"densities must be in [0, 1), got {args.density}")
+        for flag, value, low in (("--maps", args.maps, 1), ("--workers", args.workers, 0),
+                                 ("--maps-per-shard", args.maps_per_shard, 1)):
+            if value < low:
+                raise InputError(None, flag, f"must be >= {low}, got {value}")
+        cfg = DataConfig(robots=tuple(args.robots), densities=tuple(args.density), maps=args.maps, seed=args.seed,
+                         maps_per_shard=args.maps_per_shard)
+        manifest = build_dataset(args.out, cfg, args.workers, shard, progress=not args.no_progress)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:  # the generator cannot place the robots at this density
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(report(manifest))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
