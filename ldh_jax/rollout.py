@@ -8,9 +8,11 @@ own goal region, ``‖x^i − g^i‖² ≤ goal_radius`` (the instance's) (the `
 collision before; it fails on the first colliding edge (``collision``) or at the horizon
 (``timeout``). Trajectories are frozen after the end, so ``num_steps`` edges are valid.
 
-Δt defaults to 0.5 s, the interval at which the expert data is sampled: the policy was
-trained to give the acceleration the expert applies over the next sample interval, so
-holding it for 0.5 s is what the labels describe.
+Δt defaults to 0.1 s, the expert's own Euler step (``ldh_jax.expert`` refines every
+trajectory at a fixed 0.1 s): a label is the acceleration the expert holds for the next
+0.1 s, not for the 0.5 s between dataset samples (sampling only decides which states enter
+the data). Holding it for 0.1 s is therefore what the labels describe, and it lets the
+policy react five times as often. ``--dt 0.5`` is available to compare.
 
 Before the step the control is projected so that the new velocity stays within v_max
 (``v + u dt`` is pulled back onto the speed ball). The projection never increases ‖u‖, so
@@ -20,7 +22,8 @@ the acceleration bound still holds; it is the actuator limit any planner applies
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, ClassVar
+import functools
+from typing import Callable, ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -35,8 +38,8 @@ SteerFn = Callable[[Observation], jnp.ndarray]
 
 @dataclasses.dataclass(frozen=True)
 class RolloutConfig:
-    dt: float = 0.5  # seconds per control step (the data's sampling interval)
-    max_steps: int = 160  # horizon: 80 s at dt = 0.5
+    dt: float = 0.1  # seconds per control step (the expert's Euler step)
+    max_steps: int = 800  # horizon: 80 s at dt = 0.1
     obs: ObservationConfig = ObservationConfig()
 
 
@@ -67,38 +70,51 @@ def safe_control(x: jnp.ndarray, u: jnp.ndarray, dt: float, problem: Problem) ->
     return clip_norm((v1 - v) / dt, problem.max_acceleration)
 
 
-def rollout(policy: SteerFn, problem: Problem, cfg: RolloutConfig = RolloutConfig()) -> RolloutResult:
-    """Simulate one map (unbatched ``problem``); jit- and vmap-able."""
-    x0 = problem.start
-    goal = problem.goal
-    dt = jnp.asarray(cfg.dt, x0.dtype)
+class _Carry(NamedTuple):
+    x: jnp.ndarray  # [N, 4]
+    status: jnp.ndarray  # [] int
+    k: jnp.ndarray  # [] int, valid edges so far
 
+
+def _at_goal(x: jnp.ndarray, problem: Problem) -> jnp.ndarray:
     # The instance's per-robot goal radius (its joint threshold is goal_radius * N).
-    goal_radius = problem.goal_threshold / problem.num_robots
+    return jnp.all(goal_distance_sq(x, problem.goal) <= problem.goal_threshold / problem.num_robots)
 
-    def at_goal(x):
-        return jnp.all(goal_distance_sq(x, goal) <= goal_radius)
 
-    def step(carry, _):
-        x, status, k = carry
-        u = safe_control(x, policy(observe(x, goal, problem, cfg.obs)), cfg.dt, problem)
-        x1, ok = edge_check(x, u, dt, problem)
-        running = status == RolloutResult.RUNNING
+def _init(problem: Problem) -> _Carry:
+    x0 = problem.start
+    status = jnp.where(_at_goal(x0, problem), RolloutResult.SUCCESS, RolloutResult.RUNNING)
+    return _Carry(x0, status, jnp.asarray(0, jnp.int32))
+
+
+def _simulate(policy: SteerFn, problem: Problem, cfg: RolloutConfig, carry: _Carry, length: int):
+    """``length`` closed-loop steps from ``carry``: -> carry, states [L, N, 4], controls [L, N, 2]."""
+    dt = jnp.asarray(cfg.dt, carry.x.dtype)
+
+    def step(c: _Carry, _):
+        u = safe_control(c.x, policy(observe(c.x, problem.goal, problem, cfg.obs)), cfg.dt, problem)
+        x1, ok = edge_check(c.x, u, dt, problem)
+        running = c.status == RolloutResult.RUNNING
         advance = running & ok
-        new_status = jnp.where(
-            running,
-            jnp.where(ok, jnp.where(at_goal(x1), RolloutResult.SUCCESS, RolloutResult.RUNNING), RolloutResult.COLLISION),
-            status,
-        )
-        x_next = jnp.where(advance, x1, x)
-        u_out = jnp.where(advance, u, 0.0)
-        return (x_next, new_status, k + advance.astype(jnp.int32)), (x_next, u_out)
+        reached = jnp.where(_at_goal(x1, problem), RolloutResult.SUCCESS, RolloutResult.RUNNING)
+        status = jnp.where(running, jnp.where(ok, reached, RolloutResult.COLLISION), c.status)
+        x_next = jnp.where(advance, x1, c.x)
+        return _Carry(x_next, status, c.k + advance.astype(jnp.int32)), (x_next, jnp.where(advance, u, 0.0))
 
-    status0 = jnp.where(at_goal(x0), RolloutResult.SUCCESS, RolloutResult.RUNNING)
-    (_, status, k), (xs, us) = jax.lax.scan(step, (x0, status0, jnp.asarray(0, jnp.int32)), None, length=cfg.max_steps)
-    status = jnp.where(status == RolloutResult.RUNNING, RolloutResult.TIMEOUT, status)
-    states = jnp.concatenate([x0[None], xs], axis=0)
-    return RolloutResult(states, us, k, status == RolloutResult.SUCCESS, status)
+    carry, (xs, us) = jax.lax.scan(step, carry, None, length=length)
+    return carry, xs, us
+
+
+def _finish(problem: Problem, carry: _Carry, xs, us) -> RolloutResult:
+    status = jnp.where(carry.status == RolloutResult.RUNNING, RolloutResult.TIMEOUT, carry.status)
+    states = jnp.concatenate([problem.start[None], xs], axis=0)
+    return RolloutResult(states, us, carry.k, status == RolloutResult.SUCCESS, status)
+
+
+def rollout(policy: SteerFn, problem: Problem, cfg: RolloutConfig = RolloutConfig()) -> RolloutResult:
+    """Simulate one map (unbatched ``problem``) for the whole horizon; jit- and vmap-able."""
+    carry, xs, us = _simulate(policy, problem, cfg, _init(problem), cfg.max_steps)
+    return _finish(problem, carry, xs, us)
 
 
 def rollout_batch(policy: SteerFn, problems: Problem, cfg: RolloutConfig = RolloutConfig()) -> RolloutResult:
@@ -106,9 +122,35 @@ def rollout_batch(policy: SteerFn, problems: Problem, cfg: RolloutConfig = Rollo
     return jax.vmap(lambda p: rollout(policy, p, cfg))(problems)
 
 
-def make_rollout_fn(policy: SteerFn, cfg: RolloutConfig = RolloutConfig()):
-    """A jitted ``problems [B, ...] -> RolloutResult [B]`` for a fixed policy and config."""
-    return jax.jit(lambda problems: rollout_batch(policy, problems, cfg))
+def make_rollout_fn(policy: SteerFn, cfg: RolloutConfig = RolloutConfig(), chunk: int = 100):
+    """``problems [B, ...] -> RolloutResult [B]``, the same as :func:`rollout_batch`.
+
+    It simulates ``chunk`` steps per jitted call and stops once no map is still running
+    (most end long before the horizon); the rest of the horizon is filled with the frozen
+    final states and zero controls, exactly what the full scan would produce.
+    """
+    init = jax.jit(jax.vmap(_init))
+    lengths = [chunk] * (cfg.max_steps // chunk) + ([cfg.max_steps % chunk] if cfg.max_steps % chunk else [])
+    sims = {n: jax.jit(jax.vmap(functools.partial(_simulate, policy, cfg=cfg, length=n))) for n in set(lengths)}
+    finish = jax.jit(jax.vmap(_finish))
+
+    def run(problems: Problem) -> RolloutResult:
+        carry = init(problems)
+        xs, us, done = [], [], 0
+        for n in lengths:
+            carry, x, u = sims[n](problems, carry=carry)
+            xs.append(x)
+            us.append(u)
+            done += n
+            if not bool(jnp.any(carry.status == RolloutResult.RUNNING)):
+                break
+        rest = cfg.max_steps - done
+        if rest:
+            xs.append(jnp.repeat(carry.x[:, None], rest, axis=1))
+            us.append(jnp.zeros(us[-1].shape[:1] + (rest,) + us[-1].shape[2:], us[-1].dtype))
+        return finish(problems, carry, jnp.concatenate(xs, axis=1), jnp.concatenate(us, axis=1))
+
+    return run
 
 
 def cost_to_go(controls: jnp.ndarray, num_steps: jnp.ndarray, dt: float) -> jnp.ndarray:

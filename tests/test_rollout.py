@@ -15,7 +15,8 @@ from ldh_jax.models import ModelConfig, init_params
 from ldh_jax.observation import ObservationConfig
 from ldh_jax.problem import Instance, save_instance, stack_problems, to_problem
 from ldh_jax.results import RESULT_FIELDS, read_results
-from ldh_jax.rollout import REASONS, RolloutConfig, RolloutResult, cost_to_go, rollout, rollout_batch, safe_control
+from ldh_jax.rollout import (REASONS, RolloutConfig, RolloutResult, cost_to_go, make_rollout_fn, rollout, rollout_batch,
+                             safe_control)
 from ldh_jax.solution import load_solution
 from ldh_jax.validate import validate
 from train import rollout as rollout_cli
@@ -68,14 +69,20 @@ def test_zero_policy_times_out():
     assert REASONS[int(res.reason)] == "timeout" and int(res.num_steps) == 5
 
 
-def test_batched_over_maps_matches_single_rollouts():
-    maps = generate_maps(2, 0.1, 3, seed=5)
-    cfg = RolloutConfig(max_steps=30)
-    batch = rollout_batch(pd_policy, stack_problems(maps, 8), cfg)
+def test_batched_and_chunked_rollouts_match_single_rollouts():
+    maps = generate_maps(2, 0.1, 3, seed=5) + [open_map([[1.5, 1.5, 0, 0], [6.5, 1.5, 0, 0]],
+                                                        [[3.5, 4.5, 0, 0], [6.5, 5.5, 0, 0]])]
+    cfg = RolloutConfig(dt=0.5, max_steps=70)
+    problems = stack_problems(maps, 8)
+    batch = rollout_batch(pd_policy, problems, cfg)
+    chunked = make_rollout_fn(pd_policy, cfg, chunk=20)(problems)  # chunks 20, 20, 20, 10; early exit
+    assert bool(chunked.success[-1])
     for b, inst in enumerate(maps):
         one = rollout(pd_policy, to_problem(inst, 8), cfg)
-        np.testing.assert_allclose(batch.states[b], one.states, atol=1e-6)
-        assert int(batch.reason[b]) == int(one.reason)
+        for res in (batch, chunked):
+            np.testing.assert_allclose(res.states[b], one.states, atol=1e-6)
+            np.testing.assert_allclose(res.controls[b], one.controls, atol=1e-6)
+            assert int(res.reason[b]) == int(one.reason) and int(res.num_steps[b]) == int(one.num_steps)
 
 
 def test_safe_control_respects_both_bounds():

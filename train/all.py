@@ -130,8 +130,9 @@ def card_text(steer: dict, dist: dict) -> str:
         f" {steer['train_seconds_total']:.0f} s of training.",
     ]
     if "closed_loop" in steer:
-        lines += ["- Closed-loop success of the steer policy alone (dt 0.5 s, per-robot goal, exact collision"
-                  f" checks) on held-out generated maps (seed {steer.get('eval_seed', EVAL_SEED)}):", "",
+        ro = steer.get("rollout", {})
+        lines += [f"- Closed-loop success of the steer policy alone (dt {ro.get('dt', '?')} s, horizon"
+                  f" {ro.get('max_steps', '?')} steps, per-robot goal, exact collision checks) on held-out generated maps (seed {steer.get('eval_seed', EVAL_SEED)}):", "",
                   format_eval(steer["closed_loop"]), ""]
     ok = sum(v["success"] for v in dist["train_rollouts"].values())
     tot = sum(v["maps"] for v in dist["train_rollouts"].values())

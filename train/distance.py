@@ -5,7 +5,8 @@
 1. Roll out the trained steer policy alone on generated training maps (batched in JAX,
    :mod:`ldh_jax.rollout`).
 2. Label every robot observation o^i(x_t) of a *successful* rollout with its cost-to-go
-   Σ_{t'≥t} ‖u^i_t'‖² Δt to the end of the trajectory (0 at the final, in-goal state).
+   Σ_{t'≥t} ‖u^i_t'‖² Δt to the end of the trajectory (0 at the final, in-goal state),
+   keeping states every ``sample_period`` = 0.5 s (as the expert data does) and the end.
    Failed rollouts (collision or timeout) are dropped: their trajectories never reach the
    goal, so the sum up to the failure is no cost-to-goal, and it would teach the head
    that states just before a crash are cheap. Their counts are reported.
@@ -44,14 +45,25 @@ from train.trainer import CONFIGS, Dataset, load_dataset, train
 HELDOUT_SEED = EVAL_SEED + 1
 
 
-@functools.partial(jax.jit, static_argnums=(3, 4))
-def _label(states, controls, num_steps, obs_cfg: ObservationConfig, dt: float, problems):
-    """Observations [B, T+1, N] and cost-to-go [B, T+1, N] of rollouts; valid [B, T+1]."""
-    obs = jax.vmap(lambda xs, p: jax.vmap(lambda x: observe(x, p.goal, p, obs_cfg))(xs))(states, problems)
+SAMPLE_PERIOD = 0.5  # seconds between labelled states, as in the expert data
+
+
+@functools.partial(jax.jit, static_argnums=(3, 4, 5))
+def _label(states, controls, num_steps, obs_cfg: ObservationConfig, dt: float, stride: int, problems):
+    """Labelled states of B rollouts: every ``stride``-th step up to the end, and the end.
+
+    Returns observations [B, J+1, N], cost-to-go [B, J+1, N] and keep [B, J+1] (J sampled
+    times plus the final state, which is dropped when it is itself a sampled time).
+    """
     ctg = jax.vmap(lambda u, k: cost_to_go(u, k, dt))(controls, num_steps)  # [B, T, N]
-    ctg = jnp.concatenate([ctg, jnp.zeros_like(ctg[:, :1])], axis=1)
-    valid = jnp.arange(states.shape[1])[None, :] <= num_steps[:, None]
-    return obs, ctg, valid
+    ctg = jnp.concatenate([ctg, jnp.zeros_like(ctg[:, :1])], axis=1)  # [B, T+1, N]
+    grid = jnp.arange(0, states.shape[1], stride)  # [J]
+    times = jnp.concatenate([jnp.broadcast_to(grid, (states.shape[0], grid.size)), num_steps[:, None]], axis=1)
+    keep = jnp.concatenate([grid[None, :] <= num_steps[:, None], (num_steps % stride != 0)[:, None]], axis=1)
+    sel = jax.vmap(lambda a, t: a[t])
+    xs, cs = sel(states, times), sel(ctg, times)
+    obs = jax.vmap(lambda x_b, p: jax.vmap(lambda x: observe(x, p.goal, p, obs_cfg))(x_b))(xs, problems)
+    return obs, cs, keep
 
 
 def rollout_points(policy, maps, cfg: RolloutConfig, batch: int = 128):
@@ -60,6 +72,7 @@ def rollout_points(policy, maps, cfg: RolloutConfig, batch: int = 128):
     Returns (Observation [P], target [P], map index [P], counts dict).
     """
     fn = make_rollout_fn(policy, cfg)
+    stride = max(1, int(round(SAMPLE_PERIOD / cfg.dt)))
     cap = max(1, max(m.num_obstacles for m in maps))
     obs_parts, tgt_parts, id_parts = [], [], []
     counts = {"maps": len(maps), "success": 0, "collision": 0, "timeout": 0}
@@ -68,7 +81,7 @@ def rollout_points(policy, maps, cfg: RolloutConfig, batch: int = 128):
         padded = chunk + [chunk[-1]] * (min(batch, len(maps)) - len(chunk))
         probs = stack_problems(padded, cap)
         res = fn(probs)
-        obs, ctg, valid = _label(res.states, res.controls, res.num_steps, cfg.obs, cfg.dt, probs)
+        obs, ctg, valid = _label(res.states, res.controls, res.num_steps, cfg.obs, cfg.dt, stride, probs)
         ok = np.asarray(res.success)[: len(chunk)]
         reason = np.asarray(res.reason)[: len(chunk)]
         counts["success"] += int(ok.sum())

@@ -42,8 +42,10 @@ def train_steer(data_dir: str, workdir: str, config: str = "small", seed: int = 
     if eval_maps and len(res.history) >= train_cfg.epochs:
         head = load_head(workdir, "steer")
         t0 = time.perf_counter()
-        table = closed_loop_eval(head.fn, eval_maps, EVAL_SEED, cfg=RolloutConfig(obs=head.obs_cfg))
+        rcfg = RolloutConfig(obs=head.obs_cfg)
+        table = closed_loop_eval(head.fn, eval_maps, EVAL_SEED, cfg=rcfg)
         summary["closed_loop"] = table
+        summary["rollout"] = {"dt": rcfg.dt, "max_steps": rcfg.max_steps}
         summary["closed_loop_seconds"] = time.perf_counter() - t0
         summary["eval_seed"] = EVAL_SEED
     with open(os.path.join(workdir, "summary.json"), "w") as fh:
