@@ -15,7 +15,7 @@ from ldh_jax.generate import generate_maps
 from ldh_jax.heads import save_head
 from ldh_jax.models import ModelConfig, init_params
 from ldh_jax.observation import ObservationConfig, observe
-from ldh_jax.problem import to_problem
+from ldh_jax.problem import stack_problems, to_problem
 from train import distance as distance_cli
 from train import steer as steer_cli
 from train.shards import write_shard
@@ -142,3 +142,16 @@ def test_distance_pipeline_end_to_end_and_resume(tmp_path):
     # Labels: cost-to-go is non-negative, and 0 at each successful trajectory's end.
     data = load_dataset(str(w / "data"))
     assert float(data.target.min()) >= 0.0 and np.any(data.target == 0.0)
+
+
+def test_cost_to_go_labels_sample_every_period_and_the_end():
+    inst = generate_maps(1, 0.0, 1, seed=0)[0]
+    probs = stack_problems([inst])
+    t1 = 6  # T = 6 steps, the trajectory ends after 3
+    states = jnp.tile(probs.start[:, None], (1, t1 + 1, 1, 1))
+    controls = jnp.zeros((1, t1, 1, 2)).at[0, :3, 0, 0].set(jnp.asarray([1.0, 2.0, 3.0]))
+    obs, ctg, keep = distance_cli._label(states, controls, jnp.asarray([3]), ObservationConfig(), 0.5, 2, probs)
+    # Sampled times 0, 2, 4, 6 (4 and 6 are past the end), then the end at t = 3.
+    np.testing.assert_array_equal(keep[0], [True, True, False, False, True])
+    np.testing.assert_allclose(ctg[0, :, 0], [(1 + 4 + 9) * 0.5, 9 * 0.5, 0.0, 0.0, 0.0])
+    assert obs.goal.shape == (1, 5, 1, 4)

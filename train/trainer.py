@@ -35,7 +35,7 @@ from ldh_jax.observation import Observation, ObservationConfig
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     batch_size: int = 1024  # points per Adam step
-    epochs: int = 20
+    epochs: int = 30
     learning_rate: float = 1e-3
     val_fraction: float = 0.1  # held out, by point
     plateau_factor: float = 0.5  # lr scale *= factor after `patience` epochs without improvement
