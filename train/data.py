@@ -66,10 +66,11 @@ def config_tag(robots: int, density: float) -> str:
 
 
 def shard_specs(cfg: DataConfig) -> list[ShardSpec]:
+    """All shards, configurations interleaved, so that a partial dataset stays balanced."""
     out = []
-    for n in cfg.robots:
-        for d in cfg.densities:
-            for first in range(0, cfg.maps, cfg.maps_per_shard):
+    for first in range(0, cfg.maps, cfg.maps_per_shard):
+        for n in cfg.robots:
+            for d in cfg.densities:
                 out.append(ShardSpec(f"{config_tag(n, d)}_{first:06d}", n, d, first,
                                      min(cfg.maps, first + cfg.maps_per_shard)))
     return out
