@@ -108,3 +108,14 @@ def test_shipped_heads_load():
     assert steer(obs).shape == (3, 4, 2)
     assert float(jnp.max(jnp.linalg.norm(steer(obs), axis=-1))) <= 0.5
     assert distance(obs).shape == (3, 4)
+
+
+def test_repeated_calls_do_not_recompile(steer_dir):
+    from ldh_jax import heads
+
+    steer = load_steer(steer_dir[0])
+    steer(obs_batch(seed=1))
+    before = heads._apply_jit._cache_size()
+    for seed in range(2, 5):
+        steer(obs_batch(seed=seed))
+    assert heads._apply_jit._cache_size() == before
