@@ -38,7 +38,7 @@ def test_data_worker_process_and_shard_split(tmp_path):
     out = str(tmp_path / "ds")
     assert data.main(TINY + ["--workers", "1", "--shard", "1/2", "--out", out]) == 0
     names = [os.path.basename(p) for p in list_shards(out)]
-    assert names == ["n2_d10_000001.npz"]  # the second shard only
+    assert names == ["n2_d10_000001-000002.npz"]  # the second shard only
     assert os.path.exists(os.path.join(out, "manifest.shard1of2.json"))
     load_shards(os.path.join(out, "shards"))
 
@@ -52,3 +52,14 @@ def test_data_bad_input_exit_2(tmp_path, capsys):
     assert data.main(TINY + ["--workers", "0", "--maps", "1", "--out", out]) == 0
     assert data.main(TINY + ["--workers", "0", "--seed", "1", "--out", out]) == 2  # other settings, same folder
     assert "other settings" in capsys.readouterr().err
+
+
+def test_more_maps_extend_the_dataset_and_replace_a_partial_shard(tmp_path):
+    out = str(tmp_path / "ds")
+    args = ["--robots", "2", "--density", "0.1", "--maps-per-shard", "2", "--workers", "0", "--no-progress", "--out", out]
+    assert data.main(args + ["--maps", "1"]) == 0
+    assert [os.path.basename(p) for p in list_shards(out)] == ["n2_d10_000000-000001.npz"]
+    assert data.main(args + ["--maps", "3"]) == 0
+    assert [os.path.basename(p) for p in list_shards(out)] == ["n2_d10_000000-000002.npz", "n2_d10_000002-000003.npz"]
+    with open(os.path.join(out, "manifest.json")) as fh:
+        assert json.load(fh)["stats"]["n2_d10"]["maps"] == 3

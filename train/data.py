@@ -54,7 +54,7 @@ class DataConfig:
 
 @dataclasses.dataclass(frozen=True)
 class ShardSpec:
-    name: str  # file stem, e.g. n8_d20_000025
+    name: str  # file stem: configuration and map range, e.g. n8_d20_000025-000050
     robots: int
     density: float
     first: int  # map indices [first, stop)
@@ -71,8 +71,8 @@ def shard_specs(cfg: DataConfig) -> list[ShardSpec]:
     for first in range(0, cfg.maps, cfg.maps_per_shard):
         for n in cfg.robots:
             for d in cfg.densities:
-                out.append(ShardSpec(f"{config_tag(n, d)}_{first:06d}", n, d, first,
-                                     min(cfg.maps, first + cfg.maps_per_shard)))
+                stop = min(cfg.maps, first + cfg.maps_per_shard)
+                out.append(ShardSpec(f"{config_tag(n, d)}_{first:06d}-{stop:06d}", n, d, first, stop))
     return out
 
 
@@ -183,23 +183,40 @@ def aggregate(stats: Iterable[dict]) -> dict:
     return out
 
 
+# Settings that may change between runs on one folder: more maps or more configurations
+# only add shards (a partial last shard is replaced by the full one).
+_EXTENDABLE = ("robots", "densities", "maps")
+
+
 def _settings(cfg: DataConfig) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def _fixed(settings: dict) -> dict:
+    return {k: v for k, v in settings.items() if k not in _EXTENDABLE}
 
 
 def check_settings(out_dir: str, cfg: DataConfig) -> None:
     """A dataset folder holds one set of settings; a rerun with others would mix datasets."""
     path = os.path.join(out_dir, SETTINGS_FILE)
-    want = _settings(cfg)
+    want = _fixed(_settings(cfg))
     if os.path.exists(path):
         with open(path) as fh:
-            have = json.load(fh)
+            have = _fixed(json.load(fh))
         if have != want:
             diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
             raise InputError(out_dir, SETTINGS_FILE, f"holds a dataset made with other settings ({', '.join(diff)});"
                              " use a new --out folder")
     else:
-        atomic_write_text(path, json.dumps(want, indent=1))
+        atomic_write_text(path, json.dumps(_settings(cfg), indent=1))
+
+
+def _drop_overlaps(spec: ShardSpec, existing: dict) -> None:
+    """Remove the shorter partial shards (same configuration and first map) ``spec`` supersedes."""
+    prefix = spec.name.split("-")[0] + "-"
+    for name in [k for k in existing if k.startswith(prefix) and k != spec.name]:
+        if int(name.rsplit("-", 1)[1]) < spec.stop:
+            os.remove(existing.pop(name))
 
 
 def _jobs(pending: list[ShardSpec], cfg: DataConfig):
@@ -217,8 +234,11 @@ def build_dataset(out_dir: str, cfg: DataConfig, workers: int = 1, shard: tuple[
     check_settings(out_dir, cfg)
     shard_dir = os.path.join(out_dir, "shards")
     specs = select(shard_specs(cfg), *shard)
-    done = {os.path.splitext(os.path.basename(p))[0] for p in list_shards(shard_dir)} if os.path.isdir(shard_dir) else set()
-    pending = [s for s in specs if s.name not in done]
+    existing = {os.path.splitext(os.path.basename(p))[0]: p for p in list_shards(shard_dir)}
+    for s in specs:
+        if s.name in existing:
+            _drop_overlaps(s, existing)
+    pending = [s for s in specs if s.name not in existing]
     observer = make_observer(cfg.obs)
     total_maps = sum(s.stop - s.first for s in pending)
     bar = tqdm(total=total_maps, desc="expert maps", unit="map", disable=not progress)
@@ -234,8 +254,10 @@ def build_dataset(out_dir: str, cfg: DataConfig, workers: int = 1, shard: tuple[
                 bar.update(1)
             obs, target, extra = shard_arrays(instances, results, observer, cfg)
             stats = shard_stats(spec, results, target)
-            write_shard(os.path.join(shard_dir, spec.name + ".npz"), obs, target, cfg.obs,
-                        stats_json=np.asarray(json.dumps(stats)), **extra)
+            path = os.path.join(shard_dir, spec.name + ".npz")
+            write_shard(path, obs, target, cfg.obs, stats_json=np.asarray(json.dumps(stats)), **extra)
+            existing[spec.name] = path
+            _drop_overlaps(spec, existing)
             run_maps += len(results)
             run_points += len(target)
             run_kept += sum(r["status"] == "kept" for r in results)

@@ -218,7 +218,8 @@ def cbs(
     """Conflict-free node paths [N][T_i + 1] from the roadmap's starts to its goals.
 
     Raises:
-      SearchFailed: ``unreachable`` (a goal is cut off), ``cbs_timeout`` or ``cbs_nodes``.
+      SearchFailed: ``unreachable`` (a goal is cut off), ``cbs_timeout``, ``cbs_nodes`` or
+        ``cbs_exhausted``.
     """
     t0 = time.perf_counter()
     n = len(rm.start_nodes)

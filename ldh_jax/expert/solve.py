@@ -29,9 +29,9 @@ class ExpertConfig:
     spacing: float = 0.5  # roadmap grid step [m]
     node_margin: float = 0.02  # roadmap clearance beyond the robot radius [m]
     conflict_gap: float = 0.06  # d_safe = 2 r_max + conflict_gap [m]
-    suboptimality: float = 1.5  # focal bound w of the CBS high level (1 = optimal CBS)
-    cbs_time_limit: float = 20.0  # seconds of discrete search per map
-    cbs_max_nodes: int = 3000  # CBS high-level expansions per map
+    suboptimality: tuple[float, ...] = (1.5, 2.0, 3.0)  # focal bounds w tried in turn (1 = optimal CBS)
+    cbs_time_limit: float = 20.0  # seconds of discrete search per map, shared by the bounds
+    cbs_max_nodes: int = 1000  # CBS high-level expansions per bound
     step_time: float = 1.6  # seconds of motion per discrete step, before any stretch
     stretch: float = 1.3  # time-stretch factor per retry
     max_retries: int = 4
@@ -77,10 +77,19 @@ def solve_expert(instance: Instance, config: ExpertConfig = ExpertConfig()) -> E
         rm = build_roadmap(instance, config.spacing, config.node_margin, d_safe)
     except ValueError:
         return dropped("roadmap_disconnected")
-    try:
-        paths = cbs(rm, config.suboptimality, config.cbs_time_limit, config.cbs_max_nodes)
-    except SearchFailed as e:
-        return dropped(e.reason, cbs_s=time.perf_counter() - t0)
+    # A looser focal bound finds some plan much faster on crowded maps, so escalate.
+    paths, reason = None, ""
+    for k, w in enumerate(config.suboptimality):
+        budget = (config.cbs_time_limit - (time.perf_counter() - t0)) / (len(config.suboptimality) - k)
+        try:
+            paths = cbs(rm, w, budget, config.cbs_max_nodes)
+            break
+        except SearchFailed as e:
+            reason = e.reason
+            if reason == "unreachable":
+                break
+    if paths is None:
+        return dropped(reason, cbs_s=time.perf_counter() - t0)
     cbs_s = time.perf_counter() - t0
     steps = max(len(p) for p in paths) - 1
     seg0, seg1 = _segments(rm, paths, config.settle_steps)
