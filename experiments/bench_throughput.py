@@ -1,0 +1,138 @@
+"""Throughput of the batched planner kernel (plain RRT, the NONE variant).
+
+``python -m experiments.bench_throughput [--quick] [--out runs/bench_throughput.json]``
+
+Prints and writes:
+
+* expansions/s and valid nodes/s for B maps x N robots (paper maps, density 0.1), with
+  trees of fewer than 1k nodes (prefix tier 1024), compile time excluded;
+* step time at ~1k live nodes for tree capacity 4k vs 64k (the cost must follow the live
+  nodes, not the capacity);
+* step time against the prefix tier at fixed capacity (what a growing tree pays);
+* peak memory (process RSS; device peak where the backend reports it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import time
+
+import jax
+import jax.numpy as jnp
+
+from ldh_jax.generate import generate_maps
+from ldh_jax.planner import PlannerConfig, bind_variant, init_tree, map_key, planning_problem, run_chunk
+from ldh_jax.planner.engine import estimate_memory, padded_obstacles
+from ldh_jax.planner.config import EngineConfig
+from ldh_jax.planner.tree import tree_nbytes
+from ldh_jax.problem import stack_problems
+
+
+def _setup(maps, config):
+    problems = planning_problem(stack_problems(maps, padded_obstacles(maps, EngineConfig())))
+    keys = jnp.stack([map_key(0, m.name) for m in maps])
+    trees = jax.vmap(init_tree, in_axes=(0, None))(problems.start, config.capacity)
+    budgets = jnp.full((len(maps),), 2**31 - 1, jnp.int32)
+    return trees, problems, keys, budgets
+
+
+def _chunk(state, config, steps, prefix):
+    trees, problems, keys, budgets = state
+    t0 = time.perf_counter()
+    trees = run_chunk(trees, problems, keys, budgets, jnp.int32(steps), config, prefix=prefix)
+    trees.count.block_until_ready()
+    return (trees, problems, keys, budgets), time.perf_counter() - t0
+
+
+def throughput(maps, config, prefix=1024, target_s=1.5, max_steps=900):
+    """Expansions/s and valid nodes/s with trees below ``prefix`` nodes."""
+    state = _setup(maps, config)
+    state, compile_s = _chunk(state, config, 8, prefix)  # compiles
+    state, probe = _chunk(state, config, 8, prefix)
+    steps = int(max(8, min(max_steps, prefix - 40, target_s / max(probe / 8, 1e-9))))
+    it0, n0 = int(state[0].iterations.sum()), int(state[0].count.sum())
+    state, dt = _chunk(state, config, steps, prefix)
+    it1, n1 = int(state[0].iterations.sum()), int(state[0].count.sum())
+    return {"steps": steps, "seconds": dt, "step_ms": 1e3 * dt / steps, "expansions_per_s": (it1 - it0) / dt,
+            "nodes_per_s": (n1 - n0) / dt, "mean_nodes": n1 / len(maps), "compile_s": compile_s}
+
+
+def step_time_at(maps, config, live=1000, prefix=2048, steps=200):
+    """Step time (ms) once the trees hold about ``live`` nodes, scanning ``prefix`` slots."""
+    state = _setup(maps, config)
+    while int(state[0].count.max()) < live:
+        grow = min(256, prefix - int(state[0].count.max()) - steps)
+        state, _ = _chunk(state, config, max(grow, 1), prefix)
+    state, _ = _chunk(state, config, 4, prefix)  # warm
+    state, dt = _chunk(state, config, steps, prefix)
+    return {"live_nodes": int(state[0].count.mean()), "prefix": prefix, "step_ms": 1e3 * dt / steps}
+
+
+def peak_memory():
+    out = {"rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    stats = jax.devices()[0].memory_stats() or {}
+    if "peak_bytes_in_use" in stats:
+        out["device_peak_mb"] = stats["peak_bytes_in_use"] / 2**20
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.bench_throughput", description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="B in {1, 16}, N = 4 only")
+    ap.add_argument("--out", default="runs/bench_throughput.json")
+    args = ap.parse_args(argv)
+    batches, robots = ((1, 16), (4,)) if args.quick else ((1, 16, 64, 256), (4, 8, 16))
+    config = bind_variant("NONE", PlannerConfig(capacity=4096)).config
+    dev = jax.devices()[0]
+    machine = f"{dev.platform}:{dev.device_kind}, {os.cpu_count()} CPU cores, {platform.processor() or platform.machine()}"
+    print(f"# bench_throughput on {machine}; jax {jax.__version__}; load average {os.getloadavg()[0]:.1f}")
+    rows = []
+    print(f"{'B':>4} {'N':>3} {'step ms':>9} {'expansions/s':>13} {'nodes/s':>10} {'per-map ratio':>14} {'compile s':>9}")
+    for n in robots:
+        base = None
+        maps_all = generate_maps(n, 0.1, max(batches), 0)
+        for b in batches:
+            r = throughput(maps_all[:b], config)
+            base = base or r["expansions_per_s"]
+            r.update(B=b, N=n, speedup_vs_B1=r["expansions_per_s"] / base,
+                     tree_mb=b * tree_nbytes(n, config.capacity) / 2**20)
+            rows.append(r)
+            print(f"{b:>4} {n:>3} {r['step_ms']:>9.3f} {r['expansions_per_s']:>13.0f} {r['nodes_per_s']:>10.0f} "
+                  f"{r['speedup_vs_B1']:>13.1f}x {r['compile_s']:>9.1f}", flush=True)
+
+    cap_b = 16 if not args.quick else 4
+    maps = generate_maps(4, 0.1, cap_b, 0)
+    capacity = {}
+    for c in (4096, 65536):
+        capacity[c] = step_time_at(maps, config.replace(capacity=c))
+    ratio = capacity[65536]["step_ms"] / capacity[4096]["step_ms"]
+    print(f"\nstep time at ~1k live nodes (B={cap_b}, N=4, prefix 2048): capacity 4k {capacity[4096]['step_ms']:.3f} ms,"
+          f" 64k {capacity[65536]['step_ms']:.3f} ms (ratio {ratio:.2f}, target <= 1.5)")
+    tiers = []
+    big = config.replace(capacity=65536)
+    state = _setup(maps, big)
+    for p in ((1024, 4096) if args.quick else (1024, 4096, 16384, 65536)):
+        state, _ = _chunk(state, big, 2, p)
+        state, dt = _chunk(state, big, 50, p)
+        tiers.append({"prefix": p, "step_ms": 1e3 * dt / 50})
+    print("step time vs prefix tier (capacity 64k): " + ", ".join(f"{t['prefix']}: {t['step_ms']:.3f} ms" for t in tiers))
+    mem = peak_memory()
+    paper = estimate_memory(100, 16, 16, PlannerConfig(capacity=50_000))
+    print(f"peak memory: RSS {mem['rss_peak_mb']:.0f} MB" + (f", device {mem['device_peak_mb']:.0f} MB" if "device_peak_mb" in mem else "")
+          + f"; estimate for B=100 x N=16 x C=50k: {paper / 1e9:.2f} GB (limit 24 GB)")
+    result = {"machine": machine, "jax": jax.__version__, "load_average": os.getloadavg()[0], "quick": args.quick,
+              "capacity": config.capacity, "throughput": rows, "capacity_step_ms": {str(k): v for k, v in capacity.items()},
+              "capacity_ratio": ratio, "prefix_tiers": tiers, "memory": mem, "paper_scale_estimate_bytes": paper}
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    with open(args.out, "w") as fh:
+        json.dump(result, fh, indent=2)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

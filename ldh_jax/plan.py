@@ -1,0 +1,145 @@
+"""Plan many instance files in one batched call.
+
+``python -m ldh_jax.plan MAPS... --variant NONE --time-limit 60 --batch 100 --seed 0 --out DIR``
+
+MAPS are instance files or folders of them (``*.yaml``). Maps with different robot
+counts go into separate batches; each batch gets ``--time-limit`` seconds of wall clock
+from its start. Writes ``DIR/solutions/<map>.yaml`` (each validated before it is
+written), ``DIR/results.csv`` (one row per map) and ``DIR/summary.json``. Exits 0 even
+when maps stay unsolved; bad input prints one line and exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import glob
+import json
+import os
+import sys
+import time
+from typing import Callable, Optional
+
+import jax
+
+from ldh_jax.errors import InputError
+from ldh_jax.planner import VARIANTS, EngineConfig, PlannerConfig, analytic_heuristics, bind_variant, plan_instances
+from ldh_jax.problem import atomic_write_text, load_instance
+from ldh_jax.results import write_results
+from ldh_jax.solution import save_solution
+from ldh_jax.validate import validate
+
+# --heuristics NAME -> () -> (steer_fn, distance_fn). The learned heads register here.
+HEURISTICS: dict[str, Callable[[], tuple]] = {"analytic": analytic_heuristics}
+
+
+def find_maps(paths: list[str]) -> list[str]:
+    files: list[str] = []
+    for p in paths:
+        if os.path.isdir(p):
+            found = sorted(glob.glob(os.path.join(p, "*.yaml")) + glob.glob(os.path.join(p, "*.yml")))
+            if not found:
+                raise InputError(p, None, "folder holds no .yaml instance files")
+            files += found
+        else:
+            files.append(p)
+    return files
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m ldh_jax.plan", description=__doc__.split("\n")[0])
+    ap.add_argument("maps", nargs="+", help="instance files or folders of them")
+    ap.add_argument("--variant", default="NONE", choices=VARIANTS)
+    ap.add_argument("--heuristics", default=None, choices=sorted(HEURISTICS),
+                    help="heuristics bound to STEER/DISTANCE/BOTH")
+    ap.add_argument("--time-limit", type=float, default=60.0, help="seconds of wall clock per batch (0: none)")
+    ap.add_argument("--max-iterations", type=int, default=None, help="expansions per map")
+    ap.add_argument("--batch", type=int, default=100, help="maps per batch")
+    ap.add_argument("--capacity", type=int, default=PlannerConfig.capacity, help="tree nodes per map")
+    ap.add_argument("--memory-limit-gb", type=float, default=EngineConfig.memory_limit_gb)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--no-progress", action="store_true")
+    return ap
+
+
+def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
+    """Plan, validate and write everything; returns the summary. Raises InputError."""
+    for flag, value, low in (("--batch", args.batch, 1), ("--capacity", args.capacity, 16),
+                             ("--max-iterations", args.max_iterations, 1)):
+        if value is not None and value < low:
+            raise InputError(None, flag, f"must be >= {low}, got {value}")
+    if args.time_limit < 0:
+        raise InputError(None, "--time-limit", f"must be >= 0, got {args.time_limit}")
+    if args.variant != "NONE" and heuristics is None:
+        if args.heuristics is None:
+            raise InputError(None, "--heuristics", f"variant {args.variant} needs heuristics (e.g. --heuristics analytic)")
+        heuristics = HEURISTICS[args.heuristics]()
+    steer_fn, distance_fn = heuristics or (None, None)
+    files = find_maps(args.maps)
+    instances = [load_instance(f) for f in files]
+    seen: dict[str, str] = {}
+    for f, inst in zip(files, instances):
+        if inst.name in seen:
+            raise InputError(f, None, f"map name {inst.name!r} repeats {seen[inst.name]} (solutions would collide)")
+        seen[inst.name] = f
+    binding = bind_variant(args.variant, PlannerConfig(capacity=args.capacity), steer_fn, distance_fn)
+    try:  # fail now, not after the planning
+        os.makedirs(os.path.join(args.out, "solutions"), exist_ok=True)
+    except OSError as err:
+        raise InputError(None, "--out", f"cannot create {args.out} ({err.strerror})") from None
+
+    t0 = time.perf_counter()
+    results = plan_instances(
+        instances, binding.config, steer_fn=binding.steer_fn, distance_fn=binding.distance_fn, seed=args.seed,
+        time_limit=args.time_limit or None, max_iterations=args.max_iterations, batch=args.batch,
+        progress=not args.no_progress, engine=EngineConfig(memory_limit_gb=args.memory_limit_gb), keep_trees=False,
+    )
+    total = time.perf_counter() - t0
+
+    rows = []
+    for inst, r in zip(instances, results):
+        row = dict(map=r.name, n_robots=r.n_robots, variant=args.variant, planner="joint", seed=args.seed,
+                   success=False, reason=r.reason, iterations=r.iterations, nodes=r.nodes,
+                   wall_time=r.wall_time, cost="", makespan="", solution="")
+        if r.solution is not None:
+            sol = dataclasses.replace(r.solution, meta={**r.solution.meta, "variant": args.variant})
+            report = validate(inst, sol)
+            if report.valid:
+                rel = os.path.join("solutions", f"{r.name}.yaml")
+                save_solution(sol, os.path.join(args.out, rel))
+                row.update(success=True, cost=r.cost, makespan=r.makespan, solution=rel)
+            else:  # never expected: the planner checks edges with a margin
+                row.update(reason=f"invalid: {report.errors[0]}")
+        rows.append(row)
+    write_results(os.path.join(args.out, "results.csv"), rows)
+    solved = sum(bool(row["success"]) for row in rows)
+    summary = {
+        "variant": args.variant, "seed": args.seed, "maps": len(rows), "solved": solved,
+        "unsolved": len(rows) - solved, "time_limit": args.time_limit or None,
+        "max_iterations": args.max_iterations, "batch": args.batch, "capacity": args.capacity,
+        "heuristics": args.heuristics, "wall_time": total, "device": str(jax.devices()[0].device_kind),
+        "by_robots": {
+            str(n): {"maps": sum(r["n_robots"] == n for r in rows),
+                     "solved": sum(bool(r["success"]) and r["n_robots"] == n for r in rows)}
+            for n in sorted({r["n_robots"] for r in rows})
+        },
+    }
+    atomic_write_text(os.path.join(args.out, "summary.json"), json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        summary = run(args)
+    except InputError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(f"solved {summary['solved']}/{summary['maps']} maps ({args.variant}, seed {args.seed}) "
+          f"in {summary['wall_time']:.1f} s; results in {os.path.join(args.out, 'results.csv')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

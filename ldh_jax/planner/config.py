@@ -1,0 +1,58 @@
+"""Planner configuration: the paper's hyperparameters (Algorithm 1) and the driver's knobs.
+
+:class:`PlannerConfig` is a ``flax.struct`` pytree. Its float hyperparameters are leaves,
+so the jitted expansion kernel takes them as traced values and a beta sweep reuses one
+compiled kernel; fields that fix array shapes are static (``pytree_node=False``) and are
+part of the compile key. :class:`EngineConfig` only steers the host-side driver (chunk
+lengths, buckets, memory limit) and never reaches compiled code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from flax import struct
+
+from ldh_jax.observation import ObservationConfig
+
+
+@struct.dataclass
+class PlannerConfig:
+    # Traced hyperparameters (paper defaults).
+    beta_s: float = 0.5  # probability of the learned steer H_s instead of ApproxSteer
+    beta_d: float = 1.0  # probability of the learned distance H_d instead of the 1-NN metric
+    goal_bias: float = 0.3  # mu: probability that x_rand is the goal
+    lambda_t: float = 0.05  # weight of |t - t_rand| in both nearest-node rules [1/s]
+    velocity_weight: float = 0.3  # weight of velocity differences in the hand-tuned metric [s]
+    dt_min: float = 0.1  # edge duration ~ U[dt_min, dt_max] [s]
+    dt_max: float = 0.75
+    goal_time: float = 60.0  # T: t_rand ~ U[0, T] [s]
+    # Static: shapes and compile-time constants.
+    capacity: int = struct.field(pytree_node=False, default=50_000)  # C, nodes per tree
+    k_nearest: int = struct.field(pytree_node=False, default=10)  # K, metric pre-filter for H_d
+    num_controls: int = struct.field(pytree_node=False, default=10)  # M, ApproxSteer candidates
+    edge_margin: float = struct.field(pytree_node=False, default=1e-4)  # clearance [m] so the validator agrees
+    tier_base: int = struct.field(pytree_node=False, default=1024)  # smallest nearest-neighbour prefix
+    observation: ObservationConfig = struct.field(pytree_node=False, default_factory=ObservationConfig)
+
+    def check(self) -> "PlannerConfig":
+        """Raise ValueError on values the kernel cannot use; return self."""
+        if not (0.0 <= self.beta_s <= 1.0 and 0.0 <= self.beta_d <= 1.0 and 0.0 <= self.goal_bias <= 1.0):
+            raise ValueError("beta_s, beta_d and goal_bias must lie in [0, 1]")
+        if not 0.0 < self.dt_min <= self.dt_max:
+            raise ValueError(f"need 0 < dt_min <= dt_max, got [{self.dt_min}, {self.dt_max}]")
+        if self.capacity < max(2, self.k_nearest):
+            raise ValueError(f"capacity {self.capacity} must be >= max(2, k_nearest={self.k_nearest})")
+        if self.num_controls < 1 or self.k_nearest < 1 or self.tier_base < 1:
+            raise ValueError("num_controls, k_nearest and tier_base must be >= 1")
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class EngineConfig:
+    chunk_seconds: float = 0.5  # target wall time of one jitted chunk (budget checks happen between chunks)
+    min_chunk_steps: int = 4  # steps of the first chunk of a new shape (it also compiles)
+    max_chunk_steps: int = 4096
+    bucket_ratio: int = 4  # batch sizes B, B/r, B/r^2, ..., 1 for re-packing unsolved maps
+    memory_limit_gb: float = 24.0  # refuse a batch whose estimated footprint exceeds this
+    obstacle_bucket: int = 8  # obstacle slots are padded to a multiple of this (fewer compiled shapes)

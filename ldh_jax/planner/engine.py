@@ -1,0 +1,292 @@
+"""The batched driver: many maps per call, chunked jitted expansion, budgets, re-packing.
+
+:func:`plan_instances` groups maps by robot count into batches of at most ``batch``
+maps. Each batch grows its B trees in lock-step with :func:`ldh_jax.planner.rrt.run_chunk`;
+between chunks a Python loop
+
+* checks the batch's wall-clock limit (each batch gets ``time_limit`` seconds from its
+  own start, compilation included) and the per-map iteration budgets,
+* collects maps that finished (solved, budget or capacity spent) to the host, once,
+* re-packs the unsolved maps into a smaller bucket (B, B/r, B/r^2, ..., 1) when enough
+  have finished, so solved maps stop costing, with a bounded number of compiled shapes,
+* picks the nearest-neighbour prefix tier and the chunk length (aiming at
+  ``EngineConfig.chunk_seconds`` per chunk), and drives a tqdm bar.
+
+Per-map results do not depend on the batch: every map has its own RNG stream derived
+from ``(seed, map name)``, and a map's expansions depend only on that stream.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import sys
+import time
+import zlib
+from typing import Callable, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from tqdm.auto import tqdm
+
+from ldh_jax.errors import InputError
+from ldh_jax.planner.config import EngineConfig, PlannerConfig
+from ldh_jax.planner.heuristics import DistanceFn, SteerFn
+from ldh_jax.planner.rrt import planning_problem, run_chunk
+from ldh_jax.planner.tree import Tree, init_tree, path_to, prefix_for, tree_nbytes
+from ldh_jax.problem import Instance, stack_problems
+from ldh_jax.solution import Solution
+
+INT32_MAX = 2**31 - 1
+
+
+class PlannerMemoryError(InputError):
+    """The batch would not fit the memory limit; raised before anything is allocated."""
+
+
+@dataclasses.dataclass(frozen=True)
+class MapResult:
+    """The outcome for one map. ``tree`` is a host :class:`Tree` cut to ``nodes`` slots."""
+
+    name: str
+    n_robots: int
+    success: bool
+    reason: str  # "" when solved, else "timeout", "max_iterations" or "capacity"
+    iterations: int  # expansions attempted
+    nodes: int  # nodes in the tree, root included
+    wall_time: float  # seconds from the batch start to the end of the chunk where it finished
+    cost: float  # sum_i sum_k ||u_k^i||^2 dt_k (nan when unsolved)
+    makespan: float  # seconds (nan when unsolved)
+    solution: Optional[Solution]
+    tree: Optional[Tree]
+
+
+def map_key(seed: int, name: str) -> jax.Array:
+    """The RNG stream of one map: fold_in(key(seed), crc32(name))."""
+    return jax.random.fold_in(jax.random.key(seed), np.uint32(zlib.crc32(name.encode())))
+
+
+def bucket_sizes(batch: int, ratio: int) -> list[int]:
+    """Batch sizes used for re-packing, largest first: B, ceil(B/r), ..., 1."""
+    sizes = [batch]
+    while sizes[-1] > 1 and ratio > 1:
+        sizes.append(max(1, math.ceil(sizes[-1] / ratio)))
+    return sizes
+
+
+def estimate_memory(batch: int, num_robots: int, num_obstacles: int, config: PlannerConfig,
+                    engine: EngineConfig = EngineConfig()) -> int:
+    """Bytes a batch may need at its peak.
+
+    The trees are updated in place (donated), but a re-pack holds the old batch and the
+    next bucket at once; the nearest search may materialize its prefix (at most the full
+    capacity) per map; the problems are small.
+    """
+    trees = batch * tree_nbytes(num_robots, config.capacity)
+    repack = trees / max(engine.bucket_ratio, 1)
+    prefix = batch * config.capacity * (num_robots * 4 + 2) * 4
+    problems = batch * (num_obstacles * 5 + num_robots * 12 + 8) * 4
+    return int(trees + repack + prefix + problems)
+
+
+def padded_obstacles(instances: Sequence[Instance], engine: EngineConfig) -> int:
+    """Obstacle slots of a batch: the most boxes, rounded up to ``engine.obstacle_bucket``.
+
+    Padded boxes are masked, so results do not change; rounding keeps batches with
+    slightly different box counts on one compiled shape.
+    """
+    most = max(1, max(inst.num_obstacles for inst in instances))
+    return -(-most // engine.obstacle_bucket) * engine.obstacle_bucket
+
+
+def check_memory(batch, num_robots, num_obstacles, config, engine, log: Optional[Callable[[str], None]]) -> int:
+    need = estimate_memory(batch, num_robots, num_obstacles, config, engine)
+    gb = need / 1e9
+    if log:
+        log(f"planner: memory estimate {gb:.3g} GB for B={batch} maps x N={num_robots} robots x "
+            f"C={config.capacity} nodes (limit {engine.memory_limit_gb:g} GB)")
+    if gb > engine.memory_limit_gb:
+        raise PlannerMemoryError(
+            None, "batch",
+            f"estimated planner memory {gb:.2f} GB for B={batch}, N={num_robots}, C={config.capacity} exceeds "
+            f"the {engine.memory_limit_gb:g} GB limit; lower --batch or --capacity",
+        )
+    return need
+
+
+@functools.partial(jax.jit, static_argnames=("prefix",))
+def _take_slot(trees: Tree, slot: jax.Array, prefix: int) -> Tree:
+    """One map's tree, cut to ``prefix`` slots (one compile per shape, not per slot)."""
+    return jax.tree.map(lambda a: a[slot, :prefix] if a.ndim > 1 else a[slot], trees)
+
+
+def _gather(tree, index: jax.Array):
+    return jax.tree.map(lambda a: a[index], tree)
+
+
+def solution_of(tree: Tree, meta: Optional[dict] = None) -> Optional[Solution]:
+    """The root-to-goal plan of a solved host tree, or None."""
+    if not bool(tree.solved):
+        return None
+    path = path_to(tree, int(tree.goal_node))
+    states = np.asarray(tree.states)[path]
+    return Solution.from_joint(states, np.asarray(tree.controls)[path[1:]], np.asarray(tree.durations)[path[1:]],
+                               success=True, meta=meta)
+
+
+def _finish(inst: Instance, host: Tree, wall: float, budget: int, capacity: int, seed: int, keep_tree: bool) -> MapResult:
+    nodes, iters = int(host.count), int(host.iterations)
+    host = jax.tree.map(lambda a: np.asarray(a)[:nodes] if np.ndim(a) else np.asarray(a), host)
+    sol = solution_of(host, meta={"planner": "ldh_jax.planner", "seed": seed, "iterations": iters, "nodes": nodes})
+    if sol is not None:
+        reason = ""
+    elif iters >= budget:
+        reason = "max_iterations"
+    elif nodes >= capacity:
+        reason = "capacity"
+    else:
+        reason = "timeout"
+    return MapResult(
+        name=inst.name, n_robots=inst.num_robots, success=sol is not None, reason=reason, iterations=iters,
+        nodes=nodes, wall_time=wall, cost=sol.computed_cost if sol else math.nan,
+        makespan=sol.makespan if sol else math.nan, solution=sol, tree=host if keep_tree else None,
+    )
+
+
+def plan_batch(
+    instances: Sequence[Instance],
+    config: PlannerConfig,
+    *,
+    steer_fn: Optional[SteerFn] = None,
+    distance_fn: Optional[DistanceFn] = None,
+    seed: int = 0,
+    time_limit: Optional[float] = None,
+    max_iterations: Optional[int] = None,
+    engine: EngineConfig = EngineConfig(),
+    progress: bool = True,
+    keep_trees: bool = True,
+    log: Optional[Callable[[str], None]] = None,
+) -> list[MapResult]:
+    """Plan one batch of maps with the same robot count, all in lock-step."""
+    config.check()
+    if config.beta_s > 0 and steer_fn is None:
+        raise ValueError("beta_s > 0 needs a steer_fn (see ldh_jax.planner.bind_variant)")
+    if config.beta_d > 0 and distance_fn is None:
+        raise ValueError("beta_d > 0 needs a distance_fn (see ldh_jax.planner.bind_variant)")
+    if steer_fn is not None and not isinstance(steer_fn, jax.tree_util.Partial):
+        steer_fn = jax.tree_util.Partial(steer_fn)
+    if distance_fn is not None and not isinstance(distance_fn, jax.tree_util.Partial):
+        distance_fn = jax.tree_util.Partial(distance_fn)
+    n_maps = len(instances)
+    n_robots = instances[0].num_robots
+    n_obs = padded_obstacles(instances, engine)
+    capacity = config.capacity
+    check_memory(n_maps, n_robots, n_obs, config, engine, log)
+    budget = INT32_MAX if max_iterations is None else int(max_iterations)
+
+    t_start = time.perf_counter()
+    problems = planning_problem(stack_problems(instances, n_obs))
+    keys = jnp.stack([map_key(seed, inst.name) for inst in instances])
+    budgets = jnp.full((n_maps,), budget, jnp.int32)
+    trees = jax.vmap(init_tree, in_axes=(0, None))(problems.start, capacity)
+    slots = list(range(n_maps))  # slot -> map index; pads repeat a map with budget 0
+    live = [True] * n_maps  # per slot: a real, unfinished map
+    buckets = bucket_sizes(n_maps, engine.bucket_ratio)
+    results: dict[int, MapResult] = {}
+    step_time: dict[tuple[int, int], float] = {}
+    seen: set[tuple[int, int]] = set()
+    bar = tqdm(total=n_maps, desc=f"N={n_robots}", unit="map", disable=not progress, file=sys.stderr)
+
+    while True:
+        solved, iters, count = jax.device_get((trees.solved, trees.iterations, trees.count))
+        elapsed = time.perf_counter() - t_start
+        timed_out = time_limit is not None and elapsed >= time_limit
+        prefix_now = prefix_for(int(max(count)), capacity, config.tier_base)
+        for s, m in enumerate(slots):
+            if live[s] and (solved[s] or iters[s] >= budget or count[s] >= capacity or timed_out):
+                live[s] = False
+                host = jax.device_get(_take_slot(trees, jnp.int32(s), prefix_now))
+                results[m] = _finish(instances[m], host, elapsed, budget, capacity, seed, keep_trees)
+                bar.update(1)
+        active = [s for s in range(len(slots)) if live[s]]
+        if not active:
+            break
+        # Re-pack into the smallest bucket that holds the unfinished maps.
+        size = min(b for b in buckets if b >= len(active))
+        if size < len(slots):
+            if log:
+                log(f"planner: re-packing {len(active)} unfinished maps from a batch of {len(slots)} into {size}")
+            index = active + [active[0]] * (size - len(active))
+            gather = jnp.asarray(index)
+            trees, problems, keys = _gather(trees, gather), _gather(problems, gather), _gather(keys, gather)
+            budgets = jnp.asarray([budget] * len(active) + [0] * (size - len(active)), jnp.int32)
+            slots = [slots[s] for s in index]
+            live = [True] * len(active) + [False] * (size - len(active))
+            active = list(range(len(active)))
+            count, iters = count[index], iters[index]
+        # Chunk length: within the tier, the iteration budget and the time left.
+        max_count = int(max(count[s] for s in active))
+        prefix = prefix_for(max_count + engine.min_chunk_steps, capacity, config.tier_base)
+        shape = (len(slots), prefix)
+        n = engine.min_chunk_steps
+        if shape in step_time:
+            n = int(engine.chunk_seconds / max(step_time[shape], 1e-9))
+            if time_limit is not None:
+                n = min(n, int((time_limit - elapsed) / max(step_time[shape], 1e-9)))
+        n = max(1, min(n, engine.max_chunk_steps, prefix - max_count, budget - int(min(iters[s] for s in active))))
+        t0 = time.perf_counter()
+        trees = run_chunk(trees, problems, keys, budgets, jnp.int32(n), config, steer_fn, distance_fn, prefix=prefix)
+        trees.count.block_until_ready()
+        if shape in seen:
+            step_time[shape] = (time.perf_counter() - t0) / n
+        seen.add(shape)
+        bar.set_postfix(nodes=int(np.sum(count[active])), B=len(slots), P=prefix, refresh=False)
+    bar.close()
+    return [results[m] for m in range(n_maps)]
+
+
+def plan_instances(
+    instances: Sequence[Instance],
+    config: PlannerConfig = PlannerConfig(),
+    *,
+    steer_fn: Optional[SteerFn] = None,
+    distance_fn: Optional[DistanceFn] = None,
+    seed: int = 0,
+    time_limit: Optional[float] = None,
+    max_iterations: Optional[int] = None,
+    batch: int = 100,
+    progress: bool = True,
+    engine: EngineConfig = EngineConfig(),
+    keep_trees: bool = True,
+    log: Optional[Callable[[str], None]] = None,
+) -> list[MapResult]:
+    """Plan every instance; returns one :class:`MapResult` per instance, in input order.
+
+    Maps are grouped by robot count (first appearance order) and split into batches of at
+    most ``batch``; each batch gets ``time_limit`` seconds of wall clock from its start and
+    each map at most ``max_iterations`` expansions. ``config``'s betas select the variant
+    (see :func:`ldh_jax.planner.bind_variant`); a beta > 0 needs its heuristic.
+    ``log`` receives one-line notes (the memory estimate); by default they go to stderr
+    when ``progress`` is on.
+    """
+    if batch < 1:
+        raise ValueError("batch must be >= 1")
+    if log is None and progress:
+        log = functools.partial(print, file=sys.stderr)
+    groups: dict[int, list[int]] = {}
+    for i, inst in enumerate(instances):
+        groups.setdefault(inst.num_robots, []).append(i)
+    parts = [idx[lo:lo + batch] for idx in groups.values() for lo in range(0, len(idx), batch)]
+    for part in parts:  # refuse before planning anything
+        check_memory(len(part), instances[part[0]].num_robots,
+                     padded_obstacles([instances[i] for i in part], engine), config, engine, None)
+    out: list[Optional[MapResult]] = [None] * len(instances)
+    for part in parts:
+        res = plan_batch([instances[i] for i in part], config, steer_fn=steer_fn, distance_fn=distance_fn,
+                         seed=seed, time_limit=time_limit, max_iterations=max_iterations, engine=engine,
+                         progress=progress, keep_trees=keep_trees, log=log)
+        for i, r in zip(part, res):
+            out[i] = r
+    return out

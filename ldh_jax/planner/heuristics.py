@@ -1,0 +1,86 @@
+"""Heuristic roles and the four planner variants.
+
+The planner takes two optional pure functions on padded observations
+(:class:`ldh_jax.observation.Observation`, any leading axes ``...``):
+
+* :data:`SteerFn`: ``obs -> u [..., 2]``, H_s, an acceleration per robot toward its
+  target (the planner clips it to the robot's bound);
+* :data:`DistanceFn`: ``obs -> d [...]``, H_d, a per-robot cost-to-go estimate; the
+  planner sums it over robots.
+
+Inside the batched kernel they are called once per step on all maps and robots (and all
+K candidates for H_d), so a network sees one large batch. Pass functions that carry
+weights as ``jax.tree_util.Partial(apply, params)``: the params are then traced
+arguments of the compiled kernel, not constants baked into it, and a new checkpoint with
+the same shapes reuses the compiled code.
+
+Variants are bindings of one core loop: a beta setting plus the functions it needs
+(:func:`bind_variant`). The analytic heuristics here (a PD steer, the hand-tuned metric
+per robot) exercise the heuristic code paths until the learned heads exist.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Optional
+
+import jax
+import jax.numpy as jnp
+from jax.tree_util import Partial
+
+from ldh_jax.observation import Observation
+from ldh_jax.planner.config import PlannerConfig
+
+SteerFn = Callable[[Observation], jax.Array]  # obs [...] -> u [..., 2]
+DistanceFn = Callable[[Observation], jax.Array]  # obs [...] -> cost-to-go [...]
+
+VARIANTS = ("NONE", "STEER", "DISTANCE", "BOTH")
+
+
+def pd_steer(obs: Observation, kp: float = 1.0, kd: float = 1.0) -> jax.Array:
+    """PD law toward the observed target: u = kp * dp + kd * dv, [...] -> [..., 2]."""
+    return kp * obs.goal[..., :2] + kd * obs.goal[..., 2:]
+
+
+def metric_distance(obs: Observation, velocity_weight: float = 0.3) -> jax.Array:
+    """Per-robot hand-tuned metric to the target, sqrt(|dp|^2 + (w |dv|)^2): [...] -> [...]."""
+    g = obs.goal
+    return jnp.sqrt(jnp.sum(g[..., :2] ** 2, -1) + velocity_weight**2 * jnp.sum(g[..., 2:] ** 2, -1))
+
+
+def analytic_heuristics() -> tuple[SteerFn, DistanceFn]:
+    """(PD steer, metric distance), wrapped so they can be passed into jitted code."""
+    return Partial(pd_steer), Partial(metric_distance)
+
+
+@dataclasses.dataclass(frozen=True)
+class Binding:
+    """What one call of the planner needs for a variant."""
+
+    config: PlannerConfig
+    steer_fn: Optional[SteerFn]
+    distance_fn: Optional[DistanceFn]
+
+
+def bind_variant(
+    variant: str,
+    config: PlannerConfig,
+    steer_fn: Optional[SteerFn] = None,
+    distance_fn: Optional[DistanceFn] = None,
+) -> Binding:
+    """Set the betas of ``variant`` and keep only the heuristics it uses.
+
+    BOTH keeps ``config``'s betas (paper: beta_s = 0.5, beta_d = 1.0); STEER zeroes
+    beta_d, DISTANCE zeroes beta_s, NONE zeroes both. A function whose beta is zero is
+    dropped, so its code path is not even compiled.
+    """
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r} (known: {', '.join(VARIANTS)})")
+    use_s = variant in ("STEER", "BOTH")
+    use_d = variant in ("DISTANCE", "BOTH")
+    cfg = config.replace(beta_s=config.beta_s if use_s else 0.0, beta_d=config.beta_d if use_d else 0.0)
+    for used, fn, role in ((use_s, steer_fn, "steer_fn"), (use_d, distance_fn, "distance_fn")):
+        if used and fn is None:
+            raise ValueError(f"variant {variant} needs a {role}")
+    return Binding(cfg, steer_fn if use_s and cfg.beta_s > 0 else None,
+                   distance_fn if use_d and cfg.beta_d > 0 else None)

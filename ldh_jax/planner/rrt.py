@@ -1,0 +1,188 @@
+"""Algorithm 1 (RRT with decentralized heuristics): one expansion of one map's tree.
+
+:func:`expand` is written for a single map and a single step; :func:`run_chunk` vmaps it
+over the map axis ``B`` and repeats it ``num_steps`` times in a ``fori_loop`` whose trip
+count is a scalar shared by the batch. Maps that are solved or out of budget keep
+stepping but write nothing, so no batched predicate ever selects over the buffers.
+
+Writes go to slot ``count`` with ``.at[slot].set(..., mode='drop')``; a rejected edge
+uses slot ``C`` (out of range), which drops the write instead of copying the buffer.
+
+Randomness: the key of iteration k of a map is ``fold_in(map_key, k)``, so a map's
+samples depend only on its own key and iteration count, never on the batch it is in,
+the chunk lengths or the prefix tier.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+
+from ldh_jax.dynamics import clip_norm, edge_check, in_goal, propagate
+from ldh_jax.observation import observe
+from ldh_jax.planner.config import PlannerConfig
+from ldh_jax.planner.heuristics import DistanceFn, SteerFn
+from ldh_jax.planner.tree import Tree
+from ldh_jax.problem import Problem
+
+# The planner works to slightly tighter bounds than the validator accepts, so float32
+# rounding here can never produce a plan the float64 validator rejects.
+BOUND_SHRINK = 2e-5  # relative, on max_velocity and max_acceleration
+GOAL_SHRINK = 1e-4  # relative, on the goal threshold
+
+
+def planning_problem(problem: Problem) -> Problem:
+    """The problem with bounds and goal threshold tightened (works batched or not)."""
+    return problem.replace(
+        max_velocity=problem.max_velocity * (1 - BOUND_SHRINK),
+        max_acceleration=problem.max_acceleration * (1 - BOUND_SHRINK),
+        goal_threshold=problem.goal_threshold * (1 - GOAL_SHRINK),
+    )
+
+
+def state_distance(x: jax.Array, target: jax.Array, velocity_weight) -> jax.Array:
+    """Hand-tuned joint metric: x [..., N, 4], target [N, 4] -> [...].
+
+    Euclidean over all robots' positions, with velocity differences scaled by
+    ``velocity_weight``.
+    """
+    d = x - target
+    sq = jnp.sum(d[..., :2] ** 2, axis=(-2, -1)) + velocity_weight**2 * jnp.sum(d[..., 2:] ** 2, axis=(-2, -1))
+    return jnp.sqrt(sq)
+
+
+def _disc(key: jax.Array, radius: jax.Array, shape: tuple[int, ...]) -> jax.Array:
+    """Uniform samples in discs of the given radii: radius [N] -> [*shape, N, 2]."""
+    k_r, k_a = jax.random.split(key)
+    n = radius.shape[0]
+    r = radius * jnp.sqrt(jax.random.uniform(k_r, shape + (n,)))
+    a = 2 * jnp.pi * jax.random.uniform(k_a, shape + (n,))
+    return jnp.stack([r * jnp.cos(a), r * jnp.sin(a)], axis=-1)
+
+
+def sample_target(key: jax.Array, problem: Problem, config: PlannerConfig):
+    """x_rand [N, 4], t_rand [] and is_goal [] bool.
+
+    Positions are uniform in the workspace, velocities uniform in each robot's velocity
+    disc, t uniform in [0, T]; with probability mu the goal replaces the state.
+    """
+    k_goal, k_p, k_v, k_t = jax.random.split(key, 4)
+    n = problem.start.shape[0]
+    p = jax.random.uniform(k_p, (n, 2), minval=problem.workspace_min, maxval=problem.workspace_max)
+    v = _disc(k_v, problem.max_velocity, ())
+    t = config.goal_time * jax.random.uniform(k_t)
+    is_goal = jax.random.uniform(k_goal) < config.goal_bias
+    x = jnp.where(is_goal, problem.goal, jnp.concatenate([p, v], axis=-1))
+    return x, t, is_goal
+
+
+def approx_steer(key, x_near, x_rand, dt, problem: Problem, config: PlannerConfig) -> jax.Array:
+    """ApproxSteer: the best of M random admissible controls, u [N, 2].
+
+    Controls are uniform in each robot's acceleration disc; each is propagated for dt and
+    the one landing closest to x_rand (hand-tuned metric) wins. Candidates that break a
+    speed bound lose to any that keep it.
+    """
+    u = _disc(key, problem.max_acceleration, (config.num_controls,))  # [M, N, 2]
+    x1 = jax.vmap(propagate, in_axes=(None, 0, None))(x_near, u, dt)  # [M, N, 4]
+    d = state_distance(x1, x_rand, config.velocity_weight)  # [M]
+    fast = jnp.any(jnp.linalg.norm(x1[..., 2:], axis=-1) > problem.max_velocity, axis=-1)
+    d = jnp.where(fast, d + 1e6, d)
+    return u[jnp.argmin(d)]
+
+
+def expand(
+    tree: Tree,
+    problem: Problem,
+    key: jax.Array,
+    budget: jax.Array,
+    config: PlannerConfig,
+    steer_fn: Optional[SteerFn],
+    distance_fn: Optional[DistanceFn],
+    *,
+    prefix: int,
+) -> Tree:
+    """One RRT iteration on one map (unbatched); nearest search reads slots [0, prefix).
+
+    Requires prefix >= tree.count. ``budget`` [] is the iteration limit of this map.
+    """
+    capacity = tree.capacity
+    active = (~tree.solved) & (tree.iterations < budget) & (tree.count < capacity)
+    k_target, k_pick, k_dt, k_steer, k_mix = jax.random.split(jax.random.fold_in(key, tree.iterations), 5)
+    x_rand, t_rand, is_goal = sample_target(k_target, problem, config)
+    lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)  # the goal set has no time
+
+    # Nearest node over the live prefix only.
+    states, times = tree.states[:prefix], tree.times[:prefix]  # [P, N, 4], [P]
+    live = jnp.arange(prefix) < tree.count
+    d = state_distance(states, x_rand, config.velocity_weight) + lambda_t * jnp.abs(times - t_rand)
+    d = jnp.where(live, d, jnp.inf)
+    nearest = jnp.argmin(d)
+    if distance_fn is not None:
+        _, cand = jax.lax.top_k(-d, config.k_nearest)  # [K] the metric's K nearest
+        obs = jax.vmap(observe, in_axes=(0, None, None, None))(states[cand], x_rand, problem, config.observation)
+        h = jnp.sum(distance_fn(obs), axis=-1) + lambda_t * jnp.abs(times[cand] - t_rand)  # [K]
+        h = jnp.where(live[cand], h, jnp.inf)
+        guided = cand[jnp.argmin(h)]
+        nearest = jnp.where(jax.random.uniform(k_pick) < config.beta_d, guided, nearest)
+    x_near, t_near = tree.states[nearest], tree.times[nearest]
+
+    # Steer.
+    dt = jax.random.uniform(k_dt, minval=config.dt_min, maxval=config.dt_max)
+    u = approx_steer(k_steer, x_near, x_rand, dt, problem, config)
+    if steer_fn is not None:
+        u_h = clip_norm(steer_fn(observe(x_near, x_rand, problem, config.observation)), problem.max_acceleration)
+        u = jnp.where(jax.random.uniform(k_mix) < config.beta_s, u_h, u)
+
+    x_new, ok = edge_check(x_near, u, dt, problem, margin=config.edge_margin)
+    ok = ok & active
+    slot = jnp.where(ok, tree.count, capacity)  # capacity is out of range: the write is dropped
+    reached = ok & in_goal(x_new, problem)
+    edge_cost = jnp.sum(u**2) * dt
+    return tree.replace(
+        states=tree.states.at[slot].set(x_new, mode="drop"),
+        times=tree.times.at[slot].set(t_near + dt, mode="drop"),
+        parents=tree.parents.at[slot].set(nearest.astype(jnp.int32), mode="drop"),
+        controls=tree.controls.at[slot].set(u, mode="drop"),
+        durations=tree.durations.at[slot].set(dt, mode="drop"),
+        costs=tree.costs.at[slot].set(tree.costs[nearest] + edge_cost, mode="drop"),
+        count=tree.count + ok.astype(jnp.int32),
+        iterations=tree.iterations + active.astype(jnp.int32),
+        solved=tree.solved | reached,
+        goal_node=jnp.where(reached, slot, tree.goal_node).astype(jnp.int32),
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("prefix",), donate_argnames=("trees",))
+def run_chunk(
+    trees: Tree,
+    problems: Problem,
+    keys: jax.Array,
+    budgets: jax.Array,
+    num_steps: jax.Array,
+    config: PlannerConfig,
+    steer_fn: Optional[SteerFn] = None,
+    distance_fn: Optional[DistanceFn] = None,
+    *,
+    prefix: int,
+) -> Tree:
+    """``num_steps`` expansions of B maps in lock-step.
+
+    Args:
+      trees: batched :class:`Tree` ``[B, C, ...]`` (donated: updated in place).
+      problems: batched planning problems ``[B, ...]`` (see :func:`planning_problem`).
+      keys: ``[B]`` per-map base keys. budgets: ``[B]`` int32 iteration limits.
+      num_steps: [] int32, traced, so chunk lengths do not recompile.
+      config: the planner config (its floats are traced).
+      steer_fn, distance_fn: heuristics or None (pytrees: wrap in ``jax.tree_util.Partial``).
+      prefix: static, >= count + num_steps for every map.
+    """
+    step = jax.vmap(
+        functools.partial(expand, prefix=prefix), in_axes=(0, 0, 0, 0, None, None, None)
+    )
+    return jax.lax.fori_loop(
+        0, num_steps, lambda _, t: step(t, problems, keys, budgets, config, steer_fn, distance_fn), trees
+    )

@@ -1,0 +1,96 @@
+"""The search tree: one frozen pytree of fixed-capacity arrays, plus prefix tiers.
+
+A tree has capacity ``C``; slots ``[0, count)`` hold live nodes, slot ``ROOT_INDEX`` is
+the start. Shapes below are for one map; the engine stacks trees with a leading map axis
+``B`` (``states: [B, C, N, 4]``). The same class carries host copies (numpy arrays cut to
+``count``) in the planner's results, for plotting and path extraction.
+
+Nearest-neighbour search reads only a static prefix ``[0, P)`` of the buffers, with P
+taken from :func:`tier_sizes` (1k, 2k, 4k, ... then C), so a step costs O(live nodes)
+and not O(C); each tier is one compiled version of the kernel.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+
+@struct.dataclass
+class Tree:
+    states: jax.Array  # [C, N, 4] robot states [x, y, vx, vy]
+    times: jax.Array  # [C] time of the node [s]
+    parents: jax.Array  # [C] int32 parent slot; NO_PARENT for the root and empty slots
+    controls: jax.Array  # [C, N, 2] control of the edge into the node [m/s^2]
+    durations: jax.Array  # [C] duration of the edge into the node [s]
+    costs: jax.Array  # [C] cost-to-come sum_i ||u^i||^2 dt along the path
+    count: jax.Array  # [] int32 live nodes
+    iterations: jax.Array  # [] int32 expansions attempted
+    solved: jax.Array  # [] bool, a node reached the goal set
+    goal_node: jax.Array  # [] int32 slot of the first goal node, NO_NODE until solved
+
+    ROOT_INDEX: ClassVar[int] = 0
+    NO_PARENT: ClassVar[int] = -1
+    NO_NODE: ClassVar[int] = -1
+
+    @property
+    def capacity(self) -> int:
+        return self.states.shape[-3]
+
+    @property
+    def num_robots(self) -> int:
+        return self.states.shape[-2]
+
+
+def init_tree(start: jax.Array, capacity: int) -> Tree:
+    """An empty tree of ``capacity`` slots rooted at ``start`` [N, 4] (one map)."""
+    n = start.shape[0]
+    states = jnp.zeros((capacity, n, 4), start.dtype).at[Tree.ROOT_INDEX].set(start)
+    return Tree(
+        states=states,
+        times=jnp.zeros((capacity,), start.dtype),
+        parents=jnp.full((capacity,), Tree.NO_PARENT, jnp.int32),
+        controls=jnp.zeros((capacity, n, 2), start.dtype),
+        durations=jnp.zeros((capacity,), start.dtype),
+        costs=jnp.zeros((capacity,), start.dtype),
+        count=jnp.asarray(1, jnp.int32),
+        iterations=jnp.asarray(0, jnp.int32),
+        solved=jnp.asarray(False),
+        goal_node=jnp.asarray(Tree.NO_NODE, jnp.int32),
+    )
+
+
+def tree_nbytes(num_robots: int, capacity: int) -> int:
+    """Bytes of one map's tree, derived from the shapes :func:`init_tree` builds."""
+    shapes = jax.eval_shape(lambda s: init_tree(s, capacity), jax.ShapeDtypeStruct((num_robots, 4), jnp.float32))
+    return sum(int(np.prod(s.shape)) * s.dtype.itemsize for s in jax.tree.leaves(shapes))
+
+
+def tier_sizes(capacity: int, base: int) -> tuple[int, ...]:
+    """Prefix lengths base, 2*base, 4*base, ... below capacity, then capacity itself."""
+    tiers, p = [], base
+    while p < capacity:
+        tiers.append(p)
+        p *= 2
+    return tuple(tiers) + (capacity,)
+
+
+def prefix_for(needed: int, capacity: int, base: int) -> int:
+    """The smallest tier that covers ``needed`` slots (capped at capacity)."""
+    needed = min(needed, capacity)
+    return next(p for p in tier_sizes(capacity, base) if p >= needed)
+
+
+def path_to(tree: Tree, node: int) -> np.ndarray:
+    """Host-side slot indices root -> node, following parent pointers of a numpy tree."""
+    parents = np.asarray(tree.parents)
+    path = [int(node)]
+    while parents[path[-1]] != Tree.NO_PARENT:
+        path.append(int(parents[path[-1]]))
+        if len(path) > len(parents):
+            raise ValueError("parent pointers contain a cycle")
+    return np.asarray(path[::-1])

@@ -1,0 +1,103 @@
+"""The batched driver end to end: NONE solves small maps, batch independence, variants.
+
+Seeds below are pinned where plain RRT solves quickly on the reference machine; each
+test tries a few in order, so a different float rounding elsewhere costs time, not a
+failure.
+"""
+
+import numpy as np
+import pytest
+
+from ldh_jax.generate import generate_maps
+from ldh_jax.planner import EngineConfig, PlannerConfig, analytic_heuristics, bind_variant, plan_instances
+from ldh_jax.problem import load_instance
+from ldh_jax.validate import validate
+from planner_cases import SWAP2, easy_instance
+
+SOLVE = PlannerConfig(capacity=8192, tier_base=8192)
+
+
+def solve_with_some_seed(inst, seeds, max_iterations=6000):
+    cfg = bind_variant("NONE", SOLVE).config
+    for seed in seeds:
+        (res,) = plan_instances([inst], cfg, seed=seed, max_iterations=max_iterations, progress=False)
+        if res.success:
+            return res
+    return res
+
+
+@pytest.mark.parametrize("which", ["swap2", "generated"])
+def test_none_solves_small_maps_and_solutions_validate(which):
+    if which == "swap2":
+        inst, seeds = load_instance(SWAP2), (15, 21, 23, 9)
+    else:
+        inst, seeds = generate_maps(2, 0.1, 12, 0)[11], (4, 3, 7, 1)
+    res = solve_with_some_seed(inst, seeds)
+    assert res.success, f"NONE did not solve {inst.name}"
+    report = validate(inst, res.solution)
+    assert report.valid, report.errors
+    assert res.cost == pytest.approx(res.solution.computed_cost)
+    assert res.makespan == pytest.approx(float(np.sum(res.solution.robots[0].durations)))
+    assert res.nodes == len(res.tree.parents) and res.iterations >= res.nodes - 1
+    assert res.tree.solved and res.reason == ""
+
+
+SMALL = PlannerConfig(capacity=256, tier_base=128)
+
+
+def _same(a, b):
+    assert (a.name, a.success, a.reason, a.iterations, a.nodes) == (b.name, b.success, b.reason, b.iterations, b.nodes)
+    assert a.cost == b.cost or (np.isnan(a.cost) and np.isnan(b.cost))
+    for name in ("states", "times", "parents", "controls", "durations", "costs"):
+        np.testing.assert_array_equal(getattr(a.tree, name), getattr(b.tree, name))
+
+
+def test_a_map_gives_identical_results_alone_and_in_a_batch_of_64():
+    # 50 easy maps finish within the first chunk; the 14 others are re-packed 64 -> 16.
+    maps = generate_maps(2, 0.1, 14, 0) + [easy_instance(f"easy_{k:02d}") for k in range(50)]
+    cfg = bind_variant("NONE", SMALL).config
+    notes = []
+    batch = plan_instances(maps, cfg, seed=5, max_iterations=150, progress=False, log=notes.append)
+    assert [r.name for r in batch] == [m.name for m in maps]
+    assert all(r.success for r in batch[14:])
+    assert any("re-packing 14 unfinished maps from a batch of 64 into 16" in n for n in notes), notes
+    assert all(r.iterations == 150 for r in batch[:14] if not r.success)
+    for k in (0, 9, 20):
+        (alone,) = plan_instances([maps[k]], cfg, seed=5, max_iterations=150, progress=False)
+        _same(alone, batch[k])
+
+
+@pytest.mark.parametrize("variant", ["STEER", "DISTANCE", "BOTH"])
+def test_heuristic_variants_run_through_the_same_loop(variant):
+    steer, dist = analytic_heuristics()
+    maps = [easy_instance(), generate_maps(2, 0.1, 1, 0)[0]]
+    binding = bind_variant(variant, SMALL, steer, dist)
+    assert (binding.steer_fn is None) == (variant == "DISTANCE")
+    assert (binding.distance_fn is None) == (variant == "STEER")
+    res = plan_instances(maps, binding.config, steer_fn=binding.steer_fn, distance_fn=binding.distance_fn,
+                         seed=1, max_iterations=100, progress=False)
+    (plain,) = plan_instances(maps[1:], bind_variant("NONE", SMALL).config, seed=1, max_iterations=100,
+                              progress=False)
+    assert res[0].success and validate(maps[0], res[0].solution).valid
+    hard = res[1]
+    assert hard.iterations == 100 or hard.success
+    k = np.arange(1, hard.nodes)
+    assert np.all(hard.tree.parents[k] < k)
+    assert not np.array_equal(hard.tree.parents, plain.tree.parents) or \
+        not np.array_equal(hard.tree.controls, plain.tree.controls)  # the heuristics changed the search
+    if hard.success:
+        assert validate(maps[1], hard.solution).valid
+
+
+def test_time_limit_stops_every_map():
+    res = plan_instances([easy_instance(), generate_maps(2, 0.1, 1, 0)[0]], bind_variant("NONE", SMALL).config,
+                         time_limit=1e-9, progress=False)
+    assert [r.reason for r in res] == ["timeout", "timeout"]
+    assert all(r.iterations == 0 and r.solution is None and np.isnan(r.cost) for r in res)
+
+
+def test_unknown_variant_and_missing_heuristic():
+    with pytest.raises(ValueError, match="unknown variant"):
+        bind_variant("FAST", SMALL)
+    with pytest.raises(ValueError, match="needs a steer_fn"):
+        bind_variant("STEER", SMALL)
