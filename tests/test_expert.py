@@ -125,3 +125,12 @@ def test_expert_drops_starts_closer_than_conflict_distance():
     # 0.28 m apart: valid discs, but closer than d_safe, so the discrete model cannot start.
     res = solve_expert(make_instance([(1.0, 1.0), (1.28, 1.0)], [(5.0, 5.0), (6.0, 6.0)]))
     assert not res.kept and res.reason == "starts_closer_than_d_safe"
+
+
+def test_expert_time_stretch_retry_recovers_from_too_short_steps():
+    # 0.4 s per 0.5 m step is beyond ||v|| <= 0.5: the first QP is infeasible, the stretch fixes it.
+    inst = make_instance([(1.0, 1.0), (3.0, 1.0)], [(3.0, 1.0), (1.0, 1.0)])
+    res = solve_expert(inst, ExpertConfig(step_time=0.4, stretch=2.0, max_retries=3))
+    assert res.kept and res.retries >= 1
+    assert res.solution.meta["step_time"] >= 0.8 - 1e-9
+    assert validate(inst, res.solution).valid
