@@ -9,7 +9,8 @@ Prints and writes:
 * step time at ~1k live nodes for tree capacity 4k vs 64k (the cost must follow the live
   nodes, not the capacity);
 * step time against the prefix tier at fixed capacity (what a growing tree pays);
-* peak memory (process RSS; device peak where the backend reports it).
+* peak memory (process RSS; device peak where the backend reports it), after allocating
+  the issue's target batch B=100 x N=16 x C=50k (full run only) next to its estimate.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from ldh_jax.generate import generate_maps
-from ldh_jax.planner import PlannerConfig, bind_variant, init_tree, map_key, planning_problem, run_chunk
+from ldh_jax.planner import PlannerConfig, bind_variant, init_tree, map_key, plan_instances, planning_problem, run_chunk
 from ldh_jax.planner.engine import estimate_memory, padded_obstacles
 from ldh_jax.planner.config import EngineConfig
 from ldh_jax.planner.tree import tree_nbytes
@@ -40,36 +41,40 @@ def _setup(maps, config):
     return trees, problems, keys, budgets
 
 
-def _chunk(state, config, steps, prefix):
+STEPS = EngineConfig.steps_per_call  # static steps per jitted call, as the engine uses
+
+
+def _chunk(state, config, calls, prefix):
+    """``calls`` x STEPS expansions, dispatched back to back, one sync; returns seconds."""
     trees, problems, keys, budgets = state
     t0 = time.perf_counter()
-    trees = run_chunk(trees, problems, keys, budgets, jnp.int32(steps), config, prefix=prefix)
+    for _ in range(calls):
+        trees = run_chunk(trees, problems, keys, budgets, config, prefix=prefix, num_steps=STEPS)
     trees.count.block_until_ready()
     return (trees, problems, keys, budgets), time.perf_counter() - t0
 
 
-def throughput(maps, config, prefix=1024, target_s=1.5, max_steps=900):
+def throughput(maps, config, prefix=1024, target_s=1.5):
     """Expansions/s and valid nodes/s with trees below ``prefix`` nodes."""
     state = _setup(maps, config)
-    state, compile_s = _chunk(state, config, 8, prefix)  # compiles
-    state, probe = _chunk(state, config, 8, prefix)
-    steps = int(max(8, min(max_steps, prefix - 40, target_s / max(probe / 8, 1e-9))))
+    state, compile_s = _chunk(state, config, 1, prefix)  # compiles
+    state, probe = _chunk(state, config, 1, prefix)
+    calls = int(max(1, min((prefix - 3 * STEPS) // STEPS, target_s / max(probe, 1e-9))))
     it0, n0 = int(state[0].iterations.sum()), int(state[0].count.sum())
-    state, dt = _chunk(state, config, steps, prefix)
+    state, dt = _chunk(state, config, calls, prefix)
     it1, n1 = int(state[0].iterations.sum()), int(state[0].count.sum())
+    steps = calls * STEPS
     return {"steps": steps, "seconds": dt, "step_ms": 1e3 * dt / steps, "expansions_per_s": (it1 - it0) / dt,
             "nodes_per_s": (n1 - n0) / dt, "mean_nodes": n1 / len(maps), "compile_s": compile_s}
 
 
-def step_time_at(maps, config, live=1000, prefix=2048, steps=200):
+def step_time_at(maps, config, live=1000, prefix=2048, calls=6):
     """Step time (ms) once the trees hold about ``live`` nodes, scanning ``prefix`` slots."""
     state = _setup(maps, config)
     while int(state[0].count.max()) < live:
-        grow = min(256, prefix - int(state[0].count.max()) - steps)
-        state, _ = _chunk(state, config, max(grow, 1), prefix)
-    state, _ = _chunk(state, config, 4, prefix)  # warm
-    state, dt = _chunk(state, config, steps, prefix)
-    return {"live_nodes": int(state[0].count.mean()), "prefix": prefix, "step_ms": 1e3 * dt / steps}
+        state, _ = _chunk(state, config, 4, prefix)
+    state, dt = _chunk(state, config, calls, prefix)
+    return {"live_nodes": int(state[0].count.mean()), "prefix": prefix, "step_ms": 1e3 * dt / (calls * STEPS)}
 
 
 def peak_memory():
@@ -116,14 +121,18 @@ def main(argv=None) -> int:
     big = config.replace(capacity=65536)
     state = _setup(maps, big)
     for p in ((1024, 4096) if args.quick else (1024, 4096, 16384, 65536)):
-        state, _ = _chunk(state, big, 2, p)
-        state, dt = _chunk(state, big, 50, p)
-        tiers.append({"prefix": p, "step_ms": 1e3 * dt / 50})
+        state, _ = _chunk(state, big, 1, p)
+        state, dt = _chunk(state, big, 2, p)
+        tiers.append({"prefix": p, "step_ms": 1e3 * dt / (2 * STEPS)})
     print("step time vs prefix tier (capacity 64k): " + ", ".join(f"{t['prefix']}: {t['step_ms']:.3f} ms" for t in tiers))
-    mem = peak_memory()
     paper = estimate_memory(100, 16, 16, PlannerConfig(capacity=50_000))
+    if not args.quick:  # allocate the issue's memory target for real: B=100 x N=16 x C=50k
+        plan_instances(generate_maps(16, 0.1, 100, 0), config.replace(capacity=50_000), max_iterations=40,
+                       progress=False, keep_trees=False)
+    mem = peak_memory()
     print(f"peak memory: RSS {mem['rss_peak_mb']:.0f} MB" + (f", device {mem['device_peak_mb']:.0f} MB" if "device_peak_mb" in mem else "")
-          + f"; estimate for B=100 x N=16 x C=50k: {paper / 1e9:.2f} GB (limit 24 GB)")
+          + f"{' after B=100 x N=16 x C=50k' if not args.quick else ''}; estimate for B=100 x N=16 x C=50k: "
+          f"{paper / 1e9:.2f} GB (limit 24 GB)")
     result = {"machine": machine, "jax": jax.__version__, "load_average": os.getloadavg()[0], "quick": args.quick,
               "capacity": config.capacity, "throughput": rows, "capacity_step_ms": {str(k): v for k, v in capacity.items()},
               "capacity_ratio": ratio, "prefix_tiers": tiers, "memory": mem, "paper_scale_estimate_bytes": paper}

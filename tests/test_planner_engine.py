@@ -101,3 +101,13 @@ def test_unknown_variant_and_missing_heuristic():
         bind_variant("FAST", SMALL)
     with pytest.raises(ValueError, match="needs a steer_fn"):
         bind_variant("STEER", SMALL)
+
+
+def test_heuristic_variant_is_batch_independent_too():
+    steer, dist = analytic_heuristics()
+    b = bind_variant("BOTH", SMALL, steer, dist)
+    maps = generate_maps(2, 0.1, 3, 0) + [easy_instance()]
+    kw = dict(steer_fn=b.steer_fn, distance_fn=b.distance_fn, seed=2, max_iterations=100, progress=False)
+    batch = plan_instances(maps, b.config, **kw)
+    (alone,) = plan_instances(maps[:1], b.config, **kw)
+    _same(alone, batch[0])

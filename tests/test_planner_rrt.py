@@ -21,13 +21,18 @@ NONE = PlannerConfig(capacity=C, tier_base=C, beta_s=0.0, beta_d=0.0)
 FREE = make_instance([[1, 1, 0, 0], [3, 3, 0, 0]], [[3, 1, 0, 0], [1, 3, 0, 0]], boxes=[(1.8, 1.8, 2.2, 2.2)])
 
 
+STEPS = 10  # static steps per call; tests repeat calls rather than vary it
+
+
 def grow(inst, steps, config=NONE, steer_fn=None, distance_fn=None, budget=10**6, seed=0, capacity=C, prefix=C):
     problems = planning_problem(stack_problems([inst], 8))
     trees = jax.vmap(init_tree, in_axes=(0, None))(problems.start, capacity)
     keys = map_key(seed, inst.name)[None]
-    out = run_chunk(trees, problems, keys, jnp.asarray([budget], jnp.int32), jnp.int32(steps),
-                    config.replace(capacity=capacity), steer_fn, distance_fn, prefix=prefix)
-    return jax.tree.map(lambda a: np.asarray(a[0]), out), problems
+    assert steps % STEPS == 0
+    for _ in range(steps // STEPS):
+        trees = run_chunk(trees, problems, keys, jnp.asarray([budget], jnp.int32), config.replace(capacity=capacity),
+                          steer_fn, distance_fn, prefix=prefix, num_steps=STEPS)
+    return jax.tree.map(lambda a: np.asarray(a[0]), trees), problems
 
 
 def const_steer(obs):
@@ -145,9 +150,9 @@ def test_distance_heuristic_sees_k_candidates():
     assert np.all(guided.parents[k] < k)
 
 
-def test_no_retrace_for_chunk_length_betas_or_fresh_wrappers():
-    grow(FREE, 3, NONE.replace(beta_s=0.5), steer_fn=Partial(const_steer))
+def test_no_retrace_for_betas_budgets_seeds_or_fresh_wrappers():
+    grow(FREE, 10, NONE.replace(beta_s=0.5), steer_fn=Partial(const_steer))
     before = run_chunk._cache_size()
-    grow(FREE, 5, NONE.replace(beta_s=0.25, goal_bias=0.1, lambda_t=0.0), steer_fn=Partial(const_steer))
-    grow(FREE, 9, NONE.replace(beta_s=1.0), steer_fn=Partial(const_steer), budget=4, seed=3)
+    grow(FREE, 20, NONE.replace(beta_s=0.25, goal_bias=0.1, lambda_t=0.0), steer_fn=Partial(const_steer))
+    grow(FREE, 30, NONE.replace(beta_s=1.0, dt_max=0.5), steer_fn=Partial(const_steer), budget=4, seed=3)
     assert run_chunk._cache_size() == before

@@ -50,8 +50,8 @@ class PlannerConfig:
 
 @dataclasses.dataclass(frozen=True)
 class EngineConfig:
-    chunk_seconds: float = 0.5  # target wall time of one jitted chunk (budget checks happen between chunks)
-    min_chunk_steps: int = 4  # steps of the first chunk of a new shape (it also compiles)
+    chunk_seconds: float = 0.5  # target wall time between budget checks (one host sync per chunk)
+    steps_per_call: int = 32  # static trip count of one jitted call; a chunk is several calls
     max_chunk_steps: int = 4096
     bucket_ratio: int = 4  # batch sizes B, B/r, B/r^2, ..., 1 for re-packing unsolved maps
     memory_limit_gb: float = 24.0  # refuse a batch whose estimated footprint exceeds this

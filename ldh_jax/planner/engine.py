@@ -9,8 +9,10 @@ between chunks a Python loop
 * collects maps that finished (solved, budget or capacity spent) to the host, once,
 * re-packs the unsolved maps into a smaller bucket (B, B/r, B/r^2, ..., 1) when enough
   have finished, so solved maps stop costing, with a bounded number of compiled shapes,
-* picks the nearest-neighbour prefix tier and the chunk length (aiming at
-  ``EngineConfig.chunk_seconds`` per chunk), and drives a tqdm bar.
+* picks the nearest-neighbour prefix tier and the chunk length (a number of calls of
+  ``EngineConfig.steps_per_call`` static steps, aiming at ``chunk_seconds`` per chunk),
+  and drives a tqdm bar. Calls within a chunk are dispatched without waiting, so the
+  host syncs once per chunk, never per step.
 
 Per-map results do not depend on the batch: every map has its own RNG stream derived
 from ``(seed, map name)``, and a map's expansions depend only on that stream.
@@ -226,21 +228,26 @@ def plan_batch(
             live = [True] * len(active) + [False] * (size - len(active))
             active = list(range(len(active)))
             count, iters = count[index], iters[index]
-        # Chunk length: within the tier, the iteration budget and the time left.
+        # Chunk: a few calls of S static steps, within the tier, the budgets and the time left.
+        steps = engine.steps_per_call
         max_count = int(max(count[s] for s in active))
-        prefix = prefix_for(max_count + engine.min_chunk_steps, capacity, config.tier_base)
+        prefix = prefix_for(max_count + steps, capacity, config.tier_base)
         shape = (len(slots), prefix)
-        n = engine.min_chunk_steps
+        calls = 1  # the first call of a new shape also compiles
         if shape in step_time:
-            n = int(engine.chunk_seconds / max(step_time[shape], 1e-9))
+            calls = int(engine.chunk_seconds / max(step_time[shape] * steps, 1e-9))
             if time_limit is not None:
-                n = min(n, int((time_limit - elapsed) / max(step_time[shape], 1e-9)))
-        n = max(1, min(n, engine.max_chunk_steps, prefix - max_count, budget - int(min(iters[s] for s in active))))
+                calls = min(calls, int((time_limit - elapsed) / max(step_time[shape] * steps, 1e-9)))
+        room = (prefix - max_count) // steps if prefix < capacity else calls
+        left = -(-(budget - int(min(iters[s] for s in active))) // steps)
+        calls = max(1, min(calls, room, left, engine.max_chunk_steps // steps))
         t0 = time.perf_counter()
-        trees = run_chunk(trees, problems, keys, budgets, jnp.int32(n), config, steer_fn, distance_fn, prefix=prefix)
+        for _ in range(calls):  # dispatched asynchronously; one sync below
+            trees = run_chunk(trees, problems, keys, budgets, config, steer_fn, distance_fn,
+                              prefix=prefix, num_steps=steps)
         trees.count.block_until_ready()
         if shape in seen:
-            step_time[shape] = (time.perf_counter() - t0) / n
+            step_time[shape] = (time.perf_counter() - t0) / (calls * steps)
         seen.add(shape)
         bar.set_postfix(nodes=int(np.sum(count[active])), B=len(slots), P=prefix, refresh=False)
     bar.close()

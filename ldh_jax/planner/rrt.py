@@ -1,8 +1,8 @@
 """Algorithm 1 (RRT with decentralized heuristics): one expansion of one map's tree.
 
 :func:`expand` is written for a single map and a single step; :func:`run_chunk` vmaps it
-over the map axis ``B`` and repeats it ``num_steps`` times in a ``fori_loop`` whose trip
-count is a scalar shared by the batch. Maps that are solved or out of budget keep
+over the map axis ``B`` and repeats it ``num_steps`` times in a ``fori_loop`` with a
+static trip count shared by the batch. Maps that are solved or out of budget keep
 stepping but write nothing, so no batched predicate ever selects over the buffers.
 
 Writes go to slot ``count`` with ``.at[slot].set(..., mode='drop')``; a rejected edge
@@ -156,29 +156,33 @@ def expand(
     )
 
 
-@functools.partial(jax.jit, static_argnames=("prefix",), donate_argnames=("trees",))
+@functools.partial(jax.jit, static_argnames=("prefix", "num_steps"), donate_argnames=("trees",))
 def run_chunk(
     trees: Tree,
     problems: Problem,
     keys: jax.Array,
     budgets: jax.Array,
-    num_steps: jax.Array,
     config: PlannerConfig,
     steer_fn: Optional[SteerFn] = None,
     distance_fn: Optional[DistanceFn] = None,
     *,
     prefix: int,
+    num_steps: int,
 ) -> Tree:
     """``num_steps`` expansions of B maps in lock-step.
+
+    The trip count is static, so XLA sees a known-trip-count loop: no per-step predicate
+    travels back to the host on accelerators. The driver repeats calls (dispatched
+    asynchronously) instead of varying the length.
 
     Args:
       trees: batched :class:`Tree` ``[B, C, ...]`` (donated: updated in place).
       problems: batched planning problems ``[B, ...]`` (see :func:`planning_problem`).
       keys: ``[B]`` per-map base keys. budgets: ``[B]`` int32 iteration limits.
-      num_steps: [] int32, traced, so chunk lengths do not recompile.
-      config: the planner config (its floats are traced).
+      config: the planner config (its floats are traced: a beta sweep does not recompile).
       steer_fn, distance_fn: heuristics or None (pytrees: wrap in ``jax.tree_util.Partial``).
       prefix: static, >= count + num_steps for every map.
+      num_steps: static steps per call.
     """
     step = jax.vmap(
         functools.partial(expand, prefix=prefix), in_axes=(0, 0, 0, 0, None, None, None)
