@@ -26,6 +26,19 @@ def point_box_distance(p: jnp.ndarray, lo: jnp.ndarray, hi: jnp.ndarray) -> jnp.
     return jnp.sqrt(jnp.sum(d * d))
 
 
+# An optimal 12-comparator sorting network for 6 values: the same result as jnp.sort,
+# but plain min/max ops, which vectorize under vmap (XLA's sort does not; it was a
+# quarter of the planner's step time on CPU).
+_SORT6 = ((1, 2), (0, 2), (0, 1), (4, 5), (3, 5), (3, 4), (0, 3), (1, 4), (2, 5), (2, 4), (1, 3), (2, 3))
+
+
+def _sort6(x: jnp.ndarray) -> jnp.ndarray:
+    v = [x[i] for i in range(6)]
+    for i, j in _SORT6:
+        v[i], v[j] = jnp.minimum(v[i], v[j]), jnp.maximum(v[i], v[j])
+    return jnp.stack(v)
+
+
 def segment_box_distance(p0: jnp.ndarray, p1: jnp.ndarray, lo: jnp.ndarray, hi: jnp.ndarray) -> jnp.ndarray:
     """Exact minimum distance from segment p0->p1 ([2] each) to box [lo, hi].
 
@@ -38,7 +51,7 @@ def segment_box_distance(p0: jnp.ndarray, p1: jnp.ndarray, lo: jnp.ndarray, hi: 
     safe = jnp.where(d == 0.0, 1.0, d)
     cross = jnp.concatenate([(lo - p0) / safe, (hi - p0) / safe])  # [4]
     cross = jnp.where(jnp.concatenate([d, d]) == 0.0, 0.0, cross)
-    cand = jnp.sort(jnp.clip(jnp.concatenate([jnp.array([0.0, 1.0], p0.dtype), cross]), 0.0, 1.0))  # [6]
+    cand = _sort6(jnp.clip(jnp.concatenate([jnp.array([0.0, 1.0], p0.dtype), cross]), 0.0, 1.0))  # [6]
     a, b = cand[:-1], cand[1:]  # [5] pieces
     mid = 0.5 * (a + b)
     q = p0[None, :] + mid[:, None] * d[None, :]  # [5, 2]
