@@ -43,8 +43,10 @@ class PlannerConfig:
             raise ValueError(f"need 0 < dt_min <= dt_max, got [{self.dt_min}, {self.dt_max}]")
         if self.capacity < max(2, self.k_nearest):
             raise ValueError(f"capacity {self.capacity} must be >= max(2, k_nearest={self.k_nearest})")
-        if self.num_controls < 1 or self.k_nearest < 1 or self.tier_base < 1:
-            raise ValueError("num_controls, k_nearest and tier_base must be >= 1")
+        if self.num_controls < 1 or self.k_nearest < 1:
+            raise ValueError("num_controls and k_nearest must be >= 1")
+        if self.tier_base < self.k_nearest:
+            raise ValueError(f"tier_base {self.tier_base} must be >= k_nearest={self.k_nearest}")
         return self
 
 

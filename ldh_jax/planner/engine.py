@@ -256,7 +256,7 @@ def plan_batch(
 
 def plan_instances(
     instances: Sequence[Instance],
-    config: PlannerConfig = PlannerConfig(),
+    config: PlannerConfig,
     *,
     steer_fn: Optional[SteerFn] = None,
     distance_fn: Optional[DistanceFn] = None,
