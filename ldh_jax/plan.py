@@ -18,13 +18,15 @@ import json
 import os
 import sys
 import time
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
 import jax
 
 from ldh_jax.errors import InputError
-from ldh_jax.planner import VARIANTS, EngineConfig, PlannerConfig, analytic_heuristics, bind_variant, plan_instances
-from ldh_jax.problem import atomic_write_text, load_instance
+from ldh_jax.planner import (
+    VARIANTS, EngineConfig, MapResult, PlannerConfig, analytic_heuristics, bind_variant, plan_instances,
+)
+from ldh_jax.problem import Instance, atomic_write_text, load_instance
 from ldh_jax.results import write_results
 from ldh_jax.solution import save_solution
 from ldh_jax.validate import validate
@@ -44,6 +46,31 @@ def find_maps(paths: list[str]) -> list[str]:
         else:
             files.append(p)
     return files
+
+
+def result_rows(instances: Sequence[Instance], results: Sequence[MapResult], sol_dir: str, out: str, *,
+                variant: str, seed: int, planner: str = "joint") -> list[dict]:
+    """Validate each solution, write the valid ones to ``sol_dir/<map>.yaml``, return CSV rows.
+
+    Rows carry :data:`ldh_jax.results.RESULT_FIELDS`; ``solution`` is relative to ``out``.
+    A solution that fails validation (never expected) is not written; its row says why.
+    """
+    rows = []
+    for inst, r in zip(instances, results):
+        row = dict(map=r.name, n_robots=r.n_robots, variant=variant, planner=planner, seed=seed,
+                   success=False, reason=r.reason, iterations=r.iterations, nodes=r.nodes,
+                   wall_time=r.wall_time, cost="", makespan="", solution="")
+        if r.solution is not None:
+            sol = dataclasses.replace(r.solution, meta={**r.solution.meta, "variant": variant})
+            report = validate(inst, sol)
+            if report.valid:
+                path = os.path.join(sol_dir, f"{r.name}.yaml")
+                save_solution(sol, path)
+                row.update(success=True, cost=r.cost, makespan=r.makespan, solution=os.path.relpath(path, out))
+            else:
+                row.update(reason=f"invalid: {report.errors[0]}")
+        rows.append(row)
+    return rows
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -97,21 +124,8 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
     )
     total = time.perf_counter() - t0
 
-    rows = []
-    for inst, r in zip(instances, results):
-        row = dict(map=r.name, n_robots=r.n_robots, variant=args.variant, planner="joint", seed=args.seed,
-                   success=False, reason=r.reason, iterations=r.iterations, nodes=r.nodes,
-                   wall_time=r.wall_time, cost="", makespan="", solution="")
-        if r.solution is not None:
-            sol = dataclasses.replace(r.solution, meta={**r.solution.meta, "variant": args.variant})
-            report = validate(inst, sol)
-            if report.valid:
-                rel = os.path.join("solutions", f"{r.name}.yaml")
-                save_solution(sol, os.path.join(args.out, rel))
-                row.update(success=True, cost=r.cost, makespan=r.makespan, solution=rel)
-            else:  # never expected: the planner checks edges with a margin
-                row.update(reason=f"invalid: {report.errors[0]}")
-        rows.append(row)
+    rows = result_rows(instances, results, os.path.join(args.out, "solutions"), args.out,
+                       variant=args.variant, seed=args.seed)
     write_results(os.path.join(args.out, "results.csv"), rows)
     solved = sum(bool(row["success"]) for row in rows)
     summary = {

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ldh_jax.generate import generate_maps
-from ldh_jax.planner import EngineConfig, PlannerConfig, analytic_heuristics, bind_variant, plan_instances
+from ldh_jax.planner import PlannerConfig, analytic_heuristics, bind_variant, plan_instances
 from ldh_jax.problem import load_instance
 from ldh_jax.validate import validate
 from planner_cases import SWAP2, easy_instance
