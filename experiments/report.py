@@ -1,0 +1,103 @@
+"""Summaries and figures from results rows (any planner, baseline or expert).
+
+Rows are dicts with the :data:`ldh_jax.results.RESULT_FIELDS` columns plus ``config``
+(e.g. ``n4_d10``). Nodes and time are averaged over all maps of a cell (an unsolved map
+counts with what it spent); cost and makespan over the solved maps only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+
+import numpy as np
+
+VARIANT_ORDER = ("NONE", "DISTANCE", "STEER", "BOTH", "OMPL-RRT", "OMPL-SST", "EXPERT")
+
+
+def _num(v):
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return math.nan
+    return x
+
+
+def _order(variants):
+    known = [v for v in VARIANT_ORDER if v in variants]
+    return known + sorted(set(variants) - set(known))
+
+
+def cells(rows) -> dict:
+    """{(config, planner, variant): stats} with mean/std of nodes, time, cost, makespan."""
+    groups = defaultdict(list)
+    for r in rows:
+        groups[(r.get("config", f"n{r['n_robots']}"), r.get("planner", ""), r["variant"])].append(r)
+    out = {}
+    for key, rs in groups.items():
+        ok = np.array([_num(r["success"]) > 0 for r in rs])
+        stat = {"maps": len(rs), "solved": int(ok.sum()), "success_rate": float(ok.mean())}
+        for field, subset in (("nodes", None), ("wall_time", None), ("iterations", None), ("cost", ok), ("makespan", ok)):
+            vals = np.array([_num(r[field]) for r in rs])
+            if subset is not None:
+                vals = vals[subset]
+            vals = vals[np.isfinite(vals)]
+            stat[field] = (float(vals.mean()), float(vals.std())) if len(vals) else (math.nan, math.nan)
+        out[key] = stat
+    return out
+
+
+def markdown_table(rows) -> str:
+    stats = cells(rows)
+    head = "| config | planner | variant | solved | nodes | time [s] | cost | makespan [s] |\n|---|---|---|---|---|---|---|---|"
+    lines = [head]
+    for cfg in sorted({k[0] for k in stats}):
+        for planner in sorted({k[1] for k in stats if k[0] == cfg}):
+            for var in _order({k[2] for k in stats if k[:2] == (cfg, planner)}):
+                s = stats[(cfg, planner, var)]
+                f = lambda m: "–" if math.isnan(m[0]) else f"{m[0]:.4g} ± {m[1]:.2g}"  # noqa: E731
+                lines.append(f"| {cfg} | {planner} | {var} | {s['solved']}/{s['maps']} | {f(s['nodes'])} | "
+                             f"{f(s['wall_time'])} | {f(s['cost'])} | {f(s['makespan'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def bar_charts(rows, path: str, title: str = "") -> None:
+    """Paper Fig. 3 style: failure rate, nodes, path cost and time per config and variant."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ldh_jax.viz import save_figure
+
+    stats = cells(rows)
+    configs = sorted({(k[0], k[1]) for k in stats})
+    variants = _order({k[2] for k in stats})
+    panels = (("failure rate", None), ("nodes", "nodes"), ("path cost", "cost"), ("time [s]", "wall_time"))
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
+    width = 0.8 / max(1, len(variants))
+    x = np.arange(len(configs))
+    for ax, (label, field) in zip(axes, panels):
+        for j, var in enumerate(variants):
+            means, errs = [], []
+            for cfg in configs:
+                s = stats.get((*cfg, var))
+                if s is None:
+                    means.append(np.nan)
+                    errs.append(0.0)
+                elif field is None:
+                    p, n = 1 - s["success_rate"], s["maps"]
+                    means.append(p)
+                    errs.append(math.sqrt(p * (1 - p) / n) if n else 0.0)
+                else:
+                    means.append(s[field][0])
+                    errs.append(0.0 if math.isnan(s[field][1]) else s[field][1])
+            ax.bar(x + (j - (len(variants) - 1) / 2) * width, means, width, yerr=errs, capsize=2, label=var)
+        ax.set_xticks(x, [f"{c}\n{p}" if p not in ("", "joint") else c for c, p in configs], fontsize=8)
+        ax.set_title(label)
+        if field == "nodes":
+            ax.set_yscale("log")
+    axes[0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    save_figure(fig, path)

@@ -1,0 +1,141 @@
+"""β_s × β_d ablation on one config: heatmaps of success rate, nodes and cost, plus CSV.
+
+``python -m experiments.sweep --beta-s 0 0.25 0.5 0.75 1 --beta-d 0 0.5 1 --robots 4 --density 0.1``
+
+Every grid point plans the same maps in one batched call with both learned heads bound;
+the betas are traced planner parameters, so all grid points share one compiled kernel.
+Each grid point's rows go to ``OUT/cells/bs<..>_bd<..>.csv`` (a rerun skips finished
+points); ``OUT/sweep.csv`` and ``OUT/heatmaps.png`` are rebuilt at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import numpy as np
+
+from ldh_jax.errors import InputError
+from ldh_jax.results import read_results, write_results
+
+from experiments import report
+from experiments.evaluate import EvalConfig, config_name, maps_for
+
+
+def point_name(bs: float, bd: float) -> str:
+    return f"bs{bs:g}_bd{bd:g}"
+
+
+def sweep(beta_s, beta_d, cfg: EvalConfig, out: str, progress=True, log=print, heads=None) -> list[dict]:
+    from ldh_jax.planner import PlannerConfig, plan_instances
+    from ldh_jax.plan import result_rows
+
+    for b in list(beta_s) + list(beta_d):
+        if not 0.0 <= b <= 1.0:
+            raise InputError(None, "--beta-s/--beta-d", f"betas must lie in [0, 1], got {b}")
+    n, d = cfg.robots[0], cfg.densities[0]
+    cfgname = config_name(n, d)
+    insts, _ = maps_for(cfg, out, n, d)
+    if heads is None:
+        from ldh_jax import heads as heads_mod
+
+        heads = (heads_mod.load_steer(cfg.steer), heads_mod.load_distance(cfg.distance))
+    steer_fn, distance_fn = heads
+    rows: list[dict] = []
+    for bs in beta_s:
+        for bd in beta_d:
+            name = point_name(bs, bd)
+            path = os.path.join(out, "cells", f"{name}.csv")
+            if not os.path.exists(path):
+                pc = PlannerConfig(beta_s=float(bs), beta_d=float(bd), capacity=cfg.capacity)
+                res = plan_instances(insts, pc, steer_fn=steer_fn, distance_fn=distance_fn, seed=cfg.seed,
+                                     time_limit=cfg.time_limit, max_iterations=cfg.max_iterations,
+                                     batch=cfg.batch, progress=progress, keep_trees=False)
+                cell = result_rows(insts, res, os.path.join(out, "solutions", name), out, variant=name,
+                                   seed=cfg.seed)
+                for r in cell:
+                    r.update(config=cfgname, beta_s=bs, beta_d=bd)
+                write_results(path, cell)
+                log(f"[done] {name}: {sum(int(r['success']) for r in cell)}/{len(cell)} solved")
+            else:
+                log(f"[skip] {name}: done")
+            rows += read_results(path)
+    write_results(os.path.join(out, "sweep.csv"), rows)
+    heatmaps(rows, beta_s, beta_d, os.path.join(out, "heatmaps.png"), title=cfgname)
+    return rows
+
+
+def grid(rows, beta_s, beta_d):
+    """Arrays [len(beta_s), len(beta_d)] of success rate, mean nodes, mean cost (solved)."""
+    stats = report.cells(rows)
+    shape = (len(beta_s), len(beta_d))
+    out = {k: np.full(shape, np.nan) for k in ("success_rate", "nodes", "cost")}
+    for i, bs in enumerate(beta_s):
+        for j, bd in enumerate(beta_d):
+            s = next((v for k, v in stats.items() if k[2] == point_name(bs, bd)), None)
+            if s:
+                out["success_rate"][i, j] = s["success_rate"]
+                out["nodes"][i, j] = s["nodes"][0]
+                out["cost"][i, j] = s["cost"][0]
+    return out
+
+
+def heatmaps(rows, beta_s, beta_d, path: str, title: str = "") -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ldh_jax.viz import save_figure
+
+    g = grid(rows, beta_s, beta_d)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    for ax, (key, label) in zip(axes, (("success_rate", "success rate"), ("nodes", "nodes"), ("cost", "path cost"))):
+        im = ax.imshow(g[key], origin="lower", cmap="viridis", aspect="auto")
+        ax.set_xticks(range(len(beta_d)), [f"{b:g}" for b in beta_d])
+        ax.set_yticks(range(len(beta_s)), [f"{b:g}" for b in beta_s])
+        ax.set_xlabel("β_d")
+        ax.set_ylabel("β_s")
+        ax.set_title(label)
+        for (i, j), v in np.ndenumerate(g[key]):
+            ax.text(j, i, "–" if np.isnan(v) else f"{v:.3g}", ha="center", va="center", color="w", fontsize=8)
+        fig.colorbar(im, ax=ax)
+    if title:
+        fig.suptitle(title)
+    save_figure(fig, path)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__.split("\n")[0])
+    ap.add_argument("--beta-s", type=float, nargs="+", default=[0, 0.25, 0.5, 0.75, 1])
+    ap.add_argument("--beta-d", type=float, nargs="+", default=[0, 0.5, 1])
+    ap.add_argument("--robots", type=int, default=4)
+    ap.add_argument("--density", type=float, default=0.1)
+    ap.add_argument("--maps", type=int, default=5)
+    ap.add_argument("--time-limit", type=float, default=30.0)
+    ap.add_argument("--max-iterations", type=int, default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--capacity", type=int, default=50_000)
+    ap.add_argument("--steer", default=None)
+    ap.add_argument("--distance", default=None)
+    ap.add_argument("--out", default="runs/sweep")
+    ap.add_argument("--no-progress", action="store_true")
+    a = ap.parse_args(argv)
+    cfg = EvalConfig(robots=(a.robots,), densities=(a.density,), maps=a.maps, time_limit=a.time_limit,
+                     max_iterations=a.max_iterations, seed=a.seed, capacity=a.capacity, steer=a.steer,
+                     distance=a.distance)
+    try:
+        rows = sweep(a.beta_s, a.beta_d, cfg, a.out, progress=not a.no_progress)
+    except (InputError, ImportError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    g = grid(rows, a.beta_s, a.beta_d)
+    print("success rate (rows: beta_s, columns: beta_d)")
+    print(np.array2string(g["success_rate"], precision=2))
+    print(f"wrote {os.path.join(a.out, 'sweep.csv')} and heatmaps.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,55 @@
+"""Tiny end-to-end runs of the evaluation and the beta sweep (analytic heuristics)."""
+
+import os
+
+import numpy as np
+import pytest
+
+from ldh_jax.planner import analytic_heuristics
+from ldh_jax.problem import load_instance
+from ldh_jax.results import read_results
+from ldh_jax.solution import load_solution
+from ldh_jax.validate import validate
+
+from experiments import evaluate, sweep
+
+
+@pytest.fixture(scope="module")
+def heads():
+    return analytic_heuristics()
+
+
+def test_evaluate_is_resumable_and_validates(tmp_path, heads):
+    cfg = evaluate.EvalConfig(robots=(2,), densities=(0.1,), maps=2, variants=("NONE", "BOTH"),
+                              time_limit=30, max_iterations=300, capacity=2048, seed=0)
+    logs = []
+    rows = evaluate.evaluate(cfg, str(tmp_path), progress=False, log=logs.append, heads=heads)
+    assert len(rows) == 4 and {r["variant"] for r in rows} == {"NONE", "BOTH"}
+    for name in ("results.csv", "summary.md", "fig3.png"):
+        assert (tmp_path / name).exists()
+    for r in rows:
+        assert int(r["iterations"]) <= 300
+        if int(r["success"]):
+            inst = load_instance(tmp_path / "maps" / r["config"] / f"{r['map']}.yaml")
+            assert validate(inst, load_solution(tmp_path / r["solution"])).valid
+    # A rerun skips every finished cell and gives the same table.
+    logs.clear()
+    again = evaluate.evaluate(cfg, str(tmp_path), progress=False, log=logs.append, heads=heads)
+    assert all(line.startswith("[skip]") for line in logs)
+    assert [r["nodes"] for r in again] == [r["nodes"] for r in rows]
+
+
+def test_evaluate_rejects_unknown_names(tmp_path):
+    with pytest.raises(evaluate.InputError, match="--variants"):
+        evaluate.evaluate(evaluate.EvalConfig(variants=("FAST",)), str(tmp_path), progress=False)
+    assert evaluate.main(["--planner", "joint", "--baselines", "ompl-foo", "--out", str(tmp_path)]) == 2
+
+
+def test_sweep_grid(tmp_path, heads):
+    cfg = evaluate.EvalConfig(robots=(2,), densities=(0.1,), maps=2, time_limit=30, max_iterations=200,
+                              capacity=1024)
+    rows = sweep.sweep([0.0, 1.0], [0.0, 1.0], cfg, str(tmp_path), progress=False, log=lambda s: None, heads=heads)
+    assert len(rows) == 8
+    g = sweep.grid(rows, [0.0, 1.0], [0.0, 1.0])
+    assert g["success_rate"].shape == (2, 2) and np.all(np.isfinite(g["nodes"]))
+    assert (tmp_path / "heatmaps.png").stat().st_size > 1000
