@@ -1,8 +1,8 @@
 """The per-map expansion kernel: hand-checked distances, sampling, steering and inserts.
 
-Every test runs :func:`run_chunk` on one shape (B=1, C=64, prefix 64) so they share
-compiled code; the recompile guard checks that chunk lengths, float hyperparameters
-and fresh heuristic wrappers do not retrace.
+Tests run :func:`run_chunk` on few shapes (B=1, C=64, prefix 64, 10 steps per call) so
+they share compiled code; the recompile guard checks that float hyperparameters,
+budgets, seeds and fresh heuristic wrappers do not retrace.
 """
 
 import jax
