@@ -56,8 +56,7 @@ class Head:
     info: dict
 
     def __call__(self, obs: Observation) -> jnp.ndarray:
-        _check_shapes(self.model_cfg, obs)
-        return _apply_jit(self.model_cfg, self.params, obs)
+        return _bound_apply(self.model_cfg, self.params, obs)
 
     @property
     def fn(self) -> Callable[[Observation], jnp.ndarray]:

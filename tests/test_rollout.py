@@ -2,18 +2,16 @@
 
 from __future__ import annotations
 
-import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from ldh_jax.generate import generate_maps
 from ldh_jax.heads import save_head
 from ldh_jax.models import ModelConfig, init_params
 from ldh_jax.observation import ObservationConfig
-from ldh_jax.problem import Instance, save_instance, stack_problems, to_problem
+from ldh_jax.problem import Instance, load_instance, save_instance, stack_problems, to_problem
 from ldh_jax.results import RESULT_FIELDS, read_results
 from ldh_jax.rollout import (REASONS, RolloutConfig, RolloutResult, cost_to_go, make_rollout_fn, rollout, rollout_batch,
                              safe_control)
@@ -114,8 +112,6 @@ def test_rollout_cli_writes_valid_files(tmp_path):
     assert rollout_cli.main([*paths, "--out", str(out), "--steer", head, "--max-steps", "20"]) == 0
     rows = read_results(out / "results.csv")
     assert len(rows) == 3 and list(rows[0])[: len(RESULT_FIELDS)] == list(RESULT_FIELDS)
-    from ldh_jax.problem import load_instance
-
     for row, path in zip(rows, paths):
         sol = load_solution(out / row["solution"])
         assert sol.goal_mode == "per_robot"
@@ -128,3 +124,11 @@ def test_rollout_cli_writes_valid_files(tmp_path):
 def test_rollout_cli_bad_input(tmp_path, capsys):
     assert rollout_cli.main([str(tmp_path / "missing.yaml"), "--out", str(tmp_path), "--steer", str(tmp_path)]) == 2
     assert "error:" in capsys.readouterr().err
+
+
+def test_rollout_cli_defaults_to_the_shipped_head(tmp_path):
+    inst = generate_maps(4, 0.1, 1, seed=2)[0]
+    save_instance(inst, tmp_path / "m.yaml")
+    assert rollout_cli.main([str(tmp_path / "m.yaml"), "--out", str(tmp_path / "out"), "--max-steps", "50"]) == 0
+    row = read_results(tmp_path / "out" / "results.csv")[0]
+    assert validate(inst, load_solution(tmp_path / "out" / row["solution"])).valid

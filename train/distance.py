@@ -40,7 +40,7 @@ from ldh_jax.problem import stack_problems
 from ldh_jax.rollout import RolloutConfig, cost_to_go, make_rollout_fn
 from train.rollout import EVAL_CONFIGS, EVAL_SEED
 from train.shards import list_shards, write_shard
-from train.trainer import CONFIGS, Dataset, load_dataset, train
+from train.trainer import CONFIGS, load_dataset, train
 
 HELDOUT_SEED = EVAL_SEED + 1
 
