@@ -54,7 +54,8 @@ def draw_tree(ax, states: np.ndarray, parents: np.ndarray, count: int, max_edges
 
 def draw_solution(ax, sol: Solution) -> None:
     for r, c in zip(sol.robots, _colors(len(sol.robots))):
-        ax.plot(r.states[:, 0], r.states[:, 1], "-", color=c, lw=1.8)
+        ax.plot(r.states[:, 0], r.states[:, 1], "-", color="k", lw=3.2, zorder=3)
+        ax.plot(r.states[:, 0], r.states[:, 1], "-", color=c, lw=1.8, zorder=4)
 
 
 def figure(inst: Instance, sol: Solution | None = None, tree=None, title: str | None = None, ax=None):

@@ -36,6 +36,7 @@ from tqdm.auto import tqdm
 from ldh_jax.errors import InputError
 from ldh_jax.planner.config import EngineConfig, PlannerConfig
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
+from ldh_jax.moving import MovingObstacles
 from ldh_jax.planner.rrt import planning_problem, run_chunk
 from ldh_jax.planner.tree import Tree, init_tree, path_to, prefix_for, tree_nbytes
 from ldh_jax.problem import Instance, stack_problems
@@ -63,6 +64,7 @@ class MapResult:
     makespan: float  # seconds (nan when unsolved)
     solution: Optional[Solution]
     tree: Optional[Tree]
+    partial: Optional[Solution] = None  # what an unsolved run did plan (success: false), if any
 
 
 def map_key(seed: int, name: str) -> jax.Array:
@@ -170,8 +172,14 @@ def plan_batch(
     progress: bool = True,
     keep_trees: bool = True,
     log: Optional[Callable[[str], None]] = None,
+    budgets: Optional[Sequence[int]] = None,
+    moving: Optional[MovingObstacles] = None,
 ) -> list[MapResult]:
-    """Plan one batch of maps with the same robot count, all in lock-step."""
+    """Plan one batch of maps with the same robot count, all in lock-step.
+
+    ``budgets`` gives each map its own iteration limit (default: ``max_iterations``).
+    ``moving`` holds batched moving obstacles ``[B, ...]`` (the sequential planner).
+    """
     config.check()
     if config.beta_s > 0 and steer_fn is None:
         raise ValueError("beta_s > 0 needs a steer_fn (see ldh_jax.planner.bind_variant)")
@@ -186,12 +194,15 @@ def plan_batch(
     n_obs = padded_obstacles(instances, engine)
     capacity = config.capacity
     check_memory(n_maps, n_robots, n_obs, config, engine, log)
-    budget = INT32_MAX if max_iterations is None else int(max_iterations)
+    default = INT32_MAX if max_iterations is None else int(max_iterations)
+    budget_of = [default] * n_maps if budgets is None else [min(default, int(b)) for b in budgets]
+    if len(budget_of) != n_maps:
+        raise ValueError(f"budgets has {len(budget_of)} entries for {n_maps} maps")
 
     t_start = time.perf_counter()
     problems = planning_problem(stack_problems(instances, n_obs))
     keys = jnp.stack([map_key(seed, inst.name) for inst in instances])
-    budgets = jnp.full((n_maps,), budget, jnp.int32)
+    budgets = jnp.asarray(budget_of, jnp.int32)
     trees = jax.vmap(init_tree, in_axes=(0, None))(problems.start, capacity)
     slots = list(range(n_maps))  # slot -> map index; pads repeat a map with budget 0
     live = [True] * n_maps  # per slot: a real, unfinished map
@@ -207,10 +218,10 @@ def plan_batch(
         timed_out = time_limit is not None and elapsed >= time_limit
         prefix_now = prefix_for(int(max(count)), capacity, config.tier_base)
         for s, m in enumerate(slots):
-            if live[s] and (solved[s] or iters[s] >= budget or count[s] >= capacity or timed_out):
+            if live[s] and (solved[s] or iters[s] >= budget_of[m] or count[s] >= capacity or timed_out):
                 live[s] = False
                 host = jax.device_get(_take_slot(trees, jnp.int32(s), prefix_now))
-                results[m] = _finish(instances[m], host, elapsed, budget, capacity, seed, keep_trees)
+                results[m] = _finish(instances[m], host, elapsed, budget_of[m], capacity, seed, keep_trees)
                 bar.update(1)
         active = [s for s in range(len(slots)) if live[s]]
         if not active:
@@ -223,7 +234,9 @@ def plan_batch(
             index = active + [active[0]] * (size - len(active))
             gather = jnp.asarray(index)
             trees, problems, keys = _gather(trees, gather), _gather(problems, gather), _gather(keys, gather)
-            budgets = jnp.asarray([budget] * len(active) + [0] * (size - len(active)), jnp.int32)
+            if moving is not None:
+                moving = _gather(moving, gather)
+            budgets = jnp.asarray([budget_of[slots[s]] for s in active] + [0] * (size - len(active)), jnp.int32)
             slots = [slots[s] for s in index]
             live = [True] * len(active) + [False] * (size - len(active))
             active = list(range(len(active)))
@@ -239,11 +252,11 @@ def plan_batch(
             if time_limit is not None:
                 calls = min(calls, int((time_limit - elapsed) / max(step_time[shape] * steps, 1e-9)))
         room = (prefix - max_count) // steps if prefix < capacity else calls
-        left = -(-(budget - int(min(iters[s] for s in active))) // steps)
+        left = -(-max(budget_of[slots[s]] - int(iters[s]) for s in active) // steps)
         calls = max(1, min(calls, room, left, engine.max_chunk_steps // steps))
         t0 = time.perf_counter()
         for _ in range(calls):  # dispatched asynchronously; one sync below
-            trees = run_chunk(trees, problems, keys, budgets, config, steer_fn, distance_fn,
+            trees = run_chunk(trees, problems, keys, budgets, config, steer_fn, distance_fn, moving,
                               prefix=prefix, num_steps=steps)
         trees.count.block_until_ready()
         if shape in seen:

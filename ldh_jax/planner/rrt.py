@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 
 from ldh_jax.dynamics import clip_norm, edge_check, in_goal, propagate
+from ldh_jax.moving import MovingObstacles, moving_clearance
 from ldh_jax.observation import observe
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
@@ -107,12 +108,15 @@ def expand(
     config: PlannerConfig,
     steer_fn: Optional[SteerFn],
     distance_fn: Optional[DistanceFn],
+    moving: Optional[MovingObstacles] = None,
     *,
     prefix: int,
 ) -> Tree:
     """One RRT iteration on one map (unbatched); nearest search reads slots [0, prefix).
 
     Requires prefix >= tree.count. ``budget`` [] is the iteration limit of this map.
+    ``moving``: other robots' planned trajectories, checked exactly in time along the edge
+    (the sequential planner); None for joint planning.
     """
     capacity = tree.capacity
     active = (~tree.solved) & (tree.iterations < budget) & (tree.count < capacity)
@@ -143,6 +147,10 @@ def expand(
         u = jnp.where(jax.random.uniform(k_mix) < config.beta_s, u_h, u)
 
     x_new, ok = edge_check(x_near, u, dt, problem, margin=config.edge_margin)
+    if moving is not None:
+        gap = jax.vmap(moving_clearance, in_axes=(0, 0, None, None, 0, None))(
+            x_near[:, :2], x_near[:, 2:], t_near, dt, problem.radius, moving)
+        ok = ok & (jnp.min(gap) >= config.edge_margin)
     ok = ok & active
     slot = jnp.where(ok, tree.count, capacity)  # capacity is out of range: the write is dropped
     reached = ok & in_goal(x_new, problem)
@@ -170,6 +178,7 @@ def run_chunk(
     config: PlannerConfig,
     steer_fn: Optional[SteerFn] = None,
     distance_fn: Optional[DistanceFn] = None,
+    moving: Optional[MovingObstacles] = None,
     *,
     prefix: int,
     num_steps: int,
@@ -186,12 +195,13 @@ def run_chunk(
       keys: ``[B]`` per-map base keys. budgets: ``[B]`` int32 iteration limits.
       config: the planner config (its floats are traced: a beta sweep does not recompile).
       steer_fn, distance_fn: heuristics or None (pytrees: wrap in ``jax.tree_util.Partial``).
+      moving: batched :class:`ldh_jax.moving.MovingObstacles` ``[B, ...]`` or None.
       prefix: static, >= count + num_steps for every map.
       num_steps: static steps per call.
     """
     step = jax.vmap(
-        functools.partial(expand, prefix=prefix), in_axes=(0, 0, 0, 0, None, None, None)
+        functools.partial(expand, prefix=prefix), in_axes=(0, 0, 0, 0, None, None, None, 0)
     )
     return jax.lax.fori_loop(
-        0, num_steps, lambda _, t: step(t, problems, keys, budgets, config, steer_fn, distance_fn), trees
+        0, num_steps, lambda _, t: step(t, problems, keys, budgets, config, steer_fn, distance_fn, moving), trees
     )
