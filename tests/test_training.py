@@ -155,3 +155,26 @@ def test_cost_to_go_labels_sample_every_period_and_the_end():
     np.testing.assert_array_equal(keep[0], [True, True, False, False, True])
     np.testing.assert_allclose(ctg[0, :, 0], [(1 + 4 + 9) * 0.5, 9 * 0.5, 0.0, 0.0, 0.0])
     assert obs.goal.shape == (1, 5, 1, 4)
+
+
+def test_export_of_finished_workdirs_writes_loadable_heads_and_a_card(shards, tmp_path):
+    from ldh_jax.heads import load_distance, load_steer
+    from train import all as all_cli
+
+    steer_w = tmp_path / "steer"
+    steer_cli.train_steer(shards, str(steer_w), eval_maps=0, progress=False, epochs=1, batch_size=64)
+    cfg = ModelConfig(kind="steer")
+    pd = save_head(tmp_path / "pd", pd_steer_params(cfg), cfg, ObservationConfig())
+    dist_w = tmp_path / "dist"
+    distance_cli.train_distance(pd, str(dist_w), maps=4, heldout_maps=2, configs=((1, 0.0),), progress=False,
+                                epochs=1, batch_size=64)
+    dest = tmp_path / "pretrained"
+    assert all_cli.main(["--out", str(tmp_path / "x"), "--export", str(dest),
+                         "--export-only", str(steer_w), str(dist_w)]) == 0
+    card = (dest / "CARD.md").read_text()
+    assert "Spearman" in card and "480 expert" in card
+    obs = load_dataset(shards).obs
+    assert load_steer(dest / "steer")(obs).shape == (480, 2)
+    assert load_distance(dest / "distance")(obs).shape == (480,)
+    # Only parameters and metadata are shipped, not the optimizer state.
+    assert not any(p.name == "train" for p in (dest / "steer").rglob("*"))
