@@ -25,6 +25,7 @@ import time
 import jax
 import jax.numpy as jnp
 
+from ldh_jax.distributed import shard_batch
 from ldh_jax.generate import generate_maps
 from ldh_jax.planner import PlannerConfig, bind_variant, init_tree, map_key, plan_instances, planning_problem, run_chunk
 from ldh_jax.planner.engine import estimate_memory, padded_obstacles
@@ -33,48 +34,65 @@ from ldh_jax.planner.tree import tree_nbytes
 from ldh_jax.problem import stack_problems
 
 
-def _setup(maps, config):
+def _setup(maps, config, mesh=None):
+    """Trees, problems, keys and budgets for ``maps``; laid out over ``mesh`` if given."""
     problems = planning_problem(stack_problems(maps, padded_obstacles(maps, EngineConfig())))
     keys = jnp.stack([map_key(0, m.name) for m in maps])
     trees = jax.vmap(init_tree, in_axes=(0, None))(problems.start, config.capacity)
     budgets = jnp.full((len(maps),), 2**31 - 1, jnp.int32)
-    return trees, problems, keys, budgets
+    return shard_batch((trees, problems, keys, budgets), mesh)
 
 
-STEPS = EngineConfig.steps_per_call  # static steps per jitted call, as the engine uses
+# Static steps per jitted call: the engine's default for this backend, resolved on first
+# use (importing this module starts no JAX backend); --steps-per-call overrides it.
+STEPS = None
 
 
-def _chunk(state, config, calls, prefix):
+def steps_per_call() -> int:
+    global STEPS
+    if STEPS is None:
+        STEPS = EngineConfig().resolved().steps_per_call
+    return STEPS
+
+
+def _chunk(state, config, calls, prefix, mesh=None):
     """``calls`` x STEPS expansions, dispatched back to back, one sync; returns seconds."""
     trees, problems, keys, budgets = state
     t0 = time.perf_counter()
     for _ in range(calls):
-        trees = run_chunk(trees, problems, keys, budgets, config, prefix=prefix, num_steps=STEPS)
+        trees = run_chunk(trees, problems, keys, budgets, config, prefix=prefix, num_steps=steps_per_call(),
+                          mesh=mesh)
     trees.count.block_until_ready()
     return (trees, problems, keys, budgets), time.perf_counter() - t0
 
 
-def throughput(maps, config, prefix=1024, target_s=1.5):
-    """Expansions/s and valid nodes/s with trees below ``prefix`` nodes."""
-    state = _setup(maps, config)
-    state, compile_s = _chunk(state, config, 1, prefix)  # compiles
-    state, probe = _chunk(state, config, 1, prefix)
-    calls = int(max(1, min((prefix - 3 * STEPS) // STEPS, target_s / max(probe, 1e-9))))
+def throughput(maps, config, prefix=1024, target_s=1.5, mesh=None):
+    """Expansions/s and valid nodes/s with trees below ``prefix`` nodes (``mesh``: sharded maps)."""
+    state = _setup(maps, config, mesh)
+    run = lambda st, calls: _chunk(st, config, calls, prefix, mesh)
+    state, compile_s = run(state, 1)  # compiles
+    state, probe = run(state, 1)
+    per_call = steps_per_call()
+    calls = int(max(1, min((prefix - 3 * per_call) // per_call, target_s / max(probe, 1e-9))))
     it0, n0 = int(state[0].iterations.sum()), int(state[0].count.sum())
-    state, dt = _chunk(state, config, calls, prefix)
+    state, dt = run(state, calls)
     it1, n1 = int(state[0].iterations.sum()), int(state[0].count.sum())
-    steps = calls * STEPS
+    steps = calls * steps_per_call()
     return {"steps": steps, "seconds": dt, "step_ms": 1e3 * dt / steps, "expansions_per_s": (it1 - it0) / dt,
             "nodes_per_s": (n1 - n0) / dt, "mean_nodes": n1 / len(maps), "compile_s": compile_s}
 
 
-def step_time_at(maps, config, live=1000, prefix=2048, calls=6):
-    """Step time (ms) once the trees hold about ``live`` nodes, scanning ``prefix`` slots."""
+def step_time_at(maps, config, live=1000, prefix=2048, steps=192):
+    """Step time (ms) once the trees hold about ``live`` nodes, scanning ``prefix`` slots.
+
+    Grows and measures in whole calls of STEPS (the backend's), staying below ``prefix``.
+    """
     state = _setup(maps, config)
+    calls = max(2, steps // steps_per_call())
     while int(state[0].count.max()) < live:
-        state, _ = _chunk(state, config, 4, prefix)
+        state, _ = _chunk(state, config, max(1, 128 // steps_per_call()), prefix)
     state, dt = _chunk(state, config, calls, prefix)
-    return {"live_nodes": int(state[0].count.mean()), "prefix": prefix, "step_ms": 1e3 * dt / (calls * STEPS)}
+    return {"live_nodes": int(state[0].count.mean()), "prefix": prefix, "step_ms": 1e3 * dt / (calls * steps_per_call())}
 
 
 def peak_memory():
@@ -85,16 +103,28 @@ def peak_memory():
     return out
 
 
+def write_json(path: str, result: dict) -> None:
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as fh:
+        json.dump(result, fh, indent=2)
+    print(f"wrote {path}")
+
+
 def main(argv=None) -> int:
+    global STEPS
     ap = argparse.ArgumentParser(prog="python -m experiments.bench_throughput", description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="B in {1, 16}, N = 4 only")
     ap.add_argument("--out", default="runs/bench_throughput.json")
+    ap.add_argument("--steps-per-call", type=int, default=None,
+                    help=f"static steps per jitted call (default: the engine's for this backend, {steps_per_call()})")
     args = ap.parse_args(argv)
+    STEPS = args.steps_per_call or steps_per_call()
     batches, robots = ((1, 16), (4,)) if args.quick else ((1, 16, 64, 256), (4, 8, 16))
     config = bind_variant("NONE", PlannerConfig(capacity=4096)).config
     dev = jax.devices()[0]
     machine = f"{dev.platform}:{dev.device_kind}, {os.cpu_count()} CPU cores, {platform.processor() or platform.machine()}"
-    print(f"# bench_throughput on {machine}; jax {jax.__version__}; load average {os.getloadavg()[0]:.1f}")
+    print(f"# bench_throughput on {machine}; jax {jax.__version__}; load average {os.getloadavg()[0]:.1f}; "
+          f"{steps_per_call()} steps per call")
     rows = []
     print(f"{'B':>4} {'N':>3} {'step ms':>9} {'expansions/s':>13} {'nodes/s':>10} {'per-map ratio':>14} {'compile s':>9}")
     for n in robots:
@@ -123,7 +153,7 @@ def main(argv=None) -> int:
     for p in ((1024, 4096) if args.quick else (1024, 4096, 16384, 65536)):
         state, _ = _chunk(state, big, 1, p)
         state, dt = _chunk(state, big, 2, p)
-        tiers.append({"prefix": p, "step_ms": 1e3 * dt / (2 * STEPS)})
+        tiers.append({"prefix": p, "step_ms": 1e3 * dt / (2 * steps_per_call())})
     print("step time vs prefix tier (capacity 64k): " + ", ".join(f"{t['prefix']}: {t['step_ms']:.3f} ms" for t in tiers))
     paper = estimate_memory(100, 16, 16, PlannerConfig(capacity=50_000))
     if not args.quick:  # allocate the issue's memory target for real: B=100 x N=16 x C=50k
@@ -134,12 +164,10 @@ def main(argv=None) -> int:
           + f"{' after B=100 x N=16 x C=50k' if not args.quick else ''}; estimate for B=100 x N=16 x C=50k: "
           f"{paper / 1e9:.2f} GB (limit 24 GB)")
     result = {"machine": machine, "jax": jax.__version__, "load_average": os.getloadavg()[0], "quick": args.quick,
+              "steps_per_call": steps_per_call(),
               "capacity": config.capacity, "throughput": rows, "capacity_step_ms": {str(k): v for k, v in capacity.items()},
               "capacity_ratio": ratio, "prefix_tiers": tiers, "memory": mem, "paper_scale_estimate_bytes": paper}
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as fh:
-        json.dump(result, fh, indent=2)
-    print(f"wrote {args.out}")
+    write_json(args.out, result)
     return 0
 
 

@@ -46,6 +46,7 @@ class EvalConfig:
     steer: str | None = None  # checkpoint; None: the shipped head
     distance: str | None = None
     workers: int = os.cpu_count() or 1  # OMPL worker processes
+    devices: int | None = None  # local devices the planner shards maps over; None: all
 
 
 def config_name(n: int, density: float) -> str:
@@ -79,7 +80,7 @@ def _heads(cfg: EvalConfig, cache: dict):
 
 def run_planner_cell(cfg: EvalConfig, insts: list[Instance], variant: str, out: str, cfgname: str,
                      cache: dict, progress: bool) -> list[dict]:
-    from ldh_jax.planner import PlannerConfig, bind_variant
+    from ldh_jax.planner import EngineConfig, PlannerConfig, bind_variant
     from ldh_jax.plan import result_rows
 
     steer_fn = distance_fn = None
@@ -92,13 +93,14 @@ def run_planner_cell(cfg: EvalConfig, insts: list[Instance], variant: str, out: 
 
         results = plan_sequential(insts, binding.config, steer_fn=binding.steer_fn, distance_fn=binding.distance_fn,
                                   seed=cfg.seed, time_limit=cfg.time_limit, max_iterations=cfg.max_iterations,
-                                  batch=cfg.batch, progress=progress)
+                                  batch=cfg.batch, progress=progress, engine=EngineConfig(devices=cfg.devices))
     else:
         from ldh_jax.planner import plan_instances
 
         results = plan_instances(insts, binding.config, steer_fn=binding.steer_fn, distance_fn=binding.distance_fn,
                                  seed=cfg.seed, time_limit=cfg.time_limit, max_iterations=cfg.max_iterations,
-                                 batch=cfg.batch, progress=progress, keep_trees=False)
+                                 batch=cfg.batch, progress=progress, keep_trees=False,
+                                 engine=EngineConfig(devices=cfg.devices))
     rows = result_rows(insts, results, sol_dir, out, variant=variant, seed=cfg.seed, planner=cfg.planner)
     for r in rows:
         r["config"] = cfgname
@@ -185,17 +187,22 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
     ap.add_argument("--steer", default=None, help="steer checkpoint (default: the shipped head)")
     ap.add_argument("--distance", default=None, help="distance checkpoint (default: the shipped head)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--devices", type=int, default=None, help="local devices to shard maps over (default: all)")
     ap.add_argument("--out", default="runs/eval")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     cfg = EvalConfig(tuple(a.robots), tuple(a.density), a.maps, tuple(a.variants), tuple(a.baselines), a.planner,
-                     a.time_limit, a.max_iterations, a.seed, a.batch, a.capacity, a.steer, a.distance, a.workers)
+                     a.time_limit, a.max_iterations, a.seed, a.batch, a.capacity, a.steer, a.distance, a.workers,
+                     a.devices)
     return cfg, a
 
 
 def main(argv=None) -> int:
     cfg, a = parse_args(argv)
     try:
+        from ldh_jax.plan import check_devices
+
+        check_devices(cfg.devices)
         rows = evaluate(cfg, a.out, progress=not a.no_progress)
     except (InputError, ImportError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -28,7 +28,7 @@ def point_name(bs: float, bd: float) -> str:
 
 
 def sweep(beta_s, beta_d, cfg: EvalConfig, out: str, progress=True, log=print, heads=None) -> list[dict]:
-    from ldh_jax.planner import PlannerConfig, plan_instances
+    from ldh_jax.planner import EngineConfig, PlannerConfig, plan_instances
     from ldh_jax.plan import result_rows
 
     for b in list(beta_s) + list(beta_d):
@@ -51,7 +51,8 @@ def sweep(beta_s, beta_d, cfg: EvalConfig, out: str, progress=True, log=print, h
                 pc = PlannerConfig(beta_s=float(bs), beta_d=float(bd), capacity=cfg.capacity)
                 res = plan_instances(insts, pc, steer_fn=steer_fn, distance_fn=distance_fn, seed=cfg.seed,
                                      time_limit=cfg.time_limit, max_iterations=cfg.max_iterations,
-                                     batch=cfg.batch, progress=progress, keep_trees=False)
+                                     batch=cfg.batch, progress=progress, keep_trees=False,
+                                     engine=EngineConfig(devices=cfg.devices))
                 cell = result_rows(insts, res, os.path.join(out, "solutions", name), out, variant=name,
                                    seed=cfg.seed)
                 for r in cell:
@@ -119,13 +120,17 @@ def main(argv=None) -> int:
     ap.add_argument("--capacity", type=int, default=50_000)
     ap.add_argument("--steer", default=None)
     ap.add_argument("--distance", default=None)
+    ap.add_argument("--devices", type=int, default=None, help="local devices to shard maps over (default: all)")
     ap.add_argument("--out", default="runs/sweep")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     cfg = EvalConfig(robots=(a.robots,), densities=(a.density,), maps=a.maps, time_limit=a.time_limit,
                      max_iterations=a.max_iterations, seed=a.seed, capacity=a.capacity, steer=a.steer,
-                     distance=a.distance)
+                     distance=a.distance, devices=a.devices)
     try:
+        from ldh_jax.plan import check_devices
+
+        check_devices(cfg.devices)
         rows = sweep(a.beta_s, a.beta_d, cfg, a.out, progress=not a.no_progress)
     except (InputError, ImportError) as e:
         print(f"error: {e}", file=sys.stderr)

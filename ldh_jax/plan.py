@@ -7,6 +7,12 @@ counts go into separate batches; each batch gets ``--time-limit`` seconds of wal
 from its start. Writes ``DIR/solutions/<map>.yaml`` (each validated before it is
 written), ``DIR/results.csv`` (one row per map) and ``DIR/summary.json``. Exits 0 even
 when maps stay unsolved; bad input prints one line and exits 2.
+
+``--devices N`` shards each batch's maps over N local devices (default: all). Launched as
+several processes (Slurm ``srun``, Open MPI, or ``JAX_COORDINATOR_ADDRESS`` /
+``JAX_NUM_PROCESSES`` / ``JAX_PROCESS_ID`` by hand), process p plans every P-th map and
+writes ``results.<p>.csv`` and ``summary.<p>.json``; ``python -m ldh_jax.merge DIR`` joins
+them into ``results.csv`` and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from typing import Callable, Optional, Sequence
 
 import jax
 
+from ldh_jax import distributed
 from ldh_jax.errors import InputError
 from ldh_jax.planner import (
     VARIANTS, EngineConfig, MapResult, PlannerConfig, analytic_heuristics, bind_variant, plan_instances,
@@ -85,6 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--capacity", type=int, default=PlannerConfig.capacity, help="tree nodes per map")
     ap.add_argument("--memory-limit-gb", type=float, default=EngineConfig.memory_limit_gb)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--devices", type=int, default=None, help="local devices to shard maps over (default: all)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--no-progress", action="store_true")
     return ap
@@ -96,6 +104,7 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
                              ("--max-iterations", args.max_iterations, 1)):
         if value is not None and value < low:
             raise InputError(None, flag, f"must be >= {low}, got {value}")
+    check_devices(args.devices)
     if args.time_limit < 0:
         raise InputError(None, "--time-limit", f"must be >= 0, got {args.time_limit}")
     if args.variant != "NONE" and heuristics is None:
@@ -110,6 +119,7 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
         if inst.name in seen:
             raise InputError(f, None, f"map name {inst.name!r} repeats {seen[inst.name]} (solutions would collide)")
         seen[inst.name] = f
+    instances = [instances[i] for i in distributed.host_slice(len(instances))]  # this process's share
     binding = bind_variant(args.variant, PlannerConfig(capacity=args.capacity), steer_fn, distance_fn)
     try:  # fail now, not after the planning
         os.makedirs(os.path.join(args.out, "solutions"), exist_ok=True)
@@ -120,38 +130,58 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
     results = plan_instances(
         instances, binding.config, steer_fn=binding.steer_fn, distance_fn=binding.distance_fn, seed=args.seed,
         time_limit=args.time_limit or None, max_iterations=args.max_iterations, batch=args.batch,
-        progress=not args.no_progress, engine=EngineConfig(memory_limit_gb=args.memory_limit_gb), keep_trees=False,
+        progress=not args.no_progress,
+        engine=EngineConfig(memory_limit_gb=args.memory_limit_gb, devices=args.devices), keep_trees=False,
     )
     total = time.perf_counter() - t0
 
     rows = result_rows(instances, results, os.path.join(args.out, "solutions"), args.out,
                        variant=args.variant, seed=args.seed)
-    write_results(os.path.join(args.out, "results.csv"), rows)
-    solved = sum(bool(row["success"]) for row in rows)
+    part = distributed.part_suffix()
+    write_results(os.path.join(args.out, f"results{part}.csv"), rows)
     summary = {
-        "variant": args.variant, "seed": args.seed, "maps": len(rows), "solved": solved,
-        "unsolved": len(rows) - solved, "time_limit": args.time_limit or None,
+        "variant": args.variant, "seed": args.seed, **row_counts(rows), "time_limit": args.time_limit or None,
         "max_iterations": args.max_iterations, "batch": args.batch, "capacity": args.capacity,
-        "heuristics": args.heuristics, "wall_time": total, "device": str(jax.devices()[0].device_kind),
-        "by_robots": {
-            str(n): {"maps": sum(r["n_robots"] == n for r in rows),
-                     "solved": sum(bool(r["success"]) and r["n_robots"] == n for r in rows)}
-            for n in sorted({r["n_robots"] for r in rows})
-        },
+        "heuristics": args.heuristics, "wall_time": total, "device": str(jax.local_devices()[0].device_kind),
+        "devices": args.devices or jax.local_device_count(),
+        "process": jax.process_index(), "processes": jax.process_count(),
     }
-    atomic_write_text(os.path.join(args.out, "summary.json"), json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(os.path.join(args.out, f"summary{part}.json"), json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def row_counts(rows: Sequence[dict]) -> dict:
+    """maps, solved, unsolved and per-robot-count tallies of result rows (dicts or CSV rows)."""
+    n_of = [int(r["n_robots"]) for r in rows]
+    ok = [str(r["success"]) in ("True", "1") for r in rows]
+    solved = sum(ok)
+    return {
+        "maps": len(rows), "solved": solved, "unsolved": len(rows) - solved,
+        "by_robots": {str(n): {"maps": n_of.count(n), "solved": sum(o for o, m in zip(ok, n_of) if m == n)}
+                      for n in sorted(set(n_of))},
+    }
+
+
+def check_devices(devices: Optional[int]) -> None:
+    """Raise InputError unless ``devices`` is None or within the local device count."""
+    if devices is not None and not 1 <= devices <= jax.local_device_count():
+        raise InputError(None, "--devices", f"must lie in [1, {jax.local_device_count()}] "
+                                            f"(local {jax.local_devices()[0].platform} devices), got {devices}")
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    distributed.initialize()  # several processes: before any backend starts
     try:
         summary = run(args)
     except InputError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    part = distributed.part_suffix()
     print(f"solved {summary['solved']}/{summary['maps']} maps ({args.variant}, seed {args.seed}) "
-          f"in {summary['wall_time']:.1f} s; results in {os.path.join(args.out, 'results.csv')}")
+          f"in {summary['wall_time']:.1f} s; results in {os.path.join(args.out, f'results{part}.csv')}"
+          + (f" (process {jax.process_index()} of {jax.process_count()}: join with python -m ldh_jax.merge "
+             f"{args.out})" if part else ""))
     return 0
 
 

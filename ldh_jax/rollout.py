@@ -22,13 +22,13 @@ the acceleration bound still holds; it is the actuator limit any planner applies
 from __future__ import annotations
 
 import dataclasses
-import functools
-from typing import Callable, ClassVar, NamedTuple
+from typing import Callable, ClassVar, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
+from ldh_jax.distributed import local_mesh, over_maps, pad_batch, padded_size, shard_batch
 from ldh_jax.dynamics import clip_norm, edge_check, goal_distance_sq
 from ldh_jax.observation import Observation, ObservationConfig, observe
 from ldh_jax.problem import Problem
@@ -122,23 +122,37 @@ def rollout_batch(policy: SteerFn, problems: Problem, cfg: RolloutConfig = Rollo
     return jax.vmap(lambda p: rollout(policy, p, cfg))(problems)
 
 
-def make_rollout_fn(policy: SteerFn, cfg: RolloutConfig = RolloutConfig(), chunk: int = 100):
+def make_rollout_fn(policy: SteerFn, cfg: RolloutConfig = RolloutConfig(), chunk: int = 100,
+                    devices: Optional[int] = None):
     """``problems [B, ...] -> RolloutResult [B]``, the same as :func:`rollout_batch`.
 
     It simulates ``chunk`` steps per jitted call and stops once no map is still running
     (most end long before the horizon); the rest of the horizon is filled with the frozen
     final states and zero controls, exactly what the full scan would produce.
+
+    ``devices`` local devices (default: all) share the map axis (:mod:`ldh_jax.distributed`):
+    the batch is padded to a multiple of their count with copies of map 0, each device
+    simulates its own block, and the padding is cut off the results.
     """
-    init = jax.jit(jax.vmap(_init))
+    mesh = local_mesh(devices)
+    per_map = (lambda f: jax.vmap(f)) if mesh is None else (lambda f: over_maps(jax.vmap(f), mesh))
+    init = jax.jit(per_map(_init))
     lengths = [chunk] * (cfg.max_steps // chunk) + ([cfg.max_steps % chunk] if cfg.max_steps % chunk else [])
-    sims = {n: jax.jit(jax.vmap(functools.partial(_simulate, policy, cfg=cfg, length=n))) for n in set(lengths)}
-    finish = jax.jit(jax.vmap(_finish))
+
+    def sim(length: int):
+        return lambda problems, carry: _simulate(policy, problems, cfg, carry, length)
+
+    sims = {n: jax.jit(per_map(sim(n))) for n in set(lengths)}
+    finish = jax.jit(per_map(_finish))
 
     def run(problems: Problem) -> RolloutResult:
+        b = problems.start.shape[0]
+        if mesh is not None:
+            problems = shard_batch(pad_batch(problems, padded_size(b, mesh)), mesh)
         carry = init(problems)
         xs, us, done = [], [], 0
         for n in lengths:
-            carry, x, u = sims[n](problems, carry=carry)
+            carry, x, u = sims[n](problems, carry)
             xs.append(x)
             us.append(u)
             done += n
@@ -148,7 +162,8 @@ def make_rollout_fn(policy: SteerFn, cfg: RolloutConfig = RolloutConfig(), chunk
         if rest:
             xs.append(jnp.repeat(carry.x[:, None], rest, axis=1))
             us.append(jnp.zeros(us[-1].shape[:1] + (rest,) + us[-1].shape[2:], us[-1].dtype))
-        return finish(problems, carry, jnp.concatenate(xs, axis=1), jnp.concatenate(us, axis=1))
+        out = finish(problems, carry, jnp.concatenate(xs, axis=1), jnp.concatenate(us, axis=1))
+        return out if out.num_steps.shape[0] == b else jax.tree.map(lambda a: a[:b], out)
 
     return run
 

@@ -4,12 +4,13 @@
 so the jitted expansion kernel takes them as traced values and a beta sweep reuses one
 compiled kernel; fields that fix array shapes are static (``pytree_node=False``) and are
 part of the compile key. :class:`EngineConfig` only steers the host-side driver (chunk
-lengths, buckets, memory limit) and never reaches compiled code.
+lengths per backend, buckets, memory limit, devices) and never reaches compiled code.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from typing import Optional
 
 from flax import struct
 
@@ -50,11 +51,36 @@ class PlannerConfig:
         return self
 
 
+# Driver defaults per backend (jax.default_backend()), for the fields left at None.
+# CPU: measured on 2 cores (bench_throughput). Accelerators: a step costs a few kernel
+# launches, so longer calls and chunks amortize dispatch and the per-chunk host sync;
+# these are first guesses until experiments/gpu_bench.sh has run on a card.
+BACKEND_DEFAULTS: dict[str, dict] = {
+    "cpu": {"chunk_seconds": 0.5, "steps_per_call": 32},
+    "gpu": {"chunk_seconds": 1.0, "steps_per_call": 128},
+    "tpu": {"chunk_seconds": 1.0, "steps_per_call": 128},
+}
+
+
 @dataclasses.dataclass(frozen=True)
 class EngineConfig:
-    chunk_seconds: float = 0.5  # target wall time between budget checks (one host sync per chunk)
-    steps_per_call: int = 32  # static trip count of one jitted call; a chunk is several calls
+    chunk_seconds: Optional[float] = None  # target wall time between budget checks (one host sync per chunk); None: per backend
+    steps_per_call: Optional[int] = None  # static trip count of one jitted call; a chunk is several calls; None: per backend
     max_chunk_steps: int = 4096
     bucket_ratio: int = 4  # batch sizes B, B/r, B/r^2, ..., 1 for re-packing unsolved maps
     memory_limit_gb: float = 24.0  # refuse a batch whose estimated footprint exceeds this
     obstacle_bucket: int = 8  # obstacle slots are padded to a multiple of this (fewer compiled shapes)
+    devices: Optional[int] = None  # local devices the map axis is sharded over; None: all of them
+
+    def resolved(self, backend: Optional[str] = None) -> "EngineConfig":
+        """This config with the None fields set for ``backend`` (default: JAX's default backend).
+
+        Resolved lazily, not at construction, so that building a config never starts a
+        JAX backend (multi-host setup must come first).
+        """
+        if backend is None:
+            import jax
+
+            backend = jax.default_backend()
+        defaults = BACKEND_DEFAULTS.get(backend, BACKEND_DEFAULTS["gpu"])
+        return dataclasses.replace(self, **{k: v for k, v in defaults.items() if getattr(self, k) is None})

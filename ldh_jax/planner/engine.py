@@ -16,6 +16,15 @@ between chunks a Python loop
 
 Per-map results do not depend on the batch: every map has its own RNG stream derived
 from ``(seed, map name)``, and a map's expansions depend only on that stream.
+
+Devices: with ``EngineConfig.devices`` > 1 local devices (default: all), the map axis of
+trees, problems, keys, budgets and moving obstacles is laid out over a 1-D mesh
+(:mod:`ldh_jax.distributed`) and each device steps its own block of maps under
+``shard_map``. The batch is padded to a multiple of the device count with budget-0 slots
+(marked not live; they never write or report), buckets stay multiples of it, finished
+maps are read from their own device's block, and only re-packs move trees between
+devices. Per-map results are the same on any device count. With one device none of this
+runs: the single-device path is the unsharded code.
 """
 
 from __future__ import annotations
@@ -33,6 +42,9 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
+from ldh_jax.distributed import (
+    batch_sharding, gather_batch, local_mesh, num_shards, pad_batch, padded_size, replicate, shard_batch, slot_block,
+)
 from ldh_jax.errors import InputError
 from ldh_jax.planner.config import EngineConfig, PlannerConfig
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
@@ -72,11 +84,19 @@ def map_key(seed: int, name: str) -> jax.Array:
     return jax.random.fold_in(jax.random.key(seed), np.uint32(zlib.crc32(name.encode())))
 
 
-def bucket_sizes(batch: int, ratio: int) -> list[int]:
-    """Batch sizes used for re-packing, largest first: B, ceil(B/r), ..., 1."""
-    sizes = [batch]
-    while sizes[-1] > 1 and ratio > 1:
-        sizes.append(max(1, math.ceil(sizes[-1] / ratio)))
+def bucket_sizes(batch: int, ratio: int, multiple: int = 1) -> list[int]:
+    """Batch sizes used for re-packing, largest first: B, ceil(B/r), ..., 1.
+
+    With ``multiple`` > 1 (the device count) every size is rounded up to a multiple of
+    it, ending at ``multiple``: each device keeps an equal block of maps.
+    """
+    def up(n: int) -> int:
+        return -(-n // multiple) * multiple
+
+    sizes = [up(batch)]
+    while sizes[-1] > multiple and ratio > 1:
+        nxt = up(max(1, math.ceil(sizes[-1] / ratio)))
+        sizes.append(nxt if nxt < sizes[-1] else sizes[-1] - multiple)
     return sizes
 
 
@@ -130,6 +150,12 @@ def _gather(tree, index: jax.Array):
     return jax.tree.map(lambda a: a[index], tree)
 
 
+@functools.partial(jax.jit, static_argnames=("capacity", "sharding"))
+def _init_trees(starts: jax.Array, capacity: int, sharding) -> Tree:
+    """Empty trees [B, C, ...] created in place on the devices of ``sharding``."""
+    return jax.lax.with_sharding_constraint(jax.vmap(init_tree, in_axes=(0, None))(starts, capacity), sharding)
+
+
 def solution_of(tree: Tree, meta: Optional[dict] = None) -> Optional[Solution]:
     """The root-to-goal plan of a solved host tree, or None."""
     if not bool(tree.solved):
@@ -179,8 +205,13 @@ def plan_batch(
 
     ``budgets`` gives each map its own iteration limit (default: ``max_iterations``).
     ``moving`` holds batched moving obstacles ``[B, ...]`` (the sequential planner).
+    ``engine.devices`` local devices share the map axis (default: all); the batch is
+    padded to a multiple of their count with budget-0 slots, which never produce results.
     """
     config.check()
+    engine = engine.resolved()
+    mesh = local_mesh(engine.devices)
+    shards = num_shards(mesh)
     if config.beta_s > 0 and steer_fn is None:
         raise ValueError("beta_s > 0 needs a steer_fn (see ldh_jax.planner.bind_variant)")
     if config.beta_d > 0 and distance_fn is None:
@@ -200,13 +231,19 @@ def plan_batch(
         raise ValueError(f"budgets has {len(budget_of)} entries for {n_maps} maps")
 
     t_start = time.perf_counter()
-    problems = planning_problem(stack_problems(instances, n_obs))
-    keys = jnp.stack([map_key(seed, inst.name) for inst in instances])
-    budgets = jnp.asarray(budget_of, jnp.int32)
-    trees = jax.vmap(init_tree, in_axes=(0, None))(problems.start, capacity)
-    slots = list(range(n_maps))  # slot -> map index; pads repeat a map with budget 0
-    live = [True] * n_maps  # per slot: a real, unfinished map
-    buckets = bucket_sizes(n_maps, engine.bucket_ratio)
+    slots = list(range(n_maps)) + [0] * (padded_size(n_maps, mesh) - n_maps)  # slot -> map; pads repeat map 0
+    live = [s < n_maps for s in range(len(slots))]  # per slot: a real, unfinished map (pads: False)
+    problems = planning_problem(stack_problems([instances[m] for m in slots], n_obs))
+    keys = jnp.stack([map_key(seed, instances[m].name) for m in slots])
+    budgets = jnp.asarray([budget_of[m] if real else 0 for m, real in zip(slots, live)], jnp.int32)
+    if mesh is None:
+        trees = jax.vmap(init_tree, in_axes=(0, None))(problems.start, capacity)
+    else:
+        problems, keys, budgets = shard_batch((problems, keys, budgets), mesh)
+        moving = None if moving is None else shard_batch(pad_batch(moving, len(slots)), mesh)
+        steer_fn, distance_fn = replicate((steer_fn, distance_fn), mesh)  # e.g. heads restored onto device 0
+        trees = _init_trees(problems.start, capacity, batch_sharding(mesh))  # each device builds its block
+    buckets = bucket_sizes(len(slots), engine.bucket_ratio, shards)
     results: dict[int, MapResult] = {}
     step_time: dict[tuple[int, int], float] = {}
     seen: set[tuple[int, int]] = set()
@@ -220,7 +257,8 @@ def plan_batch(
         for s, m in enumerate(slots):
             if live[s] and (solved[s] or iters[s] >= budget_of[m] or count[s] >= capacity or timed_out):
                 live[s] = False
-                host = jax.device_get(_take_slot(trees, jnp.int32(s), prefix_now))
+                block, local = (trees, jnp.int32(s)) if mesh is None else slot_block(trees, s)
+                host = jax.device_get(_take_slot(block, local, prefix_now))
                 results[m] = _finish(instances[m], host, elapsed, budget_of[m], capacity, seed, keep_trees)
                 bar.update(1)
         active = [s for s in range(len(slots)) if live[s]]
@@ -233,10 +271,14 @@ def plan_batch(
                 log(f"planner: re-packing {len(active)} unfinished maps from a batch of {len(slots)} into {size}")
             index = active + [active[0]] * (size - len(active))
             gather = jnp.asarray(index)
-            trees, problems, keys = _gather(trees, gather), _gather(problems, gather), _gather(keys, gather)
-            if moving is not None:
-                moving = _gather(moving, gather)
             budgets = jnp.asarray([budget_of[slots[s]] for s in active] + [0] * (size - len(active)), jnp.int32)
+            if mesh is None:
+                trees, problems, keys = _gather(trees, gather), _gather(problems, gather), _gather(keys, gather)
+                if moving is not None:
+                    moving = _gather(moving, gather)
+            else:
+                trees, problems, keys, moving = gather_batch((trees, problems, keys, moving), gather, mesh)
+                budgets = shard_batch(budgets, mesh)
             slots = [slots[s] for s in index]
             live = [True] * len(active) + [False] * (size - len(active))
             active = list(range(len(active)))
@@ -257,7 +299,7 @@ def plan_batch(
         t0 = time.perf_counter()
         for _ in range(calls):  # dispatched asynchronously; one sync below
             trees = run_chunk(trees, problems, keys, budgets, config, steer_fn, distance_fn, moving,
-                              prefix=prefix, num_steps=steps)
+                              prefix=prefix, num_steps=steps, mesh=mesh)
         trees.count.block_until_ready()
         if shape in seen:
             step_time[shape] = (time.perf_counter() - t0) / (calls * steps)

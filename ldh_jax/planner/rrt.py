@@ -2,7 +2,7 @@
 
 :func:`expand` is written for a single map and a single step; :func:`run_chunk` vmaps it
 over the map axis ``B`` and repeats it ``num_steps`` times in a ``fori_loop`` with a
-static trip count shared by the batch. Maps that are solved or out of budget keep
+static trip count shared by the batch (optionally per device over a mesh of the map axis). Maps that are solved or out of budget keep
 stepping but write nothing, so no batched predicate ever selects over the buffers.
 
 Writes go to slot ``count`` with ``.at[slot].set(..., mode='drop')``; a rejected edge
@@ -20,7 +20,9 @@ from typing import Optional
 
 import jax
 import jax.numpy as jnp
+from jax.sharding import Mesh
 
+from ldh_jax.distributed import over_maps
 from ldh_jax.dynamics import clip_norm, edge_check, in_goal, propagate
 from ldh_jax.moving import MovingObstacles, moving_clearance
 from ldh_jax.observation import observe
@@ -169,7 +171,7 @@ def expand(
     )
 
 
-@functools.partial(jax.jit, static_argnames=("prefix", "num_steps"), donate_argnames=("trees",))
+@functools.partial(jax.jit, static_argnames=("prefix", "num_steps", "mesh"), donate_argnames=("trees",))
 def run_chunk(
     trees: Tree,
     problems: Problem,
@@ -182,6 +184,7 @@ def run_chunk(
     *,
     prefix: int,
     num_steps: int,
+    mesh: Optional[Mesh] = None,
 ) -> Tree:
     """``num_steps`` expansions of B maps in lock-step.
 
@@ -198,10 +201,19 @@ def run_chunk(
       moving: batched :class:`ldh_jax.moving.MovingObstacles` ``[B, ...]`` or None.
       prefix: static, >= count + num_steps for every map.
       num_steps: static steps per call.
+      mesh: static; None runs on one device. Otherwise the batched arguments are laid out
+        over the mesh's map axis (B a multiple of its size) and each device steps its own
+        maps (``shard_map``, no communication); config and heuristics are replicated.
     """
     step = jax.vmap(
         functools.partial(expand, prefix=prefix), in_axes=(0, 0, 0, 0, None, None, None, 0)
     )
-    return jax.lax.fori_loop(
-        0, num_steps, lambda _, t: step(t, problems, keys, budgets, config, steer_fn, distance_fn, moving), trees
-    )
+
+    def chunk(trees, problems, keys, budgets, config, steer_fn, distance_fn, moving):
+        return jax.lax.fori_loop(
+            0, num_steps, lambda _, t: step(t, problems, keys, budgets, config, steer_fn, distance_fn, moving), trees
+        )
+
+    if mesh is not None:
+        chunk = over_maps(chunk, mesh, replicated=(4, 5, 6))
+    return chunk(trees, problems, keys, budgets, config, steer_fn, distance_fn, moving)
