@@ -31,7 +31,7 @@ AXIS = "maps"  # the one mesh axis: the map (batch) axis of every batched pytree
 
 # Variables that mean "this process is one of several" (see jax.distributed.initialize).
 # JAX_COORDINATOR_ADDRESS is read by JAX itself; JAX_NUM_PROCESSES / JAX_PROCESS_ID are ours,
-# for launching by hand. Slurm (srun with >1 task) and Open MPI are detected by JAX.
+# for launching by hand. Slurm (srun with >1 task) and Open MPI's mpirun (ORTE) are detected by JAX.
 _SLURM = ("SLURM_JOB_ID", "SLURM_STEP_NODELIST", "SLURM_NTASKS", "SLURM_PROCID", "SLURM_LOCALID")
 
 
@@ -46,7 +46,7 @@ def _launcher(env: Mapping[str, str]) -> Optional[dict]:
         return kw
     if all(v in env for v in _SLURM) and int(env["SLURM_NTASKS"]) > 1:
         return {}
-    if int(env.get("OMPI_COMM_WORLD_SIZE", "1")) > 1:
+    if "OMPI_MCA_orte_hnp_uri" in env and int(env.get("OMPI_COMM_WORLD_SIZE", "1")) > 1:  # mpirun (ORTE)
         return {}
     return None
 

@@ -104,7 +104,7 @@ def test_launcher_detection():
     assert distributed._launcher({"JAX_COORDINATOR_ADDRESS": "h:1234", "JAX_NUM_PROCESSES": "2",
                                   "JAX_PROCESS_ID": "1"}) == {"coordinator_address": "h:1234", "num_processes": 2,
                                                               "process_id": 1}
-    assert distributed._launcher({"OMPI_COMM_WORLD_SIZE": "4"}) == {}
+    assert distributed._launcher({"OMPI_MCA_orte_hnp_uri": "1.2;tcp://h:1", "OMPI_COMM_WORLD_SIZE": "4"}) == {}
 
 
 def _row(name, success=1):
