@@ -33,12 +33,12 @@ PLANNERS = ("joint", "sequential")
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
     robots: tuple[int, ...] = (4, 8)
-    densities: tuple[float, ...] = (0.1, 0.2)
+    densities: tuple[float, ...] = (0.1,)
     maps: int = 3  # per config
     variants: tuple[str, ...] = VARIANTS
     baselines: tuple[str, ...] = ()
     planner: str = "joint"
-    time_limit: float = 60.0  # seconds per map (from the batch start)
+    time_limit: float = 45.0  # seconds per map (from the batch start)
     max_iterations: int | None = None
     seed: int = 0
     batch: int = 100
@@ -47,6 +47,16 @@ class EvalConfig:
     distance: str | None = None
     workers: int = os.cpu_count() or 1  # OMPL worker processes
     devices: int | None = None  # local devices the planner shards maps over; None: all
+
+
+def ompl_installed() -> bool:
+    from experiments.baselines import ompl
+
+    try:
+        ompl.require_ompl()
+    except ImportError:
+        return False
+    return True
 
 
 def config_name(n: int, density: float) -> str:
@@ -136,6 +146,7 @@ def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=
         from experiments.baselines import ompl
 
         ompl.require_ompl()
+    check_settings(cfg, out)
     cache: dict = {} if heads is None else {"heads": heads}
     all_rows: list[dict] = []
     for n in cfg.robots:
@@ -163,6 +174,29 @@ def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=
     return all_rows
 
 
+# Settings that change what a finished cell holds: a rerun with other values must not reuse it.
+CELL_SETTINGS = ("maps", "time_limit", "max_iterations", "seed", "capacity", "steer", "distance")
+
+
+def check_settings(cfg: EvalConfig, out: str) -> None:
+    """Record the cell-defining settings in OUT/settings.json; refuse a rerun that changes them."""
+    import json
+
+    from ldh_jax.problem import atomic_write_text
+
+    path = os.path.join(out, "settings.json")
+    mine = {k: getattr(cfg, k) for k in CELL_SETTINGS}
+    if os.path.exists(path):
+        with open(path) as fh:
+            theirs = json.load(fh)
+        for k in CELL_SETTINGS:
+            if theirs.get(k) != mine[k]:
+                raise InputError(path, k, f"this folder holds cells made with {k}={theirs.get(k)!r}, not "
+                                          f"{mine[k]!r}; use another --out")
+    else:
+        atomic_write_text(path, json.dumps(mine, indent=1))
+
+
 def write_outputs(rows: list[dict], out: str) -> None:
     write_results(os.path.join(out, "results.csv"), rows)
     from ldh_jax.problem import atomic_write_text
@@ -174,12 +208,14 @@ def write_outputs(rows: list[dict], out: str) -> None:
 def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
     ap = argparse.ArgumentParser(prog="python -m experiments.evaluate", description=__doc__.split("\n")[0])
     ap.add_argument("--robots", type=int, nargs="+", default=[4, 8])
-    ap.add_argument("--density", type=float, nargs="+", default=[0.1, 0.2])
+    ap.add_argument("--density", type=float, nargs="+", default=[0.1])
     ap.add_argument("--maps", type=int, default=3, help="maps per config (paper: 100)")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
-    ap.add_argument("--baselines", nargs="*", default=[], help="ompl-rrt ompl-sst (needs pip install -e .[baselines])")
+    ap.add_argument("--baselines", nargs="*", default=None,
+                    help="ompl-rrt ompl-sst (needs pip install -e .[baselines]); default: both when the extra is "
+                         "installed, none otherwise; give the flag with no names for none")
     ap.add_argument("--planner", default="joint", choices=PLANNERS)
-    ap.add_argument("--time-limit", type=float, default=60.0, help="seconds per map (paper: 600)")
+    ap.add_argument("--time-limit", type=float, default=45.0, help="seconds per map (paper: 600)")
     ap.add_argument("--max-iterations", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--batch", type=int, default=100)
@@ -191,6 +227,8 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
     ap.add_argument("--out", default="runs/eval")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
+    if a.baselines is None:
+        a.baselines = list(BASELINES) if ompl_installed() else []
     cfg = EvalConfig(tuple(a.robots), tuple(a.density), a.maps, tuple(a.variants), tuple(a.baselines), a.planner,
                      a.time_limit, a.max_iterations, a.seed, a.batch, a.capacity, a.steer, a.distance, a.workers,
                      a.devices)

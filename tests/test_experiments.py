@@ -37,6 +37,10 @@ def test_evaluate_is_resumable_and_validates(tmp_path, heads):
     again = evaluate.evaluate(cfg, str(tmp_path), progress=False, log=logs.append, heads=heads)
     assert all(line.startswith("[skip]") for line in logs)
     assert [r["nodes"] for r in again] == [r["nodes"] for r in rows]
+    # ... but refuses to mix cells made under another time limit.
+    with pytest.raises(evaluate.InputError, match="time_limit"):
+        evaluate.evaluate(evaluate.EvalConfig(**{**cfg.__dict__, "time_limit": 10}), str(tmp_path),
+                          progress=False, log=logs.append, heads=heads)
 
 
 def test_evaluate_rejects_unknown_names(tmp_path):
@@ -53,3 +57,17 @@ def test_sweep_grid(tmp_path, heads):
     g = sweep.grid(rows, [0.0, 1.0], [0.0, 1.0])
     assert g["success_rate"].shape == (2, 2) and np.all(np.isfinite(g["nodes"]))
     assert (tmp_path / "heatmaps.png").stat().st_size > 1000
+
+
+def test_fig2_panels_and_gifs(tmp_path, heads):
+    from experiments.figures import make_figures
+    from ldh_jax.problem import load_instance
+    from test_problem import EXAMPLES
+
+    inst = load_instance(EXAMPLES / "swap2_double_integrator.yaml")
+    table = make_figures(inst, str(tmp_path), variants=("NONE", "BOTH"), seed=3, time_limit=60,
+                         max_iterations=4000, heads=heads, capacity=4096)
+    assert [r["variant"] for r in table] == ["NONE", "BOTH"]
+    assert (tmp_path / "fig2.png").stat().st_size > 1000
+    for r in table:
+        assert (tmp_path / f"{r['variant']}.gif").exists() == bool(r["success"])
