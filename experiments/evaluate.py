@@ -147,16 +147,31 @@ def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=
 
         ompl.require_ompl()
     check_settings(cfg, out)
+    import jax
+
+    from ldh_jax import distributed
+
+    procs, me = jax.process_count(), jax.process_index()
     cache: dict = {} if heads is None else {"heads": heads}
     all_rows: list[dict] = []
     for n in cfg.robots:
         for d in cfg.densities:
             cfgname = config_name(n, d)
             insts, paths = maps_for(cfg, out, n, d)
+            if procs > 1:  # several hosts: this process plans every P-th map of each cell
+                mine = distributed.host_slice(len(insts))
+                insts, paths = [insts[i] for i in mine], [paths[i] for i in mine]
             cells = [(cfg.planner, v) for v in cfg.variants] + [("ompl", b) for b in cfg.baselines]
             for planner, variant in cells:
                 label = variant if planner != "ompl" else variant.upper()
                 path = cell_path(out, planner, cfgname, label)
+                if procs > 1:
+                    path = path[:-4] + f".{me}of{procs}.csv"
+                if not os.path.exists(path) and procs == 1:
+                    merged = merged_parts(path)
+                    if merged is not None:
+                        write_results(path, merged)
+                        log(f"[merge] {planner} {cfgname} {label}: joined the parts of a multi-host run")
                 if os.path.exists(path):
                     log(f"[skip] {planner} {cfgname} {label}: done ({path})")
                     all_rows += read_results(path)
@@ -170,8 +185,25 @@ def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=
                 solved = sum(int(r["success"]) for r in rows)
                 log(f"[done] {planner} {cfgname} {label}: {solved}/{len(rows)} solved in {time.perf_counter() - t0:.1f}s")
                 all_rows += read_results(path)
-    write_outputs(all_rows, out)
+    if procs > 1:
+        log(f"process {me}/{procs}: cells written; rerun the same command as one process to merge them")
+    else:
+        write_outputs(all_rows, out)
     return all_rows
+
+
+def merged_parts(path: str) -> list[dict] | None:
+    """The rows of a cell that P processes planned in parts (``X.<p>ofP.csv``), once all exist."""
+    import glob
+
+    parts = glob.glob(glob.escape(path[:-4]) + ".*of*.csv")
+    if not parts:
+        return None
+    total = int(parts[0].rsplit("of", 1)[1][:-4])
+    if len(parts) != total:
+        return None
+    rows = [r for p in parts for r in read_results(p)]
+    return sorted(rows, key=lambda r: r["map"])
 
 
 # Settings that change what a finished cell holds: a rerun with other values must not reuse it.
@@ -238,15 +270,21 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
 def main(argv=None) -> int:
     cfg, a = parse_args(argv)
     try:
+        from ldh_jax import distributed
         from ldh_jax.plan import check_devices
+
+        distributed.initialize()  # several processes (Slurm, mpirun, JAX_* variables): before any backend
 
         check_devices(cfg.devices)
         rows = evaluate(cfg, a.out, progress=not a.no_progress)
     except (InputError, ImportError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print(report.markdown_table(rows))
-    print(f"wrote {os.path.join(a.out, 'results.csv')}, summary.md and fig3.png")
+    import jax
+
+    if jax.process_count() == 1:
+        print(report.markdown_table(rows))
+        print(f"wrote {os.path.join(a.out, 'results.csv')}, summary.md and fig3.png")
     return 0
 
 
