@@ -187,9 +187,21 @@ def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=
                 all_rows += read_results(path)
     if procs > 1:
         log(f"process {me}/{procs}: cells written; rerun the same command as one process to merge them")
-    else:
-        write_outputs(all_rows, out)
+        return all_rows
+    # The merged outputs cover every finished cell in the folder, also those of earlier calls
+    # (e.g. a sequential run added to a joint one).
+    all_rows = folder_rows(out)
+    write_outputs(all_rows, out)
     return all_rows
+
+
+def folder_rows(out: str) -> list[dict]:
+    import glob
+    import re
+
+    part = re.compile(r"\.\d+of\d+\.csv$")  # a multi-host part, merged into its cell file
+    paths = [p for p in sorted(glob.glob(os.path.join(out, "cells", "*.csv"))) if not part.search(p)]
+    return [r for p in paths for r in read_results(p)]
 
 
 def merged_parts(path: str) -> list[dict] | None:

@@ -26,7 +26,7 @@ def test_swap2_sequential_solution_validates():
     assert res.success, res.reason
     sol = res.solution
     assert not sol.shared_grid and sol.goal_mode == "per_robot"
-    rep = validate(inst, sol)
+    rep = validate(inst, sol)  # the parked robot must stay clear of the later crossing
     assert rep.valid, rep.errors
     # Robot 1 was planned around robot 0's fixed trajectory: never closer than the discs allow.
     assert rep.min_pair_distance >= 0.3
@@ -53,3 +53,26 @@ def test_swap_example_joint_solves_sequential_trapped(tmp_path):
     assert validate(inst, load_solution(tmp_path / "joint.yaml")).valid
     for name in ("swap.png", "swap.gif", "swap.md"):
         assert (tmp_path / name).exists()
+
+
+def test_a_later_robot_does_not_park_where_an_earlier_one_passes_later():
+    # An earlier robot creeps through (4, 4) around t = 50 s; the later robot's goal is right
+    # there and 1.2 m from its start, so it could arrive (and park for good) long before.
+    from ldh_jax.moving import from_trajectories
+    from ldh_jax.planner import plan_batch
+    from ldh_jax.problem import Instance, jax_tree_stack
+    from ldh_jax.solution import RobotTrajectory, Solution
+
+    states = np.array([[4.0, 1.5 + 0.05 * k, 0.0, 0.05] for k in range(61)])
+    earlier = RobotTrajectory(states, np.zeros((60, 2)), np.ones(60))
+    inst = Instance(np.zeros(2), np.full(2, 8.0), np.zeros((0, 2)), np.zeros((0, 2)),
+                    np.array([states[0], [5.2, 4.0, 0.0, 0.0]]), np.array([states[-1], [4.0, 4.0, 0.0, 0.0]]),
+                    ("double_integrator",) * 2, np.full(2, 0.125), np.full(2, 0.5), np.full(2, 0.5))
+    moving = jax_tree_stack([from_trajectories([earlier], [0.125], max_nodes=64)])
+    res = plan_batch([robot_instance(inst, 1)], NONE, seed=0, max_iterations=60_000, progress=False,
+                     keep_trees=False, moving=moving)[0]
+    assert res.success, res.reason
+    later = res.solution.robots[0]
+    sol = Solution((earlier, later), shared_grid=False, goal_mode="per_robot")
+    rep = validate(inst, sol)  # the parked robot must stay clear of the later crossing
+    assert rep.valid, rep.errors

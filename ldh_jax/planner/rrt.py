@@ -24,7 +24,7 @@ from jax.sharding import Mesh
 
 from ldh_jax.distributed import over_maps
 from ldh_jax.dynamics import clip_norm, edge_check, in_goal, propagate
-from ldh_jax.moving import MovingObstacles, moving_clearance
+from ldh_jax.moving import PARKED_UNTIL, MovingObstacles, moving_clearance
 from ldh_jax.observation import observe
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
@@ -149,13 +149,19 @@ def expand(
         u = jnp.where(jax.random.uniform(k_mix) < config.beta_s, u_h, u)
 
     x_new, ok = edge_check(x_near, u, dt, problem, margin=config.edge_margin)
+    park_ok = True
     if moving is not None:
-        gap = jax.vmap(moving_clearance, in_axes=(0, 0, None, None, 0, None))(
-            x_near[:, :2], x_near[:, 2:], t_near, dt, problem.radius, moving)
+        clearance = jax.vmap(moving_clearance, in_axes=(0, 0, None, None, 0, None))
+        gap = clearance(x_near[:, :2], x_near[:, 2:], t_near, dt, problem.radius, moving)
         ok = ok & (jnp.min(gap) >= config.edge_margin)
+        # A robot that stops here stays parked for good, and earlier robots' plans never saw
+        # it: it may only finish where none of them passes later.
+        parked = clearance(x_new[:, :2], jnp.zeros_like(x_new[:, 2:]), t_near + dt, PARKED_UNTIL, problem.radius,
+                           moving)
+        park_ok = jnp.min(parked) >= config.edge_margin
     ok = ok & active
     slot = jnp.where(ok, tree.count, capacity)  # capacity is out of range: the write is dropped
-    reached = ok & in_goal(x_new, problem)
+    reached = ok & in_goal(x_new, problem) & park_ok
     edge_cost = jnp.sum(u**2) * dt
     return tree.replace(
         states=tree.states.at[slot].set(x_new, mode="drop"),
