@@ -60,13 +60,24 @@ class Head:
 
     @property
     def fn(self) -> Callable[[Observation], jnp.ndarray]:
-        """A pure function of the observation with the parameters bound as arguments."""
-        return functools.partial(_bound_apply, self.model_cfg, self.params)
+        """A pure function of the observation with the parameters bound as arguments.
+
+        It is a ``jax.tree_util.Partial`` whose leaves are the parameters, so inside the
+        planner's jitted kernel they are traced arguments, not constants baked into it; heads
+        with the same model config share one static part and so one compiled kernel.
+        """
+        return jax.tree_util.Partial(_apply_for(self.model_cfg), self.params)
 
 
 @functools.partial(jax.jit, static_argnums=0)
 def _apply_jit(cfg: ModelConfig, params, obs: Observation) -> jnp.ndarray:
     return apply_params(cfg, params, obs)
+
+
+@functools.lru_cache(maxsize=None)
+def _apply_for(cfg: ModelConfig) -> Callable:
+    """One (hashable, reused) ``params, obs -> output`` function per model config."""
+    return functools.partial(_bound_apply, cfg)
 
 
 def _bound_apply(cfg: ModelConfig, params, obs: Observation) -> jnp.ndarray:

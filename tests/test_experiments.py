@@ -74,21 +74,12 @@ def test_fig2_panels_and_gifs(tmp_path, heads):
 
 
 def test_two_host_evaluation_merges_to_the_single_process_result(tmp_path):
-    import subprocess
-    import sys
-
-    from test_sharding import ROOT, _env, _free_port
+    from test_sharding import run_processes
 
     args = ["--robots", "2", "--maps", "3", "--variants", "NONE", "--max-iterations", "150", "--capacity", "256",
             "--time-limit", "120", "--baselines", "--no-progress"]
-    port = _free_port()
-    procs = [subprocess.Popen([sys.executable, "-m", "experiments.evaluate", *args, "--out", str(tmp_path / "multi")],
-                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                              env=_env(JAX_COORDINATOR_ADDRESS=f"127.0.0.1:{port}", JAX_NUM_PROCESSES="2",
-                                       JAX_PROCESS_ID=str(p)))
-             for p in (0, 1)]
-    logs = [p.communicate(timeout=300)[0] for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], logs
+    codes, logs = run_processes("experiments.evaluate", args, tmp_path / "multi")
+    assert codes == [0, 0], logs
     cells = sorted(p.name for p in (tmp_path / "multi" / "cells").iterdir())
     assert cells == ["joint_n2_d10_NONE.0of2.csv", "joint_n2_d10_NONE.1of2.csv"]
     # One process, same command: merges the parts instead of planning again.

@@ -144,6 +144,18 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def run_processes(module: str, args: list, out, count: int = 2) -> tuple[list[int], list[str]]:
+    """Launch ``count`` local processes of one JAX distributed job; return exit codes and logs."""
+    port = _free_port()
+    procs = [subprocess.Popen([sys.executable, "-m", module, *args, "--out", str(out)],
+                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                              env=_env(JAX_COORDINATOR_ADDRESS=f"127.0.0.1:{port}", JAX_NUM_PROCESSES=str(count),
+                                       JAX_PROCESS_ID=str(p)))
+             for p in range(count)]
+    logs = [p.communicate(timeout=300)[0] for p in procs]
+    return [p.returncode for p in procs], logs
+
+
 def test_two_processes_plan_their_own_maps_and_merge_to_the_single_process_result(tmp_path):
     from ldh_jax.generate import generate_maps
     from ldh_jax.plan import main as plan_main
@@ -152,14 +164,8 @@ def test_two_processes_plan_their_own_maps_and_merge_to_the_single_process_resul
     for inst in [easy_instance(f"easy_{k}") for k in range(2)] + generate_maps(2, 0.1, 1, 0):
         save_instance(inst, maps / f"{inst.name}.yaml")
     args = [str(maps), "--max-iterations", "120", "--capacity", "256", "--no-progress"]
-    port = _free_port()
-    procs = [subprocess.Popen([sys.executable, "-m", "ldh_jax.plan", *args, "--out", str(tmp_path / "multi")],
-                              cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                              env=_env(JAX_COORDINATOR_ADDRESS=f"127.0.0.1:{port}", JAX_NUM_PROCESSES="2",
-                                       JAX_PROCESS_ID=str(p)))
-             for p in (0, 1)]
-    logs = [p.communicate(timeout=300)[0] for p in procs]
-    assert [p.returncode for p in procs] == [0, 0], logs
+    codes, logs = run_processes("ldh_jax.plan", args, tmp_path / "multi")
+    assert codes == [0, 0], logs
     assert "process 1 of 2" in logs[1]
     parts = [read_results(tmp_path / "multi" / f"results.{p}.csv") for p in (0, 1)]
     assert [len(t) for t in parts] == [2, 1]  # every second map
