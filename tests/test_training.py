@@ -144,17 +144,31 @@ def test_distance_pipeline_end_to_end_and_resume(tmp_path):
     assert float(data.target.min()) >= 0.0 and np.any(data.target == 0.0)
 
 
-def test_cost_to_go_labels_sample_every_period_and_the_end():
-    inst = generate_maps(1, 0.0, 1, seed=0)[0]
+def test_cost_to_go_labels_run_to_each_robots_own_arrival():
+    inst = generate_maps(2, 0.0, 1, seed=0)[0]
     probs = stack_problems([inst])
-    t1 = 6  # T = 6 steps, the trajectory ends after 3
+    t1 = 6  # T = 6 steps; the rollout stops after 5 (num_steps), robot 0 arrives at step 3
     states = jnp.tile(probs.start[:, None], (1, t1 + 1, 1, 1))
-    controls = jnp.zeros((1, t1, 1, 2)).at[0, :3, 0, 0].set(jnp.asarray([1.0, 2.0, 3.0]))
-    obs, ctg, keep = distance_cli._label(states, controls, jnp.asarray([3]), ObservationConfig(), 0.5, 2, probs)
-    # Sampled times 0, 2, 4, 6 (4 and 6 are past the end), then the end at t = 3.
-    np.testing.assert_array_equal(keep[0], [True, True, False, False, True])
-    np.testing.assert_allclose(ctg[0, :, 0], [(1 + 4 + 9) * 0.5, 9 * 0.5, 0.0, 0.0, 0.0])
-    assert obs.goal.shape == (1, 5, 1, 4)
+    states = states.at[0, 3:, 0].set(probs.goal[0, 0])  # robot 1 never arrives
+    controls = jnp.zeros((1, t1, 2, 2)).at[0, :5, :, 0].set(jnp.asarray([1.0, 2.0, 3.0, 4.0, 5.0])[:, None])
+    obs, ctg, keep = distance_cli._label(states, controls, jnp.asarray([5]), ObservationConfig(), 0.5, 2, probs)
+    # Sampled times 0, 2, 4, 6 (4 and 6 are past robot 0's arrival), then the arrivals (3 for robot 0).
+    np.testing.assert_array_equal(keep[0, :, 0], [True, True, False, False, True, False])
+    assert not np.any(keep[0, :, 1])
+    # Σ ‖u‖² Δt from t to the arrival only: the controls after it (16, 25) do not count.
+    np.testing.assert_allclose(ctg[0, [0, 1, 4], 0], [(1 + 4 + 9) * 0.5, 9 * 0.5, 0.0])
+    assert obs.goal.shape == (1, 6, 2, 4)
+
+
+def test_labels_of_a_robot_that_arrived_survive_a_later_crash(tmp_path):
+    """A failed rollout still labels the robots that reached their goals before it stopped."""
+    inst = generate_maps(2, 0.0, 1, seed=0)[0]
+    probs = stack_problems([inst])
+    states = jnp.tile(probs.start[:, None], (1, 5, 1, 1)).at[0, 1:, 1].set(probs.goal[0, 1])
+    controls = jnp.ones((1, 4, 2, 2)) * 0.1
+    _, ctg, keep = distance_cli._label(states, controls, jnp.asarray([2]), ObservationConfig(), 0.5, 2, probs)
+    assert np.any(keep[0, :, 1]) and not np.any(keep[0, :, 0])
+    np.testing.assert_allclose(ctg[0, 0, 1], 0.02 * 0.5, rtol=1e-6)  # one step of ‖u‖² = 0.02
 
 
 def test_export_of_finished_workdirs_writes_loadable_heads_and_a_card(shards, tmp_path):

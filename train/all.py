@@ -115,6 +115,14 @@ def export_pretrained(steer_w: str, distance_w: str, dest: str, steer: dict, dis
         fh.write(card_text(steer, dist))
 
 
+def _sources(steer: dict) -> str:
+    dirs = steer.get("data")
+    if not dirs:
+        return "`train.data`"
+    dirs = [dirs] if isinstance(dirs, str) else dirs
+    return ", ".join(f"`{os.path.basename(os.path.normpath(d))}`" for d in dirs)
+
+
 def card_text(steer: dict, dist: dict) -> str:
     lines = [
         "# Shipped heads: steer and distance (Deep Sets, Flax NNX)",
@@ -123,7 +131,7 @@ def card_text(steer: dict, dist: dict) -> str:
         "Ψ 36→64→out, ReLU, masked sums over ≤ 6 neighbours and ≤ 6 obstacles (r_sense 3 m).",
         "",
         "## Steer",
-        f"- Data: {steer['points']} expert (observation, acceleration) pairs from `train.data`"
+        f"- Data: {steer['points']} expert (observation, acceleration) pairs from {_sources(steer)}"
         f" ({steer['n_train']} train / {steer['n_val']} validation, split by point).",
         f"- Config: `{steer['config']}`, seed {steer['seed']}; best validation MSE"
         f" {steer['best_val_loss']:.4g} at epoch {steer['best_epoch']}; final train MSE {steer['final_train_loss']:.4g};"
@@ -136,10 +144,13 @@ def card_text(steer: dict, dist: dict) -> str:
                   format_eval(steer["closed_loop"]), ""]
     ok = sum(v["success"] for v in dist["train_rollouts"].values())
     tot = sum(v["maps"] for v in dist["train_rollouts"].values())
+    arr = sum(v.get("robots_arrived", 0) for v in dist["train_rollouts"].values())
+    rob = sum(v.get("robots", 0) for v in dist["train_rollouts"].values())
     lines += [
         "## Distance",
-        f"- Data: {dist['points']} cost-to-go points (Σ‖u‖²Δt to the end) from {ok}/{tot} successful steer"
-        " rollouts on training maps; failed rollouts are dropped.",
+        f"- Data: {dist['points']} cost-to-go points (Σ‖u‖²Δt to the robot's arrival in its goal region) from"
+        f" {arr}/{rob} robots that arrived in steer rollouts on {tot} training maps ({ok} rollouts succeeded"
+        " for every robot); robots that never arrived are dropped.",
         f"- Config: `{dist['config']}`, output unit {dist['distance_scale']}; best validation MSE"
         f" {dist['best_val_loss']:.4g} at epoch {dist['best_epoch']}.",
     ]

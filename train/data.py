@@ -228,28 +228,26 @@ def _jobs(pending: list[ShardSpec], cfg: DataConfig):
         yield spec, cache[key][spec.first:spec.stop]
 
 
-def build_dataset(out_dir: str, cfg: DataConfig, workers: int = 1, shard: tuple[int, int] = (0, 1),
-                  progress: bool = True) -> dict:
-    """Write every pending shard of this job's slice; return the manifest (also written)."""
-    check_settings(out_dir, cfg)
-    shard_dir = os.path.join(out_dir, "shards")
-    specs = select(shard_specs(cfg), *shard)
-    existing = {os.path.splitext(os.path.basename(p))[0]: p for p in list_shards(shard_dir)}
-    for s in specs:
-        if s.name in existing:
-            _drop_overlaps(s, existing)
-    pending = [s for s in specs if s.name not in existing]
+def write_expert_shards(shard_dir: str, jobs, total_maps: int, cfg: DataConfig, workers: int = 1,
+                        progress: bool = True, existing: dict | None = None, desc: str = "expert maps"):
+    """Run the expert on each (ShardSpec, instances) of ``jobs`` and write one shard per spec.
+
+    Writes are atomic, so an interrupted run leaves only complete shards. ``existing``
+    (name -> path) lets a longer shard replace the partial ones it supersedes.
+    Returns (maps run, points written).
+    """
+    existing = {} if existing is None else existing
     observer = make_observer(cfg.obs)
-    total_maps = sum(s.stop - s.first for s in pending)
-    bar = tqdm(total=total_maps, desc="expert maps", unit="map", disable=not progress)
-    t0 = time.perf_counter()
+    bar = tqdm(total=total_maps, desc=desc, unit="map", disable=not progress)
     run_maps = run_points = run_kept = 0
-    pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 0 and pending else None
+    pool = None
     try:
-        for spec, instances in _jobs(pending, cfg):
-            jobs = [(inst, cfg.expert, cfg.sample_period) for inst in instances]
+        for spec, instances in jobs:
+            if pool is None and workers > 0:
+                pool = multiprocessing.get_context("spawn").Pool(workers)
+            work = [(inst, cfg.expert, cfg.sample_period) for inst in instances]
             results = []
-            for res in (pool.imap(sample_map, jobs) if pool else map(sample_map, jobs)):
+            for res in (pool.imap(sample_map, work) if pool else map(sample_map, work)):
                 results.append(res)
                 bar.update(1)
             obs, target, extra = shard_arrays(instances, results, observer, cfg)
@@ -267,6 +265,24 @@ def build_dataset(out_dir: str, cfg: DataConfig, workers: int = 1, shard: tuple[
         if pool:
             pool.close()
             pool.join()
+    return run_maps, run_points
+
+
+def build_dataset(out_dir: str, cfg: DataConfig, workers: int = 1, shard: tuple[int, int] = (0, 1),
+                  progress: bool = True) -> dict:
+    """Write every pending shard of this job's slice; return the manifest (also written)."""
+    check_settings(out_dir, cfg)
+    shard_dir = os.path.join(out_dir, "shards")
+    specs = select(shard_specs(cfg), *shard)
+    existing = {os.path.splitext(os.path.basename(p))[0]: p for p in list_shards(shard_dir)}
+    for s in specs:
+        if s.name in existing:
+            _drop_overlaps(s, existing)
+    pending = [s for s in specs if s.name not in existing]
+    total_maps = sum(s.stop - s.first for s in pending)
+    t0 = time.perf_counter()
+    run_maps, run_points = write_expert_shards(shard_dir, _jobs(pending, cfg), total_maps, cfg, workers, progress,
+                                               existing)
     seconds = time.perf_counter() - t0
     all_stats = [read_stats(p) for p in list_shards(shard_dir)]
     manifest = {

@@ -4,12 +4,14 @@
 
 1. Roll out the trained steer policy alone on generated training maps (batched in JAX,
    :mod:`ldh_jax.rollout`).
-2. Label every robot observation o^i(x_t) of a *successful* rollout with its cost-to-go
-   Σ_{t'≥t} ‖u^i_t'‖² Δt to the end of the trajectory (0 at the final, in-goal state),
-   keeping states every ``sample_period`` = 0.5 s (as the expert data does) and the end.
-   Failed rollouts (collision or timeout) are dropped: their trajectories never reach the
-   goal, so the sum up to the failure is no cost-to-goal, and it would teach the head
-   that states just before a crash are cheap. Their counts are reported.
+2. Label the observations o^i(x_t) of every robot that *reached its own goal region* in
+   a rollout with its cost-to-go Σ_{t ≤ t' < a_i} ‖u^i_t'‖² Δt to its arrival a_i (0 at
+   arrival), keeping states every ``sample_period`` = 0.5 s (as the expert data does) and
+   the arrival. Every edge before a rollout stops is collision-free, so a robot that
+   arrived before another robot crashed still has a true cost-to-goal; robots that never
+   arrive (they crashed, or the rollout stopped first, or timed out) give no labels: a sum
+   up to a failure is no cost-to-goal, and it would teach the head that states just before
+   a crash are cheap. Rollout, robot and arrival counts are reported.
 3. Write the points as shards (``W2/data``; a rerun reuses them), train the distance head
    with the shared trainer (checkpoints, resume), and report the Spearman rank correlation
    of predicted against true cost-to-go on rollouts of held-out maps (``W2/heldout``).
@@ -31,6 +33,7 @@ import numpy as np
 from scipy.stats import spearmanr
 from tqdm import tqdm
 
+from ldh_jax.dynamics import goal_distance_sq
 from ldh_jax.errors import InputError
 from ldh_jax.generate import generate_maps
 from ldh_jax.heads import load_head
@@ -50,16 +53,32 @@ SAMPLE_PERIOD = 0.5  # seconds between labelled states, as in the expert data
 
 @functools.partial(jax.jit, static_argnums=(3, 4, 5))
 def _label(states, controls, num_steps, obs_cfg: ObservationConfig, dt: float, stride: int, problems):
-    """Labelled states of B rollouts: every ``stride``-th step up to the end, and the end.
+    """Labelled robot states of B rollouts: cost-to-go up to each robot's own arrival.
 
-    Returns observations [B, J+1, N], cost-to-go [B, J+1, N] and keep [B, J+1] (J sampled
-    times plus the final state, which is dropped when it is itself a sampled time).
+    Robot i *arrives* at the first step a_i ≤ num_steps where ‖x^i − g^i‖² ≤ ρ (its own
+    goal region). Its states at every ``stride``-th step t ≤ a_i, and at a_i itself, are
+    labelled Σ_{t ≤ t' < a_i} ‖u^i_t'‖² Δt (0 at arrival). Every edge before num_steps is
+    collision-free, so this holds for a robot that arrived even when the rollout failed
+    later (another robot crashed, or it did); a robot that never arrived gives no labels.
+
+    Returns observations [B, J+N, N], cost-to-go [B, J+N, N] and keep [B, J+N, N]: J
+    sampled times, then the N arrival times (column J+k keeps only robot k, and only when
+    a_k is not itself a sampled time).
     """
+    b, t1, n = states.shape[:3]
+    d2 = jax.vmap(jax.vmap(goal_distance_sq, in_axes=(0, None)))(states, problems.goal)  # [B, T+1, N]
+    steps = jnp.arange(t1)
+    reach = (d2 <= (problems.goal_threshold / n)[:, None, None]) & (steps[None, :, None] <= num_steps[:, None, None])
+    arrived = jnp.any(reach, axis=1)  # [B, N]
+    arrive = jnp.argmax(reach, axis=1)  # [B, N], first arrival
     ctg = jax.vmap(lambda u, k: cost_to_go(u, k, dt))(controls, num_steps)  # [B, T, N]
-    ctg = jnp.concatenate([ctg, jnp.zeros_like(ctg[:, :1])], axis=1)  # [B, T+1, N]
-    grid = jnp.arange(0, states.shape[1], stride)  # [J]
-    times = jnp.concatenate([jnp.broadcast_to(grid, (states.shape[0], grid.size)), num_steps[:, None]], axis=1)
-    keep = jnp.concatenate([grid[None, :] <= num_steps[:, None], (num_steps % stride != 0)[:, None]], axis=1)
+    ctg = jnp.concatenate([ctg, jnp.zeros_like(ctg[:, :1])], axis=1)  # [B, T+1, N], suffix sums
+    ctg = ctg - jnp.take_along_axis(ctg, arrive[:, None, :], axis=1)  # to the arrival, not the end
+    grid = jnp.arange(0, t1, stride)  # [J]
+    times = jnp.concatenate([jnp.broadcast_to(grid, (b, grid.size)), arrive], axis=1)  # [B, J+N]
+    keep_grid = (grid[None, :, None] <= arrive[:, None, :]) & arrived[:, None, :]  # [B, J, N]
+    keep_end = jnp.eye(n, dtype=bool)[None] & (arrived & (arrive % stride != 0))[:, :, None]  # [B, N(k), N(i)]
+    keep = jnp.concatenate([keep_grid, keep_end], axis=1)
     sel = jax.vmap(lambda a, t: a[t])
     xs, cs = sel(states, times), sel(ctg, times)
     obs = jax.vmap(lambda x_b, p: jax.vmap(lambda x: observe(x, p.goal, p, obs_cfg))(x_b))(xs, problems)
@@ -67,7 +86,7 @@ def _label(states, controls, num_steps, obs_cfg: ObservationConfig, dt: float, s
 
 
 def rollout_points(policy, maps, cfg: RolloutConfig, batch: int = 128):
-    """Cost-to-go points of the successful rollouts of ``maps`` (one robot count).
+    """Cost-to-go points of every robot that reached its goal in a rollout of ``maps``.
 
     Returns (Observation [P], target [P], map index [P], counts dict).
     """
@@ -75,23 +94,21 @@ def rollout_points(policy, maps, cfg: RolloutConfig, batch: int = 128):
     stride = max(1, int(round(SAMPLE_PERIOD / cfg.dt)))
     cap = max(1, max(m.num_obstacles for m in maps))
     obs_parts, tgt_parts, id_parts = [], [], []
-    counts = {"maps": len(maps), "success": 0, "collision": 0, "timeout": 0}
+    counts = {"maps": len(maps), "success": 0, "collision": 0, "timeout": 0, "robots": 0, "robots_arrived": 0}
     for start in range(0, len(maps), batch):
         chunk = maps[start:start + batch]
         padded = chunk + [chunk[-1]] * (min(batch, len(maps)) - len(chunk))
         probs = stack_problems(padded, cap)
         res = fn(probs)
-        obs, ctg, valid = _label(res.states, res.controls, res.num_steps, cfg.obs, cfg.dt, stride, probs)
-        ok = np.asarray(res.success)[: len(chunk)]
+        obs, ctg, keep = _label(res.states, res.controls, res.num_steps, cfg.obs, cfg.dt, stride, probs)
         reason = np.asarray(res.reason)[: len(chunk)]
-        counts["success"] += int(ok.sum())
+        counts["success"] += int(np.sum(np.asarray(res.success)[: len(chunk)]))
         counts["collision"] += int(np.sum(reason == 2))
         counts["timeout"] += int(np.sum(reason == 3))
-        keep = np.asarray(valid)[: len(chunk)] & ok[:, None]  # [b, T+1]
-        n = probs.num_robots
-        rows = np.repeat(keep[..., None], n, axis=-1)  # [b, T+1, N]
-        obs_np = jax.tree.map(lambda a: np.asarray(a)[: len(chunk)][rows], obs)
-        obs_parts.append(obs_np)
+        rows = np.asarray(keep)[: len(chunk)]  # [b, J+N, N]
+        counts["robots"] += len(chunk) * probs.num_robots
+        counts["robots_arrived"] += int(np.sum(np.any(rows, axis=1)))
+        obs_parts.append(jax.tree.map(lambda a: np.asarray(a)[: len(chunk)][rows], obs))
         tgt_parts.append(np.asarray(ctg)[: len(chunk)][rows])
         ids = np.broadcast_to(np.arange(start, start + len(chunk))[:, None, None], rows.shape)
         id_parts.append(ids[rows])
@@ -147,7 +164,7 @@ def train_distance(steer: str, workdir: str, config: str = "small", seed: int = 
     held_stats = build_rollout_shards(steer_head.fn, held_dir, configs, heldout_maps, HELDOUT_SEED, cfg, progress)
     rollout_seconds = time.perf_counter() - t0
     if not list_shards(data_dir) or sum(s["points"] for s in train_stats.values()) == 0:
-        raise InputError(data_dir, None, "no successful steer rollouts, so no cost-to-go points to train on")
+        raise InputError(data_dir, None, "no robot reached its goal in the steer rollouts, so no cost-to-go points to train on")
     data = load_dataset(data_dir)
     train_cfg = dataclasses.replace(CONFIGS[config], seed=seed, **overrides)
     # Output unit: the mean label, rounded, so softplus works near O(1) (fixed in the config).
@@ -161,7 +178,8 @@ def train_distance(steer: str, workdir: str, config: str = "small", seed: int = 
         "epochs_done": len(res.history), "train_seconds_total": sum(h["seconds"] for h in res.history),
         "rollout_seconds_this_call": rollout_seconds, "distance_scale": scale,
         "train_rollouts": train_stats, "heldout_rollouts": held_stats,
-        "failed_rollouts": "dropped (no cost-to-goal exists for a trajectory that never reaches the goal)",
+        "failed_rollouts": ("robots that reached their goal before the rollout stopped are labelled up to their"
+                            " arrival; robots that never arrived are dropped"),
     }
     if len(res.history) >= train_cfg.epochs and list_shards(held_dir):
         held = load_dataset(held_dir)
@@ -195,7 +213,9 @@ def main(argv=None) -> int:
         return 2
     ok = sum(v["success"] for v in s["train_rollouts"].values())
     tot = sum(v["maps"] for v in s["train_rollouts"].values())
-    print(f"distance: {s['points']} points from {ok}/{tot} successful rollouts, best val MSE"
+    arr = sum(v.get("robots_arrived", 0) for v in s["train_rollouts"].values())
+    rob = sum(v.get("robots", 0) for v in s["train_rollouts"].values())
+    print(f"distance: {s['points']} points from {arr}/{rob} robots that arrived ({ok}/{tot} rollouts succeeded), best val MSE"
           f" {s['best_val_loss']:.4g} at epoch {s['best_epoch']}")
     if "spearman" in s:
         print(f"held-out Spearman {s['spearman']:.3f} on {s['heldout_points']} points")

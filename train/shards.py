@@ -61,11 +61,15 @@ def list_shards(directory: str) -> list[str]:
     return sorted(glob.glob(os.path.join(directory, "**", "*.npz"), recursive=True))
 
 
-def load_shards(directory: str) -> tuple[Observation, np.ndarray, ObservationConfig]:
-    """Concatenate every shard under ``directory``; all must share one ObservationConfig."""
-    paths = list_shards(directory)
-    if not paths:
-        raise InputError(directory, None, "no data shards (*.npz) found")
+def load_shards(directory) -> tuple[Observation, np.ndarray, ObservationConfig]:
+    """Concatenate every shard under ``directory`` (or each of several); all must share one ObservationConfig."""
+    dirs = [directory] if isinstance(directory, (str, os.PathLike)) else list(directory)
+    paths = []
+    for d in dirs:
+        found = list_shards(d)
+        if not found:
+            raise InputError(d, None, "no data shards (*.npz) found")
+        paths += found
     obs_list, targets, cfg = [], [], None
     for path in paths:
         obs, target, c = read_shard(path)

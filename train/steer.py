@@ -24,16 +24,22 @@ from train.rollout import EVAL_SEED, closed_loop_eval, format_eval
 from train.trainer import CONFIGS, load_dataset, train
 
 
-def train_steer(data_dir: str, workdir: str, config: str = "small", seed: int = 0, *, eval_maps: int = 20,
+def _abspaths(data_dir) -> str | list[str]:
+    if isinstance(data_dir, (str, os.PathLike)):
+        return os.path.abspath(data_dir)
+    return [os.path.abspath(d) for d in data_dir] if len(data_dir) > 1 else os.path.abspath(data_dir[0])
+
+
+def train_steer(data_dir, workdir: str, config: str = "small", seed: int = 0, *, eval_maps: int = 20,
                 stop_after: int | None = None, progress: bool = True, **overrides) -> dict:
     """Train and evaluate; returns the summary also written to ``workdir/summary.json``."""
     train_cfg = dataclasses.replace(CONFIGS[config], seed=seed, **overrides)
     data = load_dataset(data_dir)
     model_cfg = config_for("steer", data.obs_cfg)
     res = train(data, model_cfg, train_cfg, workdir, stop_after=stop_after, progress=progress,
-                info={"data": os.path.abspath(data_dir), "points": data.size, "config": config})
+                info={"data": _abspaths(data_dir), "points": data.size, "config": config})
     summary = {
-        "kind": "steer", "config": config, "seed": seed, "points": data.size, "n_train": res.n_train,
+        "kind": "steer", "config": config, "seed": seed, "data": _abspaths(data_dir), "points": data.size, "n_train": res.n_train,
         "n_val": res.n_val, "best_epoch": res.best_epoch, "best_val_loss": res.best_val_loss,
         "final_train_loss": res.history[-1]["train_loss"] if res.history else None,
         "epochs_done": len(res.history), "train_seconds_this_call": res.train_seconds,
@@ -55,7 +61,8 @@ def train_steer(data_dir: str, workdir: str, config: str = "small", seed: int = 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.steer", description="Train the steer head (Deep Sets).")
-    ap.add_argument("--data", required=True, help="directory of expert shards (train.data)")
+    ap.add_argument("--data", required=True, nargs="+",
+                    help="directories of expert shards (train.data, train.dagger), trained on together")
     ap.add_argument("--workdir", required=True)
     ap.add_argument("--config", default="small", choices=sorted(CONFIGS))
     ap.add_argument("--seed", type=int, default=0)

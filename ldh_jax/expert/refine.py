@@ -20,7 +20,7 @@ Robots decouple given the corridors, so each one is a QP:
     min  sum_t ||a_t||^2 dt
     s.t. p_{t+1} = p_t + v_t dt,  v_{t+1} = v_t + a_t dt   (the Euler model)
          start and goal states fixed (at rest for the paper's maps)
-         ||v_t|| <= v_max, ||a_t|| <= a_max as inscribed regular polygons (inner approx.)
+         ||v_t|| <= v_max (t >= 1), ||a_t|| <= a_max as inscribed regular polygons (inner approx.)
          p_t in the corridors of every step that contains node t.
 
 The accelerations are then clipped to the bound and rolled out exactly from the start, so
@@ -205,11 +205,12 @@ def solve_robot_qp(
 
     poly = _polygon(cfg.polygon_sides)
     scale = np.cos(np.pi / cfg.polygon_sides) * (1 - cfg.bound_shrink)
-    for var, count, bound in ((V, t_end + 1, v_max), (A, t_end, a_max)):
-        tt = np.repeat(np.arange(count), len(poly))
+    # The start velocity is fixed (a DAgger start may move at full speed), so node 0 is not bounded.
+    for var, first, count, bound in ((V, 1, t_end + 1, v_max), (A, 0, t_end, a_max)):
+        tt = np.repeat(np.arange(first, count), len(poly))
         rr = np.arange(len(tt))
         add(np.concatenate([rr, rr]), np.concatenate([var(tt, 0), var(tt, 1)]),
-            np.concatenate([np.tile(poly[:, 0], count), np.tile(poly[:, 1], count)]),
+            np.concatenate([np.tile(poly[:, 0], count - first), np.tile(poly[:, 1], count - first)]),
             np.full(len(tt), -np.inf), np.full(len(tt), bound * scale))
 
     mat = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(nrow, nv))

@@ -1,0 +1,69 @@
+"""DAgger: expert relabels of the states a steer policy visits, resumable, trainable with the expert data."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+
+from ldh_jax.expert import ExpertConfig, solve_expert
+from ldh_jax.generate import generate_maps
+from ldh_jax.heads import save_head
+from ldh_jax.models import ModelConfig
+from ldh_jax.observation import ObservationConfig
+from tests.test_training import pd_steer_params, write_synthetic_shards
+from train import dagger
+from train import steer as steer_cli
+from train.shards import list_shards, read_shard
+from train.trainer import load_dataset
+
+
+def test_start_steps_pick_a_uniform_step_and_one_shortly_before_the_end():
+    cfg = dagger.DaggerConfig()
+    steps = np.array([0, 3, 100, 400])
+    ks = dagger.start_steps(steps, 0.1, cfg, np.random.default_rng(0))
+    assert ks.shape == (4, 2)
+    assert np.all(ks >= 0) and np.all(ks <= steps[:, None])
+    late = steps[2:] - ks[2:, 1]
+    assert np.all((late >= 5) & (late <= 40))
+
+
+def test_expert_starts_from_a_moving_state():
+    """A DAgger start moves at full speed: the expert must brake from it, not reject it."""
+    inst = generate_maps(2, 0.0, 1, seed=3)[0]
+    starts = inst.starts.copy()
+    starts[:, 2:] = [[0.5, 0.0], [0.0, -0.5]]
+    res = solve_expert(dataclasses.replace(inst, starts=starts), ExpertConfig())
+    assert res.kept, res.reason
+    np.testing.assert_allclose(res.solution.robots[0].states[0, 2:], [0.5, 0.0])
+
+
+def test_dagger_cli_writes_relabelled_shards_resumes_and_trains(tmp_path, capsys):
+    cfg = ModelConfig(kind="steer")
+    head = save_head(tmp_path / "steer", pd_steer_params(cfg), cfg, ObservationConfig())
+    out = tmp_path / "dagger"
+    argv = ["--steer", str(head), "--out", str(out), "--robots", "2", "--density", "0.1", "--maps", "3",
+            "--workers", "0", "--no-progress"]
+    assert dagger.main(argv) == 0
+    shards = list_shards(str(out / "shards"))
+    assert len(shards) == 1
+    obs, target, _ = read_shard(shards[0])
+    assert len(target) > 0 and np.all(np.linalg.norm(target, axis=1) <= 0.5 + 1e-6)
+    stats = json.load(open(out / "manifest.json"))["stats"]["total"]
+    assert stats["maps"] == 6  # two policy states per rollout map
+    before = open(shards[0], "rb").read()
+    assert dagger.main(argv) == 0  # a rerun skips the finished shard
+    assert open(shards[0], "rb").read() == before
+    assert "skipped" not in capsys.readouterr().err
+    # Another head on the same folder is refused, naming the settings file.
+    other = save_head(tmp_path / "steer2", pd_steer_params(cfg, kp=0.5), cfg, ObservationConfig())
+    assert dagger.main(argv[:1] + [str(other)] + argv[2:]) == 2
+    assert "settings.json" in capsys.readouterr().err
+    # The steer trainer reads the expert data and the relabels together.
+    data = tmp_path / "expert"
+    write_synthetic_shards(str(data))
+    both = load_dataset([str(data), str(out / "shards")])
+    assert both.size == load_dataset(str(data)).size + len(target)
+    assert steer_cli.main(["--data", str(data), str(out), "--workdir", str(tmp_path / "w"), "--epochs", "1",
+                           "--eval-maps", "0"]) == 0

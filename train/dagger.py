@@ -1,0 +1,192 @@
+"""DAgger for the steer head: expert labels on the states the steer policy itself visits.
+
+``python -m train.dagger --steer W --out DIR --maps M [--robots 4 8] [--density 0.1 0.2]
+[--seed S] [--workers K]``
+
+Behaviour cloning only sees the expert's own states, so the policy's small errors lead it
+where it has no labels (most closed-loop failures are collisions a few seconds in). One
+DAgger round fixes that distribution shift:
+
+1. Roll out the steer policy alone on M generated maps per (robots, density) (batched,
+   :mod:`ldh_jax.rollout`, the same closed loop as the evaluation).
+2. From every rollout take ``states_per_map`` joint states it visited: one at a uniform
+   step of the rollout, and one 0.5–4 s before its end (just before a collision, for a
+   failed rollout, which is where the policy needs to learn to recover).
+3. Make each such state (positions *and* velocities) the start of a new instance (same
+   obstacles and goals) and run the expert (:mod:`ldh_jax.expert`) on it. States the expert
+   cannot start from (robots closer than its conflict distance, no braking room in the
+   corridor) are dropped with the reason, as in :mod:`train.data`.
+4. Sample the expert's replanned trajectories every 0.5 s into shards of the same format
+   as :mod:`train.data` (``DIR/shards``). ``train.steer --data DATA DIR`` trains on both.
+
+Resumable: the rollouts are deterministic for (head, seed), so a rerun rebuilds the same
+start states and skips the shards already written. ``DIR/settings.json`` guards the folder
+against another head or other settings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+from ldh_jax.errors import InputError
+from ldh_jax.generate import generate_maps
+from ldh_jax.heads import load_head
+from ldh_jax.problem import Instance, atomic_write_text, stack_problems
+from ldh_jax.rollout import RolloutConfig, make_rollout_fn
+from train.data import (DataConfig, ShardSpec, aggregate, config_tag, list_shards, read_stats, report,
+                        write_expert_shards)
+
+SETTINGS_FILE = "settings.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class DaggerConfig:
+    robots: tuple[int, ...] = (4, 8)
+    densities: tuple[float, ...] = (0.1, 0.2)
+    maps: int = 100  # rollout maps per (robots, density)
+    seed: int = 101  # map seed: keep it apart from the expert data's and the evaluations'
+    states_per_map: int = 2  # 1: a uniform step only; 2: also one shortly before the end
+    before_end: tuple[float, float] = (0.5, 4.0)  # seconds before the rollout's end [lo, hi]
+    rollout_batch: int = 256
+    data: DataConfig = DataConfig()
+
+
+def start_steps(num_steps: np.ndarray, dt: float, cfg: DaggerConfig, rng: np.random.Generator) -> np.ndarray:
+    """Rollout steps [B, S] whose states become expert starts (see the module docstring)."""
+    b = len(num_steps)
+    out = [rng.integers(0, num_steps + 1)]  # uniform over the visited states, the end included
+    if cfg.states_per_map > 1:
+        lo, hi = (int(round(s / dt)) for s in cfg.before_end)
+        back = rng.integers(lo, hi + 1, size=b)
+        out.append(np.maximum(num_steps - back, 0))
+    return np.stack(out, axis=1)
+
+
+def policy_instances(policy, maps: list[Instance], cfg: DaggerConfig, rcfg: RolloutConfig,
+                     seed: int) -> tuple[list[Instance], dict]:
+    """Instances that start where the policy went; returns them and rollout counts."""
+    fn = make_rollout_fn(policy, rcfg)
+    rng = np.random.default_rng([seed, 29])
+    cap = max(1, max(m.num_obstacles for m in maps))
+    out: list[Instance] = []
+    counts = {"maps": len(maps), "success": 0, "collision": 0, "timeout": 0}
+    for first in range(0, len(maps), cfg.rollout_batch):
+        chunk = maps[first:first + cfg.rollout_batch]
+        padded = chunk + [chunk[-1]] * (min(cfg.rollout_batch, len(maps)) - len(chunk))
+        res = fn(stack_problems(padded, cap))
+        states = np.asarray(res.states, np.float64)[: len(chunk)]
+        steps = np.asarray(res.num_steps)[: len(chunk)]
+        reason = np.asarray(res.reason)[: len(chunk)]
+        counts["success"] += int(np.sum(np.asarray(res.success)[: len(chunk)]))
+        counts["collision"] += int(np.sum(reason == 2))
+        counts["timeout"] += int(np.sum(reason == 3))
+        for m, inst, ks in zip(range(len(chunk)), chunk, start_steps(steps, rcfg.dt, cfg, rng)):
+            for k in ks:
+                out.append(dataclasses.replace(inst, starts=states[m, k].copy(), name=f"{inst.name}_t{int(k):04d}"))
+    return out, counts
+
+
+def _settings(cfg: DaggerConfig, steer_digest: str) -> dict:
+    s = json.loads(json.dumps(dataclasses.asdict(cfg)))
+    s["steer_params_sha256"] = steer_digest
+    return s
+
+
+def _digest(head) -> str:
+    import jax
+
+    h = hashlib.sha256()
+    for leaf in jax.tree.leaves(head.fn):
+        h.update(np.asarray(leaf).tobytes())
+    return h.hexdigest()[:16]
+
+
+def build_dagger(steer: str, out_dir: str, cfg: DaggerConfig, workers: int = 1, progress: bool = True) -> dict:
+    head = load_head(steer, "steer")
+    if head.obs_cfg != cfg.data.obs:
+        cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, obs=head.obs_cfg))
+    settings = _settings(cfg, _digest(head))
+    os.makedirs(out_dir, exist_ok=True)
+    path = os.path.join(out_dir, SETTINGS_FILE)
+    if os.path.exists(path):
+        with open(path) as fh:
+            have = json.load(fh)
+        if have != settings:
+            diff = sorted(k for k in set(have) | set(settings) if have.get(k) != settings.get(k))
+            raise InputError(out_dir, SETTINGS_FILE, f"holds DAgger data made with other settings ({', '.join(diff)});"
+                             " use a new --out folder")
+    else:
+        atomic_write_text(path, json.dumps(settings, indent=1))
+    shard_dir = os.path.join(out_dir, "shards")
+    existing = {os.path.splitext(os.path.basename(p))[0]: p for p in list_shards(shard_dir)}
+    rcfg = RolloutConfig(obs=head.obs_cfg)
+    per = cfg.data.maps_per_shard
+    t0 = time.perf_counter()
+    jobs, rollouts, total = [], {}, 0
+    for n in cfg.robots:
+        for d in cfg.densities:
+            tag = config_tag(n, d)
+            names = [f"dagger_{tag}_{a:06d}-{min(a + per, cfg.maps * cfg.states_per_map):06d}"
+                     for a in range(0, cfg.maps * cfg.states_per_map, per)]
+            if all(nm in existing for nm in names):
+                continue
+            maps = generate_maps(n, d, cfg.maps, cfg.seed)
+            starts, rollouts[tag] = policy_instances(head.fn, maps, cfg, rcfg, cfg.seed)
+            for nm, a in zip(names, range(0, len(starts), per)):
+                if nm not in existing:
+                    jobs.append((ShardSpec(nm, n, d, a, min(a + per, len(starts))), starts[a:a + per]))
+                    total += len(jobs[-1][1])
+    rollout_seconds = time.perf_counter() - t0
+    run_maps, run_points = write_expert_shards(shard_dir, jobs, total, cfg.data, workers, progress, existing,
+                                               desc="expert from policy states")
+    seconds = time.perf_counter() - t0
+    manifest = {
+        "settings": settings, "policy_rollouts_this_run": rollouts, "rollout_seconds": rollout_seconds,
+        "throughput": {"workers": workers, "seconds": seconds, "maps": run_maps, "points": run_points,
+                       "maps_per_s": run_maps / seconds if run_maps else 0.0,
+                       "points_per_s": run_points / seconds if run_maps else 0.0},
+        "stats": aggregate(read_stats(p) for p in list_shards(shard_dir)),
+    }
+    atomic_write_text(os.path.join(out_dir, "manifest.json"), json.dumps(manifest, indent=1))
+    return manifest
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m train.dagger", description=__doc__.split("\n")[0])
+    ap.add_argument("--steer", required=True, help="steer workdir or checkpoint whose states are labelled")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--robots", type=int, nargs="+", default=list(DaggerConfig.robots))
+    ap.add_argument("--density", type=float, nargs="+", default=list(DaggerConfig.densities))
+    ap.add_argument("--maps", type=int, default=DaggerConfig.maps, help="rollout maps per (robots, density)")
+    ap.add_argument("--states-per-map", type=int, default=DaggerConfig.states_per_map, choices=(1, 2))
+    ap.add_argument("--seed", type=int, default=DaggerConfig.seed)
+    ap.add_argument("--workers", type=int, default=1, help="expert worker processes (0: in this process)")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    try:
+        if args.maps < 1:
+            raise InputError(None, "--maps", f"must be >= 1, got {args.maps}")
+        if args.workers < 0:
+            raise InputError(None, "--workers", f"must be >= 0, got {args.workers}")
+        cfg = DaggerConfig(robots=tuple(args.robots), densities=tuple(args.density), maps=args.maps,
+                           seed=args.seed, states_per_map=args.states_per_map)
+        manifest = build_dagger(args.steer, args.out, cfg, args.workers, progress=not args.no_progress)
+    except (InputError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for tag, c in manifest["policy_rollouts_this_run"].items():
+        print(f"  policy rollouts {tag}: {c['success']}/{c['maps']} succeeded, {c['collision']} collisions")
+    print(report(manifest))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
