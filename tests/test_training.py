@@ -192,3 +192,25 @@ def test_export_of_finished_workdirs_writes_loadable_heads_and_a_card(shards, tm
     assert load_distance(dest / "distance")(obs).shape == (480,)
     # Only parameters and metadata are shipped, not the optimizer state.
     assert not any(p.name == "train" for p in (dest / "steer").rglob("*"))
+
+
+def test_train_all_runs_the_stages_with_a_dagger_round(tmp_path, capsys):
+    """expert data -> steer -> DAgger round -> steer on both -> rollouts -> distance.
+
+    A one-epoch head on three maps never reaches a goal, so the distance stage must stop
+    with a clear error (the distance stage itself is tested above with a PD head).
+    """
+    from train import all as all_cli
+
+    out = tmp_path / "all"
+    argv = ["--out", str(out), "--robots", "2", "--density", "0.0", "--maps", "3", "--workers", "0",
+            "--epochs", "1", "--eval-maps", "2", "--distance-maps", "3", "--heldout-maps", "2",
+            "--dagger-rounds", "1", "--dagger-maps", "2"]
+    assert all_cli.main(argv) == 2
+    assert "no robot reached its goal" in capsys.readouterr().err
+    first = json.load(open(out / "steer" / "summary.json"))
+    steer = json.load(open(out / "steer1" / "summary.json"))
+    assert steer["data"] == [str(out / "data"), str(out / "dagger1" / "shards")]
+    assert steer["points"] > first["points"]  # the relabels were added
+    assert "closed_loop" in steer and (out / "rollouts" / "results.csv").exists()
+    assert all_cli._sources(steer) == "`data`, `shards`"

@@ -11,6 +11,9 @@ interrupt continues where it stopped:
 
 * ``DIR/data``: expert shards from ``train.data`` (skipped with ``--data``);
 * ``DIR/steer``: steer head + closed-loop evaluation on held-out maps;
+* with ``--dagger-rounds R``: ``DIR/dagger<r>`` (expert relabels of the previous steer head's
+  states, :mod:`train.dagger`) and ``DIR/steer<r>``, trained on the expert data and every
+  round's relabels so far; the last round's head goes on;
 * ``DIR/rollouts``: the steer head rolled out on the held-out maps, as solution files;
 * ``DIR/distance``: distance head on cost-to-go labels + Spearman on held-out rollouts;
 * ``DIR/summary.json``, and with ``--export`` the two heads and their ``CARD.md``.
@@ -46,7 +49,8 @@ def run_data(out: str, robots, densities, maps: int, seed: int, workers: int) ->
 
 
 def run_all(out: str, *, data: str | None, robots, densities, maps: int, config: str, seed: int, workers: int,
-            eval_maps: int, distance_maps: int, heldout_maps: int, epochs: int | None, export: str | None) -> dict:
+            eval_maps: int, distance_maps: int, heldout_maps: int, epochs: int | None, export: str | None,
+            dagger_rounds: int = 0, dagger_maps: int = 250) -> dict:
     from train.distance import train_distance
     from train.rollout import run_files
     from train.steer import train_steer
@@ -64,6 +68,19 @@ def run_all(out: str, *, data: str | None, robots, densities, maps: int, config:
     steer_w = os.path.join(out, "steer")
     steer = train_steer(data_dir, steer_w, config, seed, eval_maps=eval_maps, **over)
     timings["steer"] = time.perf_counter() - t
+
+    dirs = [data_dir]
+    for r in range(1, dagger_rounds + 1):
+        from train.dagger import DaggerConfig, build_dagger
+
+        t = time.perf_counter()
+        dag = os.path.join(out, f"dagger{r}")
+        build_dagger(steer_w, dag, DaggerConfig(robots=tuple(robots), densities=tuple(densities), maps=dagger_maps,
+                                                seed=DaggerConfig.seed + r - 1), workers)
+        dirs.append(os.path.join(dag, "shards"))
+        steer_w = os.path.join(out, f"steer{r}")
+        steer = train_steer(dirs, steer_w, config, seed, eval_maps=eval_maps, **over)
+        timings[f"dagger{r}"] = time.perf_counter() - t
 
     t = time.perf_counter()
     maps_dir = os.path.join(out, "eval_maps")
@@ -183,6 +200,8 @@ def main(argv=None) -> int:
     ap.add_argument("--eval-maps", type=int, default=20, help="held-out maps per config for closed loop")
     ap.add_argument("--distance-maps", type=int, default=200, help="rollout maps per config for distance labels")
     ap.add_argument("--heldout-maps", type=int, default=40)
+    ap.add_argument("--dagger-rounds", type=int, default=0, help="DAgger rounds after the first steer head")
+    ap.add_argument("--dagger-maps", type=int, default=250, help="policy rollout maps per config per round")
     ap.add_argument("--export", default=None, help="write the heads and CARD.md here (e.g. ldh_jax/pretrained)")
     ap.add_argument("--export-only", nargs=2, metavar=("STEER_W", "DISTANCE_W"), default=None,
                     help="only export two finished workdirs (train.steer / train.distance) to --export")
@@ -198,7 +217,7 @@ def main(argv=None) -> int:
         s = run_all(args.out, data=args.data, robots=args.robots, densities=args.density, maps=args.maps,
                     config=args.config, seed=args.seed, workers=args.workers, eval_maps=args.eval_maps,
                     distance_maps=args.distance_maps, heldout_maps=args.heldout_maps, epochs=args.epochs,
-                    export=args.export)
+                    export=args.export, dagger_rounds=args.dagger_rounds, dagger_maps=args.dagger_maps)
     except InputError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
