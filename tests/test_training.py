@@ -213,4 +213,4 @@ def test_train_all_runs_the_stages_with_a_dagger_round(tmp_path, capsys):
     assert steer["data"] == [str(out / "data"), str(out / "dagger1" / "shards")]
     assert steer["points"] > first["points"]  # the relabels were added
     assert "closed_loop" in steer and (out / "rollouts" / "results.csv").exists()
-    assert all_cli._sources(steer) == "`data`, `shards`"
+    assert all_cli._sources(steer) == "`data`, `dagger1`"

@@ -137,7 +137,11 @@ def _sources(steer: dict) -> str:
     if not dirs:
         return "`train.data`"
     dirs = [dirs] if isinstance(dirs, str) else dirs
-    return ", ".join(f"`{os.path.basename(os.path.normpath(d))}`" for d in dirs)
+    names = []
+    for d in dirs:  # name the dataset folder, not its "shards" subfolder
+        head, tail = os.path.split(os.path.normpath(d))
+        names.append(os.path.basename(head) if tail == "shards" and head else tail)
+    return ", ".join(f"`{n}`" for n in names)
 
 
 def card_text(steer: dict, dist: dict) -> str:
@@ -162,7 +166,7 @@ def card_text(steer: dict, dist: dict) -> str:
     ok = sum(v["success"] for v in dist["train_rollouts"].values())
     tot = sum(v["maps"] for v in dist["train_rollouts"].values())
     arr = sum(v.get("robots_arrived", 0) for v in dist["train_rollouts"].values())
-    rob = sum(v.get("robots", 0) for v in dist["train_rollouts"].values())
+    rob = sum(v.get("robot_runs", 0) for v in dist["train_rollouts"].values())
     lines += [
         "## Distance",
         f"- Data: {dist['points']} cost-to-go points (Σ‖u‖²Δt to the robot's arrival in its goal region) from"

@@ -94,7 +94,7 @@ def rollout_points(policy, maps, cfg: RolloutConfig, batch: int = 128):
     stride = max(1, int(round(SAMPLE_PERIOD / cfg.dt)))
     cap = max(1, max(m.num_obstacles for m in maps))
     obs_parts, tgt_parts, id_parts = [], [], []
-    counts = {"maps": len(maps), "success": 0, "collision": 0, "timeout": 0, "robots": 0, "robots_arrived": 0}
+    counts = {"maps": len(maps), "success": 0, "collision": 0, "timeout": 0, "robot_runs": 0, "robots_arrived": 0}
     for start in range(0, len(maps), batch):
         chunk = maps[start:start + batch]
         padded = chunk + [chunk[-1]] * (min(batch, len(maps)) - len(chunk))
@@ -106,7 +106,7 @@ def rollout_points(policy, maps, cfg: RolloutConfig, batch: int = 128):
         counts["collision"] += int(np.sum(reason == 2))
         counts["timeout"] += int(np.sum(reason == 3))
         rows = np.asarray(keep)[: len(chunk)]  # [b, J+N, N]
-        counts["robots"] += len(chunk) * probs.num_robots
+        counts["robot_runs"] += len(chunk) * probs.num_robots
         counts["robots_arrived"] += int(np.sum(np.any(rows, axis=1)))
         obs_parts.append(jax.tree.map(lambda a: np.asarray(a)[: len(chunk)][rows], obs))
         tgt_parts.append(np.asarray(ctg)[: len(chunk)][rows])
@@ -214,7 +214,7 @@ def main(argv=None) -> int:
     ok = sum(v["success"] for v in s["train_rollouts"].values())
     tot = sum(v["maps"] for v in s["train_rollouts"].values())
     arr = sum(v.get("robots_arrived", 0) for v in s["train_rollouts"].values())
-    rob = sum(v.get("robots", 0) for v in s["train_rollouts"].values())
+    rob = sum(v.get("robot_runs", 0) for v in s["train_rollouts"].values())
     print(f"distance: {s['points']} points from {arr}/{rob} robots that arrived ({ok}/{tot} rollouts succeeded), best val MSE"
           f" {s['best_val_loss']:.4g} at epoch {s['best_epoch']}")
     if "spearman" in s:
