@@ -38,8 +38,16 @@ from ldh_jax.results import write_results
 from ldh_jax.solution import save_solution
 from ldh_jax.validate import validate
 
-# --heuristics NAME -> () -> (steer_fn, distance_fn). The learned heads register here.
-HEURISTICS: dict[str, Callable[[], tuple]] = {"analytic": analytic_heuristics}
+def learned_heuristics(steer: Optional[str] = None, distance: Optional[str] = None) -> tuple:
+    """The shipped heads (or the checkpoints named) as (steer_fn, distance_fn)."""
+    from ldh_jax import heads
+
+    return heads.load_steer(steer), heads.load_distance(distance)
+
+
+# --heuristics NAME -> (steer, distance checkpoints) -> (steer_fn, distance_fn).
+HEURISTICS: dict[str, Callable[..., tuple]] = {"learned": learned_heuristics,
+                                               "analytic": lambda steer=None, distance=None: analytic_heuristics()}
 
 
 def find_maps(paths: list[str]) -> list[str]:
@@ -84,8 +92,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m ldh_jax.plan", description=__doc__.split("\n")[0])
     ap.add_argument("maps", nargs="+", help="instance files or folders of them")
     ap.add_argument("--variant", default="NONE", choices=VARIANTS)
-    ap.add_argument("--heuristics", default=None, choices=sorted(HEURISTICS),
-                    help="heuristics bound to STEER/DISTANCE/BOTH")
+    ap.add_argument("--heuristics", default="learned", choices=sorted(HEURISTICS),
+                    help="heuristics bound to STEER/DISTANCE/BOTH (learned: the shipped heads, or --steer/--distance)")
+    ap.add_argument("--steer", default=None, help="steer checkpoint for --heuristics learned (default: shipped)")
+    ap.add_argument("--distance", default=None, help="distance checkpoint for --heuristics learned (default: shipped)")
     ap.add_argument("--time-limit", type=float, default=60.0, help="seconds of wall clock per batch (0: none)")
     ap.add_argument("--max-iterations", type=int, default=None, help="expansions per map")
     ap.add_argument("--batch", type=int, default=100, help="maps per batch")
@@ -108,9 +118,8 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
     if args.time_limit < 0:
         raise InputError(None, "--time-limit", f"must be >= 0, got {args.time_limit}")
     if args.variant != "NONE" and heuristics is None:
-        if args.heuristics is None:
-            raise InputError(None, "--heuristics", f"variant {args.variant} needs heuristics (e.g. --heuristics analytic)")
-        heuristics = HEURISTICS[args.heuristics]()
+        heuristics = HEURISTICS[args.heuristics or "learned"](getattr(args, "steer", None),
+                                                             getattr(args, "distance", None))
     steer_fn, distance_fn = heuristics or (None, None)
     files = find_maps(args.maps)
     instances = [load_instance(f) for f in files]

@@ -62,7 +62,8 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, easy_file, capsys):
     nofield = tmp_path / "nofield.yaml"
     nofield.write_text("environment: {min: [0, 0], max: [4, 4]}\n")
     assert "robots" in _bad(tmp_path, capsys, str(nofield))
-    assert "--heuristics" in _bad(tmp_path, capsys, easy_file, "--variant", "STEER")
+    assert str(tmp_path / "nohead") in _bad(tmp_path, capsys, easy_file, "--variant", "STEER", "--steer",
+                                            str(tmp_path / "nohead"))
     assert "repeats" in _bad(tmp_path, capsys, easy_file, easy_file)
     assert "--batch" in _bad(tmp_path, capsys, easy_file, "--batch", "0")
     (tmp_path / "empty").mkdir()
@@ -77,3 +78,11 @@ def test_module_entry_point_reports_bad_input_without_traceback(tmp_path):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert proc.stderr.strip().count("\n") == 0 and "Traceback" not in proc.stderr
+
+
+def test_both_binds_the_shipped_heads_by_default(easy_file, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main([easy_file, "--variant", "BOTH", "--capacity", "256", "--max-iterations", "400", "--seed", "3",
+                 "--out", str(out), "--no-progress"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["heuristics"] == "learned" and summary["maps"] == 1
