@@ -118,8 +118,7 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
     if args.time_limit < 0:
         raise InputError(None, "--time-limit", f"must be >= 0, got {args.time_limit}")
     if args.variant != "NONE" and heuristics is None:
-        heuristics = HEURISTICS[args.heuristics or "learned"](getattr(args, "steer", None),
-                                                             getattr(args, "distance", None))
+        heuristics = HEURISTICS[args.heuristics](args.steer, args.distance)
     steer_fn, distance_fn = heuristics or (None, None)
     files = find_maps(args.maps)
     instances = [load_instance(f) for f in files]

@@ -175,3 +175,21 @@ def cost_to_go(controls: jnp.ndarray, num_steps: jnp.ndarray, dt: float) -> jnp.
     """
     c = jnp.sum(controls**2, axis=-1) * dt  # [T, N]
     return jnp.flip(jnp.cumsum(jnp.flip(c, 0), axis=0), 0)
+
+
+def rollout_in_batches(policy: SteerFn, maps: list, cfg: RolloutConfig = RolloutConfig(), batch: int = 128):
+    """Roll ``policy`` out on ``maps`` (one robot count) ``batch`` at a time, one compiled shape.
+
+    The last batch is padded with copies of its last map. Yields (first map index, the
+    batch's maps, their stacked Problem [batch], RolloutResult [batch]); cut the padding
+    with ``[:len(maps_of_batch)]``.
+    """
+    from ldh_jax.problem import stack_problems
+
+    fn = make_rollout_fn(policy, cfg)
+    cap = max(1, max(m.num_obstacles for m in maps))
+    size = min(batch, len(maps))
+    for first in range(0, len(maps), batch):
+        chunk = maps[first:first + batch]
+        probs = stack_problems(chunk + [chunk[-1]] * (size - len(chunk)), cap)
+        yield first, chunk, probs, fn(probs)

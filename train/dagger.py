@@ -34,18 +34,16 @@ import os
 import sys
 import time
 
+import jax
 import numpy as np
 
 from ldh_jax.errors import InputError
 from ldh_jax.generate import generate_maps
 from ldh_jax.heads import load_head
-from ldh_jax.problem import Instance, atomic_write_text, stack_problems
-from ldh_jax.rollout import RolloutConfig, make_rollout_fn
-from train.data import (DataConfig, ShardSpec, aggregate, config_tag, list_shards, read_stats, report,
-                        write_expert_shards)
-
-SETTINGS_FILE = "settings.json"
-
+from ldh_jax.problem import Instance, atomic_write_text
+from ldh_jax.rollout import RolloutConfig, rollout_in_batches
+from train.data import (DataConfig, ShardSpec, aggregate, config_tag, guard_settings, list_shards, read_stats,
+                        report, write_expert_shards)
 
 @dataclasses.dataclass(frozen=True)
 class DaggerConfig:
@@ -73,22 +71,17 @@ def start_steps(num_steps: np.ndarray, dt: float, cfg: DaggerConfig, rng: np.ran
 def policy_instances(policy, maps: list[Instance], cfg: DaggerConfig, rcfg: RolloutConfig,
                      seed: int) -> tuple[list[Instance], dict]:
     """Instances that start where the policy went; returns them and rollout counts."""
-    fn = make_rollout_fn(policy, rcfg)
     rng = np.random.default_rng([seed, 29])
-    cap = max(1, max(m.num_obstacles for m in maps))
     out: list[Instance] = []
     counts = {"maps": len(maps), "success": 0, "collision": 0, "timeout": 0}
-    for first in range(0, len(maps), cfg.rollout_batch):
-        chunk = maps[first:first + cfg.rollout_batch]
-        padded = chunk + [chunk[-1]] * (min(cfg.rollout_batch, len(maps)) - len(chunk))
-        res = fn(stack_problems(padded, cap))
+    for _, chunk, _, res in rollout_in_batches(policy, maps, rcfg, cfg.rollout_batch):
         states = np.asarray(res.states, np.float64)[: len(chunk)]
         steps = np.asarray(res.num_steps)[: len(chunk)]
         reason = np.asarray(res.reason)[: len(chunk)]
         counts["success"] += int(np.sum(np.asarray(res.success)[: len(chunk)]))
         counts["collision"] += int(np.sum(reason == 2))
         counts["timeout"] += int(np.sum(reason == 3))
-        for m, inst, ks in zip(range(len(chunk)), chunk, start_steps(steps, rcfg.dt, cfg, rng)):
+        for m, (inst, ks) in enumerate(zip(chunk, start_steps(steps, rcfg.dt, cfg, rng))):
             for k in ks:
                 out.append(dataclasses.replace(inst, starts=states[m, k].copy(), name=f"{inst.name}_t{int(k):04d}"))
     return out, counts
@@ -101,8 +94,6 @@ def _settings(cfg: DaggerConfig, steer_digest: str) -> dict:
 
 
 def _digest(head) -> str:
-    import jax
-
     h = hashlib.sha256()
     for leaf in jax.tree.leaves(head.fn):
         h.update(np.asarray(leaf).tobytes())
@@ -114,17 +105,7 @@ def build_dagger(steer: str, out_dir: str, cfg: DaggerConfig, workers: int = 1, 
     if head.obs_cfg != cfg.data.obs:
         cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, obs=head.obs_cfg))
     settings = _settings(cfg, _digest(head))
-    os.makedirs(out_dir, exist_ok=True)
-    path = os.path.join(out_dir, SETTINGS_FILE)
-    if os.path.exists(path):
-        with open(path) as fh:
-            have = json.load(fh)
-        if have != settings:
-            diff = sorted(k for k in set(have) | set(settings) if have.get(k) != settings.get(k))
-            raise InputError(out_dir, SETTINGS_FILE, f"holds DAgger data made with other settings ({', '.join(diff)});"
-                             " use a new --out folder")
-    else:
-        atomic_write_text(path, json.dumps(settings, indent=1))
+    guard_settings(out_dir, settings, "DAgger data")
     shard_dir = os.path.join(out_dir, "shards")
     existing = {os.path.splitext(os.path.basename(p))[0]: p for p in list_shards(shard_dir)}
     rcfg = RolloutConfig(obs=head.obs_cfg)

@@ -196,19 +196,25 @@ def _fixed(settings: dict) -> dict:
     return {k: v for k, v in settings.items() if k not in _EXTENDABLE}
 
 
-def check_settings(out_dir: str, cfg: DataConfig) -> None:
-    """A dataset folder holds one set of settings; a rerun with others would mix datasets."""
+def guard_settings(out_dir: str, settings: dict, what: str = "a dataset", fixed=lambda s: s) -> None:
+    """A data folder holds one set of settings (``fixed`` picks those that may not change);
+    record them on first use, refuse a rerun with others (it would mix datasets)."""
     path = os.path.join(out_dir, SETTINGS_FILE)
-    want = _fixed(_settings(cfg))
+    want = fixed(settings)
     if os.path.exists(path):
         with open(path) as fh:
-            have = _fixed(json.load(fh))
+            have = fixed(json.load(fh))
         if have != want:
             diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
-            raise InputError(out_dir, SETTINGS_FILE, f"holds a dataset made with other settings ({', '.join(diff)});"
+            raise InputError(out_dir, SETTINGS_FILE, f"holds {what} made with other settings ({', '.join(diff)});"
                              " use a new --out folder")
     else:
-        atomic_write_text(path, json.dumps(_settings(cfg), indent=1))
+        os.makedirs(out_dir, exist_ok=True)
+        atomic_write_text(path, json.dumps(settings, indent=1))
+
+
+def check_settings(out_dir: str, cfg: DataConfig) -> None:
+    guard_settings(out_dir, _settings(cfg), "a dataset", _fixed)
 
 
 def _drop_overlaps(spec: ShardSpec, existing: dict) -> None:

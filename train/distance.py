@@ -39,8 +39,7 @@ from ldh_jax.generate import generate_maps
 from ldh_jax.heads import load_head
 from ldh_jax.models import config_for
 from ldh_jax.observation import Observation, ObservationConfig, observe
-from ldh_jax.problem import stack_problems
-from ldh_jax.rollout import RolloutConfig, cost_to_go, make_rollout_fn
+from ldh_jax.rollout import RolloutConfig, cost_to_go, rollout_in_batches
 from train.rollout import EVAL_CONFIGS, EVAL_SEED
 from train.shards import list_shards, write_shard
 from train.trainer import CONFIGS, load_dataset, train
@@ -90,16 +89,10 @@ def rollout_points(policy, maps, cfg: RolloutConfig, batch: int = 128):
 
     Returns (Observation [P], target [P], map index [P], counts dict).
     """
-    fn = make_rollout_fn(policy, cfg)
     stride = max(1, int(round(SAMPLE_PERIOD / cfg.dt)))
-    cap = max(1, max(m.num_obstacles for m in maps))
     obs_parts, tgt_parts, id_parts = [], [], []
     counts = {"maps": len(maps), "success": 0, "collision": 0, "timeout": 0, "robot_runs": 0, "robots_arrived": 0}
-    for start in range(0, len(maps), batch):
-        chunk = maps[start:start + batch]
-        padded = chunk + [chunk[-1]] * (min(batch, len(maps)) - len(chunk))
-        probs = stack_problems(padded, cap)
-        res = fn(probs)
+    for start, chunk, probs, res in rollout_in_batches(policy, maps, cfg, batch):
         obs, ctg, keep = _label(res.states, res.controls, res.num_steps, cfg.obs, cfg.dt, stride, probs)
         reason = np.asarray(res.reason)[: len(chunk)]
         counts["success"] += int(np.sum(np.asarray(res.success)[: len(chunk)]))
