@@ -19,8 +19,12 @@ Protocols (explicit flags override them): ``paper`` is the paper's evaluation, 4
 robots x 10% and 20% obstacles, 100 maps per configuration, 600 s per map, all four
 variants, and the sequential planner (NONE, BOTH) and the OMPL peers on the same maps with
 the same budget at 4 robots. ``cpu`` is the same design sized for a 2-core CPU: 25 maps per
-configuration and 20 s per map: at most about 5 hours on 2 cores (24 joint cells of 25 maps x
-20 s, the sequential and OMPL cells at 4 robots, and compilation), less as maps are solved early.
+configuration and 8 s per map: at most about 2 hours on 2 cores (30 joint cells of 25 maps x
+8 s, the sequential and OMPL cells at 4 robots, and compilation), less as maps are solved early.
+Both protocols add BOTH-analytic, the trivial control (BOTH's mixing with the analytic heads).
+
+Maps come from ``--seed`` (default :data:`ldh_jax.generate.EVAL_SEED`, a stream no training set
+draws from); the planner's RNG uses the same seed.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ import sys
 import time
 
 from ldh_jax.errors import InputError, cli_main
-from ldh_jax.generate import generate_maps
+from ldh_jax.generate import EVAL_SEED, generate_maps
 from ldh_jax.problem import Instance, save_instance
 from ldh_jax.results import guard_settings, read_results, write_results
 
@@ -60,7 +64,7 @@ class EvalConfig:
     side_robots: tuple[int, ...] | None = None  # robot counts of the sequential and OMPL cells; None: all
     time_limit: float = 15.0  # seconds of its own share of the machine per map (map_seconds)
     max_iterations: int | None = None
-    seed: int = 0
+    seed: int = EVAL_SEED  # of the maps and of the planner's RNG
     batch: int = 100
     capacity: int = 50_000
     steer: str | None = None  # checkpoint; None: the shipped head
@@ -70,10 +74,11 @@ class EvalConfig:
 
 
 # Presets of --protocol; explicit flags override their fields.
-SIDE_CELLS = dict(sequential=("NONE", "BOTH"), baselines=tuple(BASELINES), side_robots=(4,))
+SIDE_CELLS = dict(sequential=("NONE", "BOTH"), baselines=tuple(BASELINES), side_robots=(4,),
+                  variants=VARIANTS + ("BOTH-analytic",))
 PROTOCOLS: dict[str, dict] = {
     "paper": dict(robots=(4, 8, 16), densities=(0.1, 0.2), maps=100, time_limit=600.0, **SIDE_CELLS),
-    "cpu": dict(robots=(4, 8, 16), densities=(0.1, 0.2), maps=25, time_limit=20.0, **SIDE_CELLS),
+    "cpu": dict(robots=(4, 8, 16), densities=(0.1, 0.2), maps=25, time_limit=8.0, **SIDE_CELLS),
 }
 
 
@@ -320,7 +325,7 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
                     help="seconds of its own share of the machine per map (map_seconds; paper: 600); "
                          "machine-dependent, unlike --max-iterations")
     ap.add_argument("--max-iterations", type=int)
-    ap.add_argument("--seed", type=int)
+    ap.add_argument("--seed", type=int, help=f"maps and planner RNG (default {EVAL_SEED}, held out from training)")
     ap.add_argument("--batch", type=int, help="maps per batched call (does not change a map's budget)")
     ap.add_argument("--capacity", type=int)
     ap.add_argument("--steer", default=None, help="steer checkpoint (default: the shipped head)")

@@ -20,6 +20,7 @@ import sys
 import numpy as np
 
 from ldh_jax.errors import InputError, cli_main
+from ldh_jax.generate import EVAL_SEED
 from ldh_jax.results import read_results, write_results
 
 from experiments import report
@@ -120,7 +121,7 @@ def main(argv=None) -> int:
     ap.add_argument("--time-limit", type=float, default=30.0,
                     help="seconds of its own share of the machine per map (map_seconds), as in experiments.evaluate")
     ap.add_argument("--max-iterations", type=int, default=None)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=EVAL_SEED, help="maps and planner RNG (default: held out from training)")
     ap.add_argument("--capacity", type=int, default=50_000)
     ap.add_argument("--steer", default=None)
     ap.add_argument("--distance", default=None)

@@ -106,6 +106,13 @@ def generate_instance(
     raise ValueError(f"could not place {num_robots} robots at density {density} in {max_tries} tries")
 
 
+# Map streams. Training data (train.data, train.distance's rollouts) draws from TRAIN_SEED; evaluations
+# (experiments.evaluate, experiments.sweep, the closed-loop tables, the pretrained-head tests) from EVAL_SEED,
+# so no evaluated map was seen in training.
+TRAIN_SEED = 0
+EVAL_SEED = 7919
+
+
 def map_name(num_robots: int, density: float, seed: int, index: int) -> str:
     return f"n{num_robots}_d{int(round(density * 100)):02d}_s{seed}_{index:04d}"
 

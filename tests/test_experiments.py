@@ -5,6 +5,7 @@ import os
 import numpy as np
 import pytest
 
+from ldh_jax.generate import EVAL_SEED
 from ldh_jax.planner import analytic_heuristics
 from ldh_jax.problem import load_instance
 from ldh_jax.results import read_results
@@ -101,13 +102,15 @@ def test_protocols_set_the_papers_design_and_explicit_flags_override_them():
     cfg, _ = evaluate.parse_args(["--protocol", "paper"])
     assert (cfg.robots, cfg.densities, cfg.maps, cfg.time_limit) == ((4, 8, 16), (0.1, 0.2), 100, 600.0)
     cpu, _ = evaluate.parse_args(["--protocol", "cpu", "--maps", "30", "--baselines"])
-    assert (cpu.robots, cpu.maps, cpu.time_limit, cpu.baselines) == ((4, 8, 16), 30, 20.0, ())
+    assert (cpu.robots, cpu.maps, cpu.time_limit, cpu.baselines) == ((4, 8, 16), 30, 8.0, ())
+    assert cpu.seed == cfg.seed == EVAL_SEED  # evaluations default to maps no training set drew
     assert evaluate.PROTOCOLS["cpu"]["maps"] >= 25
     cfg = evaluate.EvalConfig(**{**cfg.__dict__, "baselines": ("ompl-rrt", "ompl-sst")})
     four = evaluate.cells_of(cfg, 4)
-    assert four == [("joint", v) for v in evaluate.VARIANTS] + [("sequential", "NONE"), ("sequential", "BOTH"),
+    joint = [("joint", v) for v in evaluate.VARIANTS + ("BOTH-analytic",)]  # the trivial control rides along
+    assert four == joint + [("sequential", "NONE"), ("sequential", "BOTH"),
                                                                  ("ompl", "ompl-rrt"), ("ompl", "ompl-sst")]
-    assert evaluate.cells_of(cfg, 16) == [("joint", v) for v in evaluate.VARIANTS]
+    assert evaluate.cells_of(cfg, 16) == joint
     plain, _ = evaluate.parse_args(["--robots", "2", "--baselines"])  # no protocol: the old defaults
     assert (plain.robots, plain.densities, plain.maps, plain.time_limit, plain.sequential) == ((2,), (0.1,), 3, 15.0, ())
     assert evaluate.cells_of(plain, 2) == [("joint", v) for v in evaluate.VARIANTS]

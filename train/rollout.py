@@ -20,14 +20,13 @@ import jax
 import numpy as np
 
 from ldh_jax.errors import InputError, cli_main
-from ldh_jax.generate import generate_maps
+from ldh_jax.generate import EVAL_SEED, generate_maps
 from ldh_jax.heads import load_head, pretrained_dir
 from ldh_jax.problem import Instance, load_instance, stack_problems
 from ldh_jax.results import write_results
 from ldh_jax.rollout import REASONS, RolloutConfig, RolloutResult, make_rollout_fn
 from ldh_jax.solution import Solution, save_solution
 
-EVAL_SEED = 7919  # held-out maps: a seed the data pipeline's defaults do not use
 EVAL_CONFIGS = ((4, 0.1), (4, 0.2), (8, 0.1), (8, 0.2))
 
 
