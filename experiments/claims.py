@@ -9,7 +9,8 @@ and the paper's claims beside ours.
 ``python -m experiments.claims --readme README.md`` regenerates the README's sections
 between ``<!-- results:begin DIR -->`` / ``<!-- results:end -->`` and
 ``<!-- claims:begin DIR -->`` / ``<!-- claims:end -->`` from the committed run folder DIR
-(relative to the README); ``--check`` exits 1 instead of writing when they differ.
+(relative to the README), and those between ``<!-- sweep:begin DIR -->`` / ``<!-- sweep:end -->``
+from a committed beta sweep (:func:`experiments.sweep.markdown_grid`); ``--check`` exits 1 instead of writing when they differ.
 
 Every comparison is computed two ways: over all maps of the two cells (nodes and time of
 an unsolved map count with what it spent; cost over each variant's solved maps), and
@@ -60,7 +61,7 @@ PAPER = {
     ("sequential BOTH vs NONE", "nodes"): 88.0, ("sequential BOTH vs NONE", "failure rate"): 93.0,
 }
 
-SECTION = re.compile(r"(<!-- (results|claims):begin (\S+) -->\n)(.*?)(<!-- \2:end -->)", re.S)
+SECTION = re.compile(r"(<!-- (results|claims|sweep):begin (\S+) -->\n)(.*?)(<!-- \2:end -->)", re.S)
 
 
 def load_rows(paths: Sequence[str]) -> list[dict]:
@@ -186,7 +187,7 @@ def _pct(c: dict) -> str:
     return f"{_int(c['est'])}%{ci} (n={c['maps']})"
 
 
-def _rate_ci(rs: list[dict]) -> str:
+def rate_ci(rs: list[dict]) -> str:
     ok = np.array([_solved(r) for r in rs], float)
     est, lo, hi = bootstrap(lambda idx: float(ok[idx].mean()), len(ok))
     return f"{_int(100 * est)}% [{_int(100 * lo)}, {_int(100 * hi)}]"
@@ -197,7 +198,7 @@ def success_table(rows) -> str:
     lines = ["| config | planner | variant | solved | success [95% CI] |", "|---|---|---|---|---|"]
     for key in sorted(cells):
         rs = list(cells[key].values())
-        lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {sum(map(_solved, rs))}/{len(rs)} | {_rate_ci(rs)} |")
+        lines.append(f"| {key[0]} | {key[1]} | {key[2]} | {sum(map(_solved, rs))}/{len(rs)} | {rate_ci(rs)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -285,6 +286,10 @@ def render_readme(text: str, root: str) -> str:
 
     def fill(m: re.Match) -> str:
         directory = m.group(3)
+        if m.group(2) == "sweep":
+            from experiments.sweep import markdown_grid
+
+            return m.group(1) + markdown_grid(os.path.join(root, directory), link_from=root) + m.group(5)
         if directory not in cache:
             cache[directory] = sections(os.path.join(root, directory), link_from=root)
         return m.group(1) + cache[directory][m.group(2)] + m.group(5)

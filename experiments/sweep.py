@@ -85,6 +85,46 @@ def grid(rows, beta_s, beta_d):
     return out
 
 
+def betas_of(rows) -> tuple[list[float], list[float]]:
+    """The grid's beta_s and beta_d values, ascending, as the rows record them."""
+    return (sorted({float(r["beta_s"]) for r in rows}), sorted({float(r["beta_d"]) for r in rows}))
+
+
+def markdown_grid(run_dir: str, link_from: str | None = None) -> str:
+    """The README section of a committed sweep folder: budget, success grid with CIs, nodes and cost grids.
+
+    Reads RUN_DIR/sweep.csv and RUN_DIR/settings.json; links RUN_DIR/heatmaps.png.
+    """
+    from experiments.claims import budget_of, rate_ci
+
+    path = os.path.join(run_dir, "sweep.csv")
+    if not os.path.exists(path):
+        raise InputError(path, None, "no such sweep file")
+    rows = read_results(path)
+    beta_s, beta_d = betas_of(rows)
+    g = grid(rows, beta_s, beta_d)
+    config = rows[0].get("config", "")
+    maps = len({r["map"] for r in rows})
+    head = "| β_s \\ β_d | " + " | ".join(f"{b:g}" for b in beta_d) + " |\n|---|" + "---|" * len(beta_d) + "\n"
+
+    def table(cell) -> str:
+        return head + "".join(f"| {bs:g} | " + " | ".join(cell(i, j, bs, bd) for j, bd in enumerate(beta_d)) + " |\n"
+                              for i, bs in enumerate(beta_s))
+
+    def solved(i, j, bs, bd) -> str:
+        rs = [r for r in rows if float(r["beta_s"]) == bs and float(r["beta_d"]) == bd]
+        return f"{sum(int(r['success']) for r in rs)}/{len(rs)}: {rate_ci(rs)}" if rs else "–"
+
+    def value(key):
+        return lambda i, j, bs, bd: "–" if np.isnan(g[key][i, j]) else f"{g[key][i, j]:.4g}"
+
+    rel = os.path.relpath(os.path.join(run_dir, "heatmaps.png"), link_from or run_dir).replace(os.sep, "/")
+    return (f"{config}, {maps} maps, budget: {budget_of(run_dir)}. Rows β_s, columns β_d; β_s = 0.5, β_d = 1 is "
+            f"BOTH, β_s = β_d = 0 is NONE.\n\nSolved [95% CI]:\n\n{table(solved)}\nMean nodes (all maps):\n\n"
+            f"{table(value('nodes'))}\nMean path cost (solved maps):\n\n{table(value('cost'))}\n"
+            f"Heatmaps: [`{rel}`]({rel})\n")
+
+
 def heatmaps(rows, beta_s, beta_d, path: str, title: str = "") -> None:
     import matplotlib
 
@@ -94,7 +134,7 @@ def heatmaps(rows, beta_s, beta_d, path: str, title: str = "") -> None:
     from ldh_jax.viz import save_figure
 
     g = grid(rows, beta_s, beta_d)
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), layout="constrained")
     for ax, (key, label) in zip(axes, (("success_rate", "success rate"), ("nodes", "nodes"), ("cost", "path cost"))):
         im = ax.imshow(g[key], origin="lower", cmap="viridis", aspect="auto")
         ax.set_xticks(range(len(beta_d)), [f"{b:g}" for b in beta_d])

@@ -78,7 +78,7 @@ def test_the_readmes_generated_sections_agree_with_the_committed_results():
     with open(os.path.join(ROOT, "README.md")) as fh:
         text = fh.read()
     marked = claims.SECTION.findall(text)
-    assert {m[1] for m in marked} == {"results", "claims"}, "README lost its generated sections"
-    for _, _, directory, _, _ in marked:
-        assert os.path.exists(os.path.join(ROOT, directory, "results.csv")), directory
+    assert {m[1] for m in marked} == {"results", "claims", "sweep"}, "README lost its generated sections"
+    for _, kind, directory, _, _ in marked:
+        assert os.path.exists(os.path.join(ROOT, directory, "sweep.csv" if kind == "sweep" else "results.csv")), directory
     assert claims.render_readme(text, ROOT) == text, "run python -m experiments.claims --readme README.md"

@@ -71,3 +71,24 @@ def test_dagger_cli_writes_relabelled_shards_resumes_and_trains(tmp_path, capsys
     assert both.size == load_dataset(str(data)).size + len(target)
     assert steer_cli.main(["--data", str(data), str(out), "--workdir", str(tmp_path / "w"), "--epochs", "1",
                            "--eval-maps", "0"]) == 0
+
+
+def test_only_failed_takes_states_from_the_failed_rollouts_alone():
+    from jax.tree_util import Partial
+
+    from ldh_jax.planner.heuristics import pd_steer
+    from ldh_jax.rollout import RolloutConfig
+
+    maps = generate_maps(2, 0.0, 3, seed=5)
+    rcfg = RolloutConfig(max_steps=300)
+    zero = Partial(lambda obs: 0.0 * obs.goal[..., :2])  # never moves: every rollout times out
+    cfg = dagger.DaggerConfig(uniform_states=0, end_states=2, only_failed=True)
+    stalled, counts = dagger.policy_instances(zero, maps, cfg, rcfg, seed=0)
+    assert counts["timeout"] == 3 and len(stalled) == 3 * 2
+    # The stalled states are the starts themselves (the robots never moved).
+    assert all(np.allclose(s.starts, m.starts) for s, m in zip(stalled, [m for m in maps for _ in range(2)]))
+    pd = Partial(pd_steer, kp=0.25, kd=1.0)
+    moved, counts = dagger.policy_instances(pd, maps, cfg, rcfg, seed=0)
+    assert counts["success"] >= 1 and len(moved) == 2 * (3 - counts["success"])
+    every, _ = dagger.policy_instances(pd, maps, dataclasses.replace(cfg, only_failed=False), rcfg, seed=0)
+    assert len(every) == 3 * 2

@@ -62,6 +62,19 @@ def test_sweep_grid(tmp_path, heads):
     g = sweep.grid(rows, [0.0, 1.0], [0.0, 1.0])
     assert g["success_rate"].shape == (2, 2) and np.all(np.isfinite(g["nodes"]))
     assert (tmp_path / "heatmaps.png").stat().st_size > 1000
+    # The README section of a committed sweep: every grid point's tally, the budget, and the heatmap link.
+    text = sweep.markdown_grid(str(tmp_path), link_from=str(tmp_path.parent))
+    solved = {(float(r["beta_s"]), float(r["beta_d"])): sum(int(q["success"]) for q in rows
+                                                            if (q["beta_s"], q["beta_d"]) == (r["beta_s"], r["beta_d"]))
+              for r in rows}
+    for (bs, bd), k in solved.items():
+        assert f"{k}/2: " in text
+    assert "200 expansions per map" in text and f"({tmp_path.name}/heatmaps.png)" in text
+    from experiments import claims
+
+    readme = f"<!-- sweep:begin {tmp_path.name} -->\nstale\n<!-- sweep:end -->\n"
+    assert claims.render_readme(readme, str(tmp_path.parent)) == (
+        f"<!-- sweep:begin {tmp_path.name} -->\n{text}<!-- sweep:end -->\n")
 
 
 def test_fig2_panels_and_gifs(tmp_path, heads):

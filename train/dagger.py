@@ -11,7 +11,9 @@ DAgger round fixes that distribution shift:
    :mod:`ldh_jax.rollout`, the same closed loop as the evaluation).
 2. From every rollout take ``uniform_states`` joint states it visited at uniform steps, and
    ``end_states`` 0.5–4 s before its end (just before a collision, for a failed rollout,
-   which is where the policy needs to learn to recover).
+   which is where the policy needs to learn to recover). With ``--only-failed``, only the
+   rollouts that failed give states: at a timeout those are where the policy stalls (a
+   robot at rest, far from its goal, whose head outputs almost nothing).
 3. Make each such state (positions *and* velocities) the start of a new instance (same
    obstacles and goals) and run the expert (:mod:`ldh_jax.expert`) on it. Where the default
    expert refuses the start (robots closer than its conflict distance, no room for its
@@ -72,6 +74,7 @@ class DaggerConfig:
     before_end: tuple[float, float] = (0.5, 4.0)  # seconds before the rollout's end [lo, hi]
     rollout_batch: int = 256
     safety: bool = False  # roll the policy out with the safety layer (ldh_jax.safety)
+    only_failed: bool = False  # label only rollouts that failed (stuck at a timeout, or about to crash)
     data: DataConfig = dataclasses.field(default_factory=_dagger_data)
 
     @property
@@ -102,7 +105,10 @@ def policy_instances(policy, maps: list[Instance], cfg: DaggerConfig, rcfg: Roll
         counts["success"] += int(np.sum(np.asarray(res.success)[: len(chunk)]))
         counts["collision"] += int(np.sum(reason == RolloutResult.COLLISION))
         counts["timeout"] += int(np.sum(reason == RolloutResult.TIMEOUT))
+        failed = ~np.asarray(res.success)[: len(chunk)]
         for m, (inst, ks) in enumerate(zip(chunk, start_steps(steps, rcfg.dt, cfg, rng))):
+            if cfg.only_failed and not failed[m]:
+                continue
             for k in ks:
                 out.append(dataclasses.replace(inst, starts=states[m, k].copy(), name=f"{inst.name}_t{int(k):04d}"))
     return out, counts
@@ -136,12 +142,15 @@ def build_dagger(steer: str, out_dir: str, cfg: DaggerConfig, workers: int = 1, 
     for n in cfg.robots:
         for d in cfg.densities:
             tag = config_tag(n, d)
-            names = [f"dagger_{tag}_{a:06d}-{min(a + per, cfg.maps * cfg.states_per_map):06d}"
-                     for a in range(0, cfg.maps * cfg.states_per_map, per)]
-            if all(nm in existing for nm in names):
+            def names_for(count: int) -> list[str]:
+                return [f"dagger_{tag}_{a:06d}-{min(a + per, count):06d}" for a in range(0, count, per)]
+
+            # Without only_failed the start count is known before the rollouts (which are then skipped).
+            if not cfg.only_failed and all(nm in existing for nm in names_for(cfg.maps * cfg.states_per_map)):
                 continue
             maps = generate_maps(n, d, cfg.maps, cfg.seed)
             starts, rollouts[tag] = policy_instances(head.fn, maps, cfg, rcfg, cfg.seed)
+            names = names_for(len(starts))
             for nm, a in zip(names, range(0, len(starts), per)):
                 if nm not in existing:
                     jobs.append((ShardSpec(nm, n, d, a, min(a + per, len(starts))), starts[a:a + per]))
@@ -174,6 +183,10 @@ def main(argv=None) -> int:
     ap.add_argument("--end-states", type=int, default=DaggerConfig.end_states,
                     help="visited states per rollout 0.5-4 s before its end")
     ap.add_argument("--safety", action="store_true", help="roll the policy out with the safety layer")
+    ap.add_argument("--only-failed", action="store_true",
+                    help="label only failed rollouts (the states where the policy stalls or is about to crash)")
+    ap.add_argument("--before-end", type=float, nargs=2, default=list(DaggerConfig.before_end), metavar=("LO", "HI"),
+                    help="seconds before a rollout's end of the end states")
     ap.add_argument("--seed", type=int, default=DaggerConfig.seed)
     ap.add_argument("--workers", type=int, default=1, help="expert worker processes (0: in this process)")
     ap.add_argument("--no-progress", action="store_true")
@@ -186,7 +199,9 @@ def main(argv=None) -> int:
         raise InputError(None, "--workers", f"must be >= 0, got {args.workers}")
     cfg = DaggerConfig(robots=tuple(args.robots), densities=tuple(args.density), maps=args.maps,
                        seed=args.seed, uniform_states=args.uniform_states, end_states=args.end_states,
-                       safety=args.safety)
+                       safety=args.safety, only_failed=args.only_failed, before_end=tuple(args.before_end))
+    if not 0 <= cfg.before_end[0] <= cfg.before_end[1]:
+        raise InputError(None, "--before-end", f"need 0 <= LO <= HI, got {list(cfg.before_end)}")
     manifest = build_dagger(args.steer, args.out, cfg, args.workers, progress=not args.no_progress)
     for tag, c in manifest["policy_rollouts_this_run"].items():
         print(f"  policy rollouts {tag}: {c['success']}/{c['maps']} succeeded, {c['collision']} collisions")
