@@ -1,11 +1,13 @@
 """Closed-loop table of steer policies alone, with the controls beside the learned head.
 
 ``python -m experiments.closed_loop --out DIR [--maps 100] [--robots 4 8 16] [--density 0.1 0.2]
-[--policies learned pd zero] [--safety off on] [--steer CKPT]``
+[--policies learned pd zero] [--safety off on] [--steer CKPT] [--seed S]``
 
 Every (policy, safety layer, robots, density) cell rolls its policy out alone on the same
 held-out generated maps (seed :data:`train.rollout.EVAL_SEED`, which no training set
-uses), with exact collision checks (:mod:`ldh_jax.rollout`). Policies:
+uses), with exact collision checks (:mod:`ldh_jax.rollout`). A candidate head is chosen
+on other maps (``--seed VALIDATION_SEED``), so that the reported table plays no part in
+choosing what ships. Policies:
 
 * ``learned``: the steer head (``--steer``, default: the shipped one);
 * ``pd``: the analytic PD law toward the goal (the planner's ``--heuristics analytic``);
@@ -39,6 +41,8 @@ from ldh_jax.rollout import REASONS, RolloutConfig
 from ldh_jax.safety import SafetyConfig
 from train.rollout import EVAL_SEED, rollout_instances
 
+VALIDATION_SEED = EVAL_SEED + 2  # maps for choosing between heads (EVAL_SEED + 1: train.distance's held-out rollouts)
+
 FIELDS = ("policy", "safety", "robots", "density", "maps", "success", "success_rate", "ci_low", "ci_high",
           "collision", "timeout", "mean_time_to_goal")
 POLICIES = ("learned", "pd", "zero")
@@ -68,8 +72,9 @@ def policy_fn(name: str, steer: str | None):
     raise InputError(None, "--policies", f"unknown policy {name!r} (known: {', '.join(POLICIES)})")
 
 
-def run_cell(policy, robots: int, density: float, maps: int, safety: bool, cfg: RolloutConfig) -> dict:
-    insts = generate_maps(robots, density, maps, EVAL_SEED)
+def run_cell(policy, robots: int, density: float, maps: int, safety: bool, cfg: RolloutConfig,
+             seed: int = EVAL_SEED) -> dict:
+    insts = generate_maps(robots, density, maps, seed)
     rcfg = RolloutConfig(dt=cfg.dt, max_steps=cfg.max_steps, obs=cfg.obs, safety=SafetyConfig() if safety else None)
     res = [r for r, _ in rollout_instances(policy, insts, rcfg)]
     ok = np.array([bool(r.success) for r in res], float)
@@ -105,12 +110,12 @@ def table(rows: list[dict]) -> str:
 
 
 def closed_loop_table(out: str, policies, safety, robots, densities, maps: int, steer: str | None = None,
-                      progress: bool = True) -> list[dict]:
+                      progress: bool = True, seed: int = EVAL_SEED) -> list[dict]:
     """Run every missing cell into ``out`` (resumable); return all rows."""
     os.makedirs(out, exist_ok=True)
     head_dir = steer or pretrained_dir("steer")
     # The shipped head is named as such (not by its path), so the folder resumes in any clone.
-    settings = {"maps": maps, "seed": EVAL_SEED, "steer": "shipped" if steer is None else os.path.abspath(steer),
+    settings = {"maps": maps, "seed": seed, "steer": "shipped" if steer is None else os.path.abspath(steer),
                 "rollout": {"dt": RolloutConfig.dt, "max_steps": RolloutConfig.max_steps}}
     spath = os.path.join(out, "settings.json")
     if os.path.exists(spath):
@@ -131,7 +136,7 @@ def closed_loop_table(out: str, policies, safety, robots, densities, maps: int, 
     for p, s, n, d in tqdm(cells, desc="closed-loop cells", disable=not progress):
         if p not in fns:
             fns[p] = policy_fn(p, steer)
-        row = {"policy": p, "safety": s, **run_cell(fns[p], n, d, maps, s == "on", cfg)}
+        row = {"policy": p, "safety": s, **run_cell(fns[p], n, d, maps, s == "on", cfg, seed)}
         rows.append({k: row[k] for k in FIELDS})
         _write(csv_path, rows)  # after every cell: an interrupt loses at most the cell it was in
     atomic_write_text(os.path.join(out, "closed_loop.md"), table(rows) + "\n")
@@ -148,12 +153,15 @@ def main(argv=None) -> int:
     ap.add_argument("--policies", nargs="+", default=list(POLICIES), choices=POLICIES)
     ap.add_argument("--safety", nargs="+", default=["off", "on"], choices=("off", "on"))
     ap.add_argument("--steer", default=None, help="steer checkpoint or workdir (default: the shipped head)")
+    ap.add_argument("--seed", type=int, default=EVAL_SEED,
+                    help=f"map seed (default {EVAL_SEED}, the reported table's; choose heads on another, e.g. "
+                         f"{VALIDATION_SEED}, so that the reported maps play no part in the choice)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     if args.maps < 1:
         raise InputError(None, "--maps", f"must be >= 1, got {args.maps}")
     rows = closed_loop_table(args.out, args.policies, args.safety, args.robots, args.density, args.maps,
-                             args.steer, progress=not args.no_progress)
+                             args.steer, progress=not args.no_progress, seed=args.seed)
     print(table(rows))
     return 0
 

@@ -54,7 +54,7 @@ def _data_table(manifest: dict) -> list[str]:
 
 
 def _dagger_table(before: list[dict], after: list[dict]) -> list[str]:
-    lines = ["| robots | density | safety layer | maps | success before | success after the round |",
+    lines = ["| robots | density | safety layer | maps | success before (shipped) | success after the round |",
              "|---|---|---|---|---|---|"]
     key = lambda r: (r["policy"], r["safety"], int(r["robots"]), float(r["density"]))  # noqa: E731
     then = {key(r): r for r in before}
@@ -65,6 +65,33 @@ def _dagger_table(before: list[dict], after: list[dict]) -> list[str]:
         lines.append(f"| {r['robots']} | {float(r['density']):.0%} | {r['safety']} | {r['maps']} |"
                      f" {float(b['success_rate']):.0%} | {float(r['success_rate']):.0%} |")
     return lines
+
+
+def _failed_round(fail_dir: str) -> list[str]:
+    """The DAgger round on failed rollouts only, when its folder is committed (else nothing)."""
+    if not os.path.isdir(fail_dir):
+        return []
+    dag = _json(os.path.join(fail_dir, "dagger_manifest.json"))
+    steer = _json(os.path.join(fail_dir, "steer_summary.json"))
+    before = _csv(os.path.join(fail_dir, "validation_shipped.csv"))
+    after = _csv(os.path.join(fail_dir, "validation_after.csv"))
+    st, rolls = dag["settings"], dag["policy_rollouts_this_run"]
+    failed = sum(v["maps"] - v["success"] for v in rolls.values())
+    maps = sum(v["maps"] for v in rolls.values())
+    t = dag["stats"]["total"]
+    val = _json(os.path.join(fail_dir, "validation_settings.json"))
+    return [
+        f"A DAgger round on failures only (`{os.path.join(fail_dir, 'dagger_manifest.json')}`, `--only-failed`):"
+        f" of {maps} rollouts behind the safety layer (seed {st['seed']}), the {failed} that failed gave"
+        f" {st['end_states']} states each, {st['before_end'][0]:g}–{st['before_end'][1]:g} s before their end (at a"
+        f" timeout: where the policy stalls), {t['kept']} of {t['maps']} expert starts were kept, {t['points']:,}"
+        f" labels. The head retrained on the expert data and both rounds ({steer['points']:,} points, best validation"
+        f" MSE {steer['best_val_loss']:.4g}) against the shipped head, both behind the layer, on validation maps"
+        f" ({val['maps']} per config, seed {val['seed']}, not the reported maps). It is not shipped:",
+        "",
+        *_dagger_table(before, after),
+        "",
+    ]
 
 
 def report(heads_dir: str, closed_loop_dir: str) -> str:
@@ -115,6 +142,7 @@ def report(heads_dir: str, closed_loop_dir: str) -> str:
         "",
         *_dagger_table(before, after),
         "",
+        *_failed_round(os.path.join(heads_dir, "dagger_failed")),
         f"Closed loop, each policy alone on 100 held-out maps per configuration (`{closed_loop_dir}`):",
         "",
         closed,

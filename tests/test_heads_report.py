@@ -28,3 +28,19 @@ def test_readme_heads_section_matches_the_committed_files(monkeypatch):
 def test_missing_file_is_one_line_naming_it(tmp_path):
     with pytest.raises(InputError, match="data_manifest.json"):
         heads_report.report(str(tmp_path), str(tmp_path))
+
+
+def test_the_failed_state_round_is_reported_from_its_files(tmp_path):
+    import json
+    import shutil
+
+    src = os.path.join(ROOT, "docs", "results", "heads", "dagger_failed")
+    assert heads_report._failed_round(str(tmp_path / "absent")) == []  # a heads folder without the round
+    lines = heads_report._failed_round(src)
+    with open(os.path.join(src, "dagger_manifest.json")) as fh:
+        total = json.load(fh)["stats"]["total"]
+    assert f"{total['points']:,} labels" in lines[0] and f"{total['kept']} of {total['maps']}" in lines[0]
+    shutil.copytree(src, tmp_path / "round")
+    os.remove(tmp_path / "round" / "validation_after.csv")
+    with pytest.raises(InputError, match="validation_after.csv"):
+        heads_report._failed_round(str(tmp_path / "round"))
