@@ -12,7 +12,9 @@ both load here; the best step by validation loss is used when metrics were saved
 ``SteerFn``: Observation with leading axes [...] -> accelerations [..., 2] (‖u‖ < a_max).
 ``DistanceFn``: Observation [...] -> cost-to-go [...] (>= 0).
 Both are jitted functions of the observation only, so the planner can call them inside
-its own ``jit``/``vmap`` with one network call per step.
+its own ``jit``/``vmap`` with one network call per step. A loaded head is a
+:class:`HeadFn`, which is also a :class:`ldh_jax.types.SplitHead`: its ``encode`` and
+``psi`` let the planner cache each tree node's set encodings (see :mod:`ldh_jax.models`).
 """
 
 from __future__ import annotations
@@ -24,14 +26,15 @@ import json
 import logging
 import os
 from importlib import resources
-from typing import Any, Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import orbax.checkpoint as ocp
+from flax import struct
 
 from ldh_jax.errors import InputError
-from ldh_jax.models import ModelConfig, abstract_state, apply_params
+from ldh_jax.models import ModelConfig, abstract_state, apply_params, encode_params, head_params
 from ldh_jax.observation import Observation, ObservationConfig
 from ldh_jax.types import DistanceFn, SteerFn
 
@@ -57,14 +60,37 @@ class Head:
         return _bound_apply(self.model_cfg, self.params, obs)
 
     @property
-    def fn(self) -> Callable[[Observation], jnp.ndarray]:
-        """A pure function of the observation with the parameters bound as arguments.
+    def fn(self) -> "HeadFn":
+        """A pure function of the observation with the parameters bound as arguments."""
+        return HeadFn(self.model_cfg, self.params)
 
-        It is a ``jax.tree_util.Partial`` whose leaves are the parameters, so inside the
-        planner's jitted kernel they are traced arguments, not constants baked into it; heads
-        with the same model config share one static part and so one compiled kernel.
-        """
-        return jax.tree_util.Partial(_apply_for(self.model_cfg), self.params)
+
+@struct.dataclass
+class HeadFn:
+    """A learned head as a pytree: ``fn(obs)``, or ``fn.psi(fn.encode(obs), goal, velocity)``.
+
+    The parameters are its leaves, so inside the planner's jitted kernel they are traced
+    arguments, not constants baked into it; the model config is static, so heads with the
+    same config share one compiled kernel. Shapes as in :class:`ldh_jax.types.SplitHead`.
+    """
+
+    model_cfg: ModelConfig = struct.field(pytree_node=False)
+    params: Any  # pure dict of arrays
+
+    @property
+    def encoding_width(self) -> int:
+        return self.model_cfg.encoding_width
+
+    def __call__(self, obs: Observation) -> jnp.ndarray:
+        _check_shapes(self.model_cfg, obs)
+        return _apply_jit(self.model_cfg, self.params, obs)
+
+    def encode(self, obs: Observation) -> jnp.ndarray:
+        _check_shapes(self.model_cfg, obs)
+        return _encode_jit(self.model_cfg, self.params, obs)
+
+    def psi(self, enc: jnp.ndarray, goal: jnp.ndarray, velocity: jnp.ndarray) -> jnp.ndarray:
+        return _psi_jit(self.model_cfg, self.params, enc, goal, velocity)
 
 
 @functools.partial(jax.jit, static_argnums=0)
@@ -72,15 +98,14 @@ def _apply_jit(cfg: ModelConfig, params, obs: Observation) -> jnp.ndarray:
     return apply_params(cfg, params, obs)
 
 
-@functools.lru_cache(maxsize=None)
-def _apply_for(cfg: ModelConfig) -> Callable:
-    """One (hashable, reused) ``params, obs -> output`` function per model config."""
-    return functools.partial(_bound_apply, cfg)
+@functools.partial(jax.jit, static_argnums=0)
+def _encode_jit(cfg: ModelConfig, params, obs: Observation) -> jnp.ndarray:
+    return encode_params(cfg, params, obs)
 
 
-def _bound_apply(cfg: ModelConfig, params, obs: Observation) -> jnp.ndarray:
-    _check_shapes(cfg, obs)
-    return _apply_jit(cfg, params, obs)
+@functools.partial(jax.jit, static_argnums=0)
+def _psi_jit(cfg: ModelConfig, params, enc, goal, velocity) -> jnp.ndarray:
+    return head_params(cfg, params, enc, goal, velocity)
 
 
 def _check_shapes(cfg: ModelConfig, obs: Observation) -> None:

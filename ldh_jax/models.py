@@ -2,6 +2,13 @@
 
     H(o) = Ψ([ρ_Ω(Σ_k φ_Ω(o_k)); ρ_V(Σ_j φ_V(o_j)); o_goal; v])
 
+The head splits into an *encoder*, ``enc = [ρ_Ω(Σφ_Ω); ρ_V(Σφ_V)]`` ([..., 2·latent]),
+which reads only the obstacle and neighbour sets, and Ψ on (enc, goal, velocity). In the
+planner the sets and the velocity depend only on the tree node and the goal part on the
+sampled target, so the planner encodes each node once, when it is inserted, and runs only
+Ψ per use (:mod:`ldh_jax.planner.rrt`). ``H(o)`` is computed as ``Ψ(encode(o), ...)``
+with the same operations in the same order, so both ways give the same numbers.
+
 The sums run over the *unmasked* obstacle (Ω) and neighbour (V) elements only, so padded
 rows never change the output and the result is invariant to the order of each set.
 
@@ -45,6 +52,11 @@ class ModelConfig:
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"ModelConfig.kind must be one of {KINDS}, got {self.kind!r}")
+
+    @property
+    def encoding_width(self) -> int:
+        """Width of :meth:`DeepSets.encode`'s output: both sets' ρ outputs."""
+        return 2 * self.latent
 
     @property
     def out_dim(self) -> int:
@@ -111,21 +123,33 @@ class DeepSets(nnx.Module):
         s = jnp.asarray([self.cfg.position_scale] * 2 + [self.cfg.velocity_scale] * 2, e.dtype)
         return e / s
 
-    def features(self, obs: Observation) -> jnp.ndarray:
-        """The raw Ψ output [..., out_dim] before the bounding head."""
+    def encode(self, obs: Observation) -> jnp.ndarray:
+        """The set encodings [ρ_Ω(Σφ_Ω); ρ_V(Σφ_V)]: [..., 2 * latent]. Reads only the sets."""
         # φ's last layer is linear, so it is followed by the ReLU that GLAS puts before the sum.
         h_o = nnx.relu(self.phi_obstacle(self._scale(obs.obstacles)))
         h_v = nnx.relu(self.phi_neighbor(self._scale(obs.neighbors)))
         s_o = nnx.relu(self.rho_obstacle(_masked_sum(h_o, obs.obstacle_mask)))
         s_v = nnx.relu(self.rho_neighbor(_masked_sum(h_v, obs.neighbor_mask)))
-        v = obs.velocity / self.cfg.velocity_scale
-        return self.psi(jnp.concatenate([s_o, s_v, self._scale(obs.goal), v], axis=-1))
+        return jnp.concatenate([s_o, s_v], axis=-1)
 
-    def __call__(self, obs: Observation) -> jnp.ndarray:
-        z = self.features(obs)
+    def psi_features(self, enc: jnp.ndarray, goal: jnp.ndarray, velocity: jnp.ndarray) -> jnp.ndarray:
+        """Raw Ψ output [..., out_dim] from enc [..., 2 * latent], goal [..., 4], velocity [..., 2]."""
+        v = velocity / self.cfg.velocity_scale
+        return self.psi(jnp.concatenate([enc, self._scale(goal), v], axis=-1))
+
+    def features(self, obs: Observation) -> jnp.ndarray:
+        """The raw Ψ output [..., out_dim] before the bounding head."""
+        return self.psi_features(self.encode(obs), obs.goal, obs.velocity)
+
+    def head(self, enc: jnp.ndarray, goal: jnp.ndarray, velocity: jnp.ndarray) -> jnp.ndarray:
+        """Ψ and the bounding head on cached encodings: [..., 2] (steer) or [...] (distance)."""
+        z = self.psi_features(enc, goal, velocity)
         if self.cfg.kind == "steer":
             return bound_norm(z, self.cfg.max_acceleration)
         return self.cfg.distance_scale * jax.nn.softplus(z[..., 0])
+
+    def __call__(self, obs: Observation) -> jnp.ndarray:
+        return self.head(self.encode(obs), obs.goal, obs.velocity)
 
 
 def bound_norm(z: jnp.ndarray, bound: float) -> jnp.ndarray:
@@ -143,11 +167,26 @@ def abstract_state(cfg: ModelConfig) -> nnx.State:
     return nnx.state(nnx.eval_shape(lambda: DeepSets(cfg, rngs=nnx.Rngs(0))))
 
 
-def apply_params(cfg: ModelConfig, params: dict, obs: Observation) -> jnp.ndarray:
-    """Pure function of the pure-dict params (``nnx.to_pure_dict``): jit- and grad-friendly."""
+def _merged(cfg: ModelConfig, params: dict) -> DeepSets:
     graphdef, state = nnx.split(nnx.eval_shape(lambda: DeepSets(cfg, rngs=nnx.Rngs(0))))
     nnx.replace_by_pure_dict(state, params)
-    return nnx.merge(graphdef, state)(obs)
+    return nnx.merge(graphdef, state)
+
+
+def apply_params(cfg: ModelConfig, params: dict, obs: Observation) -> jnp.ndarray:
+    """Pure function of the pure-dict params (``nnx.to_pure_dict``): jit- and grad-friendly."""
+    return _merged(cfg, params)(obs)
+
+
+def encode_params(cfg: ModelConfig, params: dict, obs: Observation) -> jnp.ndarray:
+    """The encoder alone, a pure function: obs [...] -> enc [..., cfg.encoding_width]."""
+    return _merged(cfg, params).encode(obs)
+
+
+def head_params(cfg: ModelConfig, params: dict, enc: jnp.ndarray, goal: jnp.ndarray,
+                velocity: jnp.ndarray) -> jnp.ndarray:
+    """Ψ and the bounding head alone, a pure function of (enc, goal [..., 4], velocity [..., 2])."""
+    return _merged(cfg, params).head(enc, goal, velocity)
 
 
 def init_params(cfg: ModelConfig, seed: int) -> dict:

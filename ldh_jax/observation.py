@@ -65,12 +65,22 @@ def _nearest(rel: jnp.ndarray, dist: jnp.ndarray, valid: jnp.ndarray, k: int):
     return jnp.where(mask[:, None], rel[idx], 0.0), mask
 
 
+def goal_part(xi: jnp.ndarray, gi: jnp.ndarray, cfg: ObservationConfig) -> jnp.ndarray:
+    """The goal part of one robot's observation: gi - xi [4], position part clipped to r_sense."""
+    g = gi - xi
+    return jnp.concatenate([clip_norm(g[:2], cfg.r_sense), g[2:]])
+
+
+def goal_parts(x: jnp.ndarray, goal: jnp.ndarray, cfg: ObservationConfig) -> jnp.ndarray:
+    """Every robot's goal part: x, goal [N, 4] -> [N, 4] (what :func:`observe` puts in ``goal``)."""
+    return jax.vmap(goal_part, in_axes=(0, 0, None))(x, goal, cfg)
+
+
 def observe_robot(i, x, goal, problem: Problem, cfg: ObservationConfig) -> Observation:
     """Observation of robot i (int or traced) at joint state x [N, 4] toward goal [N, 4]."""
     xi = x[i]
     pi = xi[:2]
-    g = goal[i] - xi
-    g = jnp.concatenate([clip_norm(g[:2], cfg.r_sense), g[2:]])
+    g = goal_part(xi, goal[i], cfg)
 
     n = x.shape[0]
     rel = x - xi  # [N, 4]

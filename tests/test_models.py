@@ -107,3 +107,19 @@ def test_configs():
     with pytest.raises(ValueError, match="max_neighbors"):
         ModelConfig().check_observation_config(ObservationConfig(max_neighbors=3))
     assert ModelConfig.from_dict({"kind": "steer", "phi_hidden": [32, 32]}).phi_hidden == (32, 32)
+
+
+def test_encoder_then_psi_equals_the_full_head(head):
+    # The planner caches encode(obs) per tree node and runs only Ψ per use: the split must
+    # give the full head's numbers (it is the same ops; the tolerance is for fusion).
+    from ldh_jax.models import encode_params, head_params
+
+    cfg, params, f = head
+    obs = random_obs(np.random.default_rng(4), lead=(7, 3))
+    enc = jax.jit(lambda p, o: encode_params(cfg, p, o))(params, obs)
+    assert enc.shape == (7, 3, cfg.encoding_width)
+    split = jax.jit(lambda p, e, g, v: head_params(cfg, p, e, g, v))(params, enc, obs.goal, obs.velocity)
+    np.testing.assert_allclose(split, f(params, obs), rtol=1e-6, atol=1e-7)
+    # The encoding reads only the sets: another goal and velocity leave it as it is.
+    other = obs.replace(goal=obs.goal + 1.0, velocity=-obs.velocity)
+    np.testing.assert_array_equal(encode_params(cfg, params, other), encode_params(cfg, params, obs))

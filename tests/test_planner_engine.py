@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from ldh_jax.generate import generate_maps
-from ldh_jax.planner import EngineConfig, PlannerConfig, analytic_heuristics, bind_variant, plan_instances
+from ldh_jax.planner import EngineConfig, PlannerConfig, analytic_heuristics, bind_variant, estimate_memory, plan_instances
 from ldh_jax.problem import load_instance
 from ldh_jax.validate import validate
 from planner_cases import SWAP2, easy_instance
@@ -161,3 +161,27 @@ def test_heuristic_variant_is_batch_independent_too():
     batch = plan_instances(maps, b.config, **kw)
     (alone,) = plan_instances(maps[:1], b.config, **kw)
     _same(alone, batch[0])
+
+
+def test_learned_heads_plan_the_same_with_and_without_the_encoding_cache():
+    # The shipped heads are split heads: by default the trees cache their encodings per
+    # node. Off (the old path) and on must give the same plans; too little memory turns
+    # the cache off and says so.
+    from ldh_jax.heads import load_distance, load_steer
+
+    b = bind_variant("BOTH", SMALL, load_steer(None), load_distance(None))
+    maps = [easy_instance(), generate_maps(2, 0.1, 1, 0)[0]]
+    kw = dict(steer_fn=b.steer_fn, distance_fn=b.distance_fn, seed=1, max_iterations=100, progress=False)
+    notes = []
+    cached = plan_instances(maps, b.config, log=notes.append, **kw)
+    assert any("encoding cache 64 floats" in n for n in notes), notes
+    plain = plan_instances(maps, b.config, engine=EngineConfig(node_cache=False), **kw)
+    for x, y in zip(cached, plain):
+        _same(x, y)
+    assert cached[0].success
+    need = estimate_memory(2, 2, 8, b.config, EngineConfig())  # fits without the cache, not with it
+    notes = []
+    short = plan_instances(maps, b.config, log=notes.append, engine=EngineConfig(memory_limit_gb=1.01 * need / 1e9), **kw)
+    assert any("node encoding cache off" in n for n in notes), notes
+    for x, y in zip(short, plain):
+        _same(x, y)

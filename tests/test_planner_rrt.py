@@ -150,6 +150,61 @@ def test_distance_heuristic_sees_k_candidates():
     assert np.all(guided.parents[k] < k)
 
 
+def small_heads():
+    """Random (untrained) learned heads: split heads, so the planner may cache them."""
+    from ldh_jax.heads import HeadFn
+    from ldh_jax.models import config_for, init_params
+    from ldh_jax.observation import ObservationConfig
+
+    obs = ObservationConfig()
+    s, d = config_for("steer", obs), config_for("distance", obs)
+    return HeadFn(s, init_params(s, 1)), HeadFn(d, init_params(d, 2))
+
+
+def grow_cached(inst, steps, config, steer_fn, distance_fn, cache=True, seed=0):
+    """Like :func:`grow`, with the trees given encoding caches for the heads marked in ``cache``."""
+    from ldh_jax.planner.rrt import with_caches
+    from ldh_jax.planner.tree import without_caches
+
+    problems = planning_problem(stack_problems([inst], 8))
+    trees = jax.vmap(init_tree, in_axes=(0, None))(problems.start, C)
+    if cache:
+        trees = jax.vmap(with_caches, in_axes=(0, 0, None, None, None))(trees, problems, config, steer_fn, distance_fn)
+    keys = map_key(seed, inst.name)[None]
+    for _ in range(steps // STEPS):
+        trees = run_chunk(trees, problems, keys, jnp.asarray([10**6], jnp.int32), config, steer_fn, distance_fn,
+                          prefix=C, num_steps=STEPS)
+    return trees, jax.tree.map(lambda a: np.asarray(a[0]), without_caches(trees)), problems
+
+
+def test_cached_encodings_give_the_same_tree():
+    # BOTH with learned heads: the per-node encoding caches must not change what is planned.
+    steer, distance = small_heads()
+    both = NONE.replace(beta_s=0.5, beta_d=1.0)
+    trees, cached, problems = grow_cached(FREE, 40, both, steer, distance)
+    _, plain, _ = grow_cached(FREE, 40, both, steer, distance, cache=False)
+    assert int(cached.count) > 5
+    for a, b in zip(jax.tree.leaves(cached), jax.tree.leaves(plain)):
+        np.testing.assert_array_equal(a, b)
+    # Every live node's cache row is its encoding; empty slots are untouched.
+    from ldh_jax.planner.rrt import node_encodings
+
+    n = int(cached.count)
+    p0 = jax.tree.map(lambda a: a[0], problems)
+    want = jax.vmap(lambda x: node_encodings(distance, x, p0, both))(jnp.asarray(cached.states[:n]))
+    np.testing.assert_allclose(trees.distance_cache[0, :n], want, rtol=1e-6, atol=1e-7)
+    assert not np.any(np.asarray(trees.steer_cache[0, n:]))
+
+
+def test_safety_wrapped_steer_takes_the_full_observation():
+    from ldh_jax.planner.rrt import cacheable
+    from ldh_jax.safety import with_safety
+
+    steer, distance = small_heads()
+    assert cacheable(steer) and cacheable(distance) and not cacheable(with_safety(steer))
+    assert not cacheable(Partial(const_steer))
+
+
 def test_no_retrace_for_betas_budgets_seeds_or_fresh_wrappers():
     grow(FREE, 10, NONE.replace(beta_s=0.5), steer_fn=Partial(const_steer))
     before = run_chunk._cache_size()

@@ -76,3 +76,10 @@ def test_config_checks():
         PlannerConfig(capacity=4).check()
     with pytest.raises(ValueError, match="needs a steer_fn"):
         plan_instances([easy_instance()], PlannerConfig(capacity=64), progress=False)
+
+
+def test_encoding_cache_is_in_the_memory_estimate():
+    cfg = PlannerConfig(capacity=30_000)
+    plain = estimate_memory(5, 8, 16, cfg)
+    cached = estimate_memory(5, 8, 16, cfg, cache_width=64)
+    assert cached - plain >= 5 * 30_000 * 8 * 64 * 4

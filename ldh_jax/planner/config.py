@@ -71,6 +71,7 @@ class EngineConfig:
     memory_limit_gb: float = 24.0  # refuse a batch whose estimated footprint exceeds this
     obstacle_bucket: int = 8  # obstacle slots are padded to a multiple of this (fewer compiled shapes)
     devices: Optional[int] = None  # local devices the map axis is sharded over; None: all of them
+    node_cache: bool = True  # cache learned heads' set encodings per tree node (same plans, faster); off where memory is short
 
     def resolved(self, backend: Optional[str] = None) -> "EngineConfig":
         """This config with the None fields set for ``backend`` (default: JAX's default backend).

@@ -58,9 +58,9 @@ from ldh_jax.errors import InputError
 from ldh_jax.planner.config import EngineConfig, PlannerConfig, PlanOptions, plan_options
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
 from ldh_jax.moving import MovingObstacles
-from ldh_jax.planner.rrt import planning_problem, run_chunk
+from ldh_jax.planner.rrt import cacheable, planning_problem, run_chunk, with_caches
 from ldh_jax.planner.timing import Clock, compile_seconds
-from ldh_jax.planner.tree import Tree, init_tree, path_to, prefix_for, tree_nbytes
+from ldh_jax.planner.tree import Tree, cache_nbytes, init_tree, path_to, prefix_for, tree_nbytes, without_caches
 from ldh_jax.problem import Instance, Problem, stack_problems
 from ldh_jax.solution import Solution
 
@@ -113,14 +113,16 @@ def bucket_sizes(batch: int, ratio: int, multiple: int = 1) -> list[int]:
 
 
 def estimate_memory(batch: int, num_robots: int, num_obstacles: int, config: PlannerConfig,
-                    engine: EngineConfig = EngineConfig()) -> int:
+                    engine: EngineConfig = EngineConfig(), cache_width: int = 0) -> int:
     """Bytes a batch may need at its peak.
 
     The trees are updated in place (donated), but a re-pack holds the old batch and the
     next bucket at once; the nearest search may materialize its prefix (at most the full
-    capacity) per map; the problems are small.
+    capacity) per map; the problems are small. ``cache_width``: the summed encoding widths
+    of the heads whose encodings the trees cache (0: none), part of each tree.
     """
-    trees = batch * tree_nbytes(num_robots, config.capacity)
+    per_tree = tree_nbytes(num_robots, config.capacity) + cache_nbytes(num_robots, config.capacity, cache_width)
+    trees = batch * per_tree
     repack = trees / max(engine.bucket_ratio, 1)
     prefix = batch * config.capacity * (num_robots * 4 + 2) * 4
     problems = batch * (num_obstacles * 5 + num_robots * 12 + 8) * 4
@@ -137,12 +139,14 @@ def padded_obstacles(instances: Sequence[Instance], engine: EngineConfig) -> int
     return -(-most // engine.obstacle_bucket) * engine.obstacle_bucket
 
 
-def check_memory(batch, num_robots, num_obstacles, config, engine, log: Optional[Callable[[str], None]]) -> int:
-    need = estimate_memory(batch, num_robots, num_obstacles, config, engine)
+def check_memory(batch, num_robots, num_obstacles, config, engine, log: Optional[Callable[[str], None]],
+                 cache_width: int = 0) -> int:
+    need = estimate_memory(batch, num_robots, num_obstacles, config, engine, cache_width)
     gb = need / 1e9
     if log:
+        cached = f", encoding cache {cache_width} floats per robot and node" if cache_width else ""
         log(f"planner: memory estimate {gb:.3g} GB for B={batch} maps x N={num_robots} robots x "
-            f"C={config.capacity} nodes (limit {engine.memory_limit_gb:g} GB)")
+            f"C={config.capacity} nodes{cached} (limit {engine.memory_limit_gb:g} GB)")
     if gb > engine.memory_limit_gb:
         raise PlannerMemoryError(
             None, "batch",
@@ -251,12 +255,44 @@ def _finish(inst: Instance, host: Tree, wall: float, budget: int, capacity: int,
 
 
 def _partial(fn):
-    return fn if fn is None or isinstance(fn, jax.tree_util.Partial) else jax.tree_util.Partial(fn)
+    """Heuristics as pytrees: Partials and split heads (pytrees already) pass, plain functions get wrapped."""
+    return fn if fn is None or isinstance(fn, jax.tree_util.Partial) or cacheable(fn) else jax.tree_util.Partial(fn)
+
+
+def cache_plan(batch: int, num_robots: int, num_obstacles: int, config: PlannerConfig, engine: EngineConfig,
+               fns: tuple, log: Optional[Callable[[str], None]]) -> tuple[bool, bool]:
+    """Which of (steer_fn, distance_fn) get a per-node encoding cache.
+
+    Split heads do, when ``engine.node_cache`` is on and the batch with the caches fits the
+    memory limit; otherwise the heads run on full observations (same results, slower),
+    and ``log`` says so.
+    """
+    want = tuple(engine.node_cache and fn is not None and cacheable(fn) for fn in fns)
+    width = sum(fn.encoding_width for fn, on in zip(fns, want) if on)
+    if not width:
+        return (False, False)
+    need = estimate_memory(batch, num_robots, num_obstacles, config, engine, width) / 1e9
+    if need <= engine.memory_limit_gb:
+        return want
+    if log:
+        log(f"planner: node encoding cache off: B={batch} x N={num_robots} x C={config.capacity} with it would need "
+            f"{need:.3g} GB (limit {engine.memory_limit_gb:g} GB); heads run on full observations (same results)")
+    return (False, False)
+
+
+@functools.partial(jax.jit, static_argnames=("cache",))
+def attach_caches(trees: Tree, problems: Problem, config: PlannerConfig, fns: tuple, cache: tuple[bool, bool]) -> Tree:
+    """Trees [B, C, ...] with the encoding caches of the heads marked in ``cache``, roots filled."""
+    heads = [fn if on else None for fn, on in zip(fns, cache)]
+    return jax.vmap(with_caches, in_axes=(0, 0, None, None, None))(trees, problems, config, *heads)
 
 
 def _open(instances, config: PlannerConfig, ledger: Ledger, options: PlanOptions, fns: tuple, moving, mesh,
-          n_obs: int) -> tuple[Batch, tuple]:
-    """The first bucket: every map in a slot, padded to a multiple of the device count."""
+          n_obs: int, cache: tuple[bool, bool]) -> tuple[Batch, tuple]:
+    """The first bucket: every map in a slot, padded to a multiple of the device count.
+
+    ``cache``: which of the heads get per-node encoding caches (:func:`cache_plan`).
+    """
     n = len(instances)
     size = padded_size(n, mesh)
     slots = np.concatenate([np.arange(n), np.zeros(size - n, np.int64)])  # pads repeat map 0
@@ -271,6 +307,8 @@ def _open(instances, config: PlannerConfig, ledger: Ledger, options: PlanOptions
         moving = None if moving is None else shard_batch(pad_batch(moving, size), mesh)
         fns = replicate(fns, mesh)  # e.g. heads restored onto device 0
         trees = _init_trees(problems.start, config.capacity, batch_sharding(mesh))  # each device builds its block
+    if any(cache):
+        trees = attach_caches(trees, problems, config, fns, cache)
     zeros = np.zeros(size, np.int64)
     return Batch(trees, problems, keys, budgets, moving, slots, live, zeros, zeros), fns
 
@@ -287,7 +325,8 @@ def _collect(batch: Batch, instances, ledger: Ledger, config: PlannerConfig, opt
     prefix = prefix_for(int(count.max()), config.capacity, config.tier_base)
     finished = []
     for s in np.flatnonzero(done):
-        block, local = (batch.trees, jnp.int32(s)) if mesh is None else slot_block(batch.trees, int(s))
+        trees = without_caches(batch.trees)  # the caches are the planner's, not part of a result
+        block, local = (trees, jnp.int32(s)) if mesh is None else slot_block(trees, int(s))
         host = jax.device_get(_take_slot(block, local, prefix))
         m = int(maps[s])
         finished.append((m, _finish(instances[m], host, elapsed, int(ledger.iterations[m]), config.capacity, options,
@@ -375,9 +414,12 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
     mesh, fns = local_mesh(engine.devices), (_partial(steer_fn), _partial(distance_fn))
     check_heuristics(config.check(), *fns)
     n_obs, shards = padded_obstacles(instances, engine), num_shards(mesh)
-    check_memory(len(instances), instances[0].num_robots, n_obs, config, engine, log)
+    n_robots = instances[0].num_robots
+    cache = cache_plan(len(instances), n_robots, n_obs, config, engine, fns, log)
+    width = sum(fn.encoding_width for fn, on in zip(fns, cache) if on)
+    check_memory(len(instances), n_robots, n_obs, config, engine, log, width)
     ledger, clock = Ledger.of(len(instances), options, budgets, seconds), Clock()
-    batch, fns = _open(instances, config, ledger, options, fns, moving, mesh, n_obs)
+    batch, fns = _open(instances, config, ledger, options, fns, moving, mesh, n_obs, cache)
     buckets = bucket_sizes(len(batch.slots), engine.bucket_ratio, shards)
     step_time: dict[tuple[int, int], float] = {}  # (B, prefix) -> seconds per step, compilation excluded
     results: dict[int, MapResult] = {}

@@ -28,6 +28,16 @@ numbers were not at hand when these comments were written: check them against th
       ..................................................... :func:`ldh_jax.dynamics.edge_check`
   (6) add x_new to the tree with its parent, control, duration and cost .. :func:`expand`
   (7) goal check: x_new in the joint goal set ends the search ......... :func:`expand`
+
+Cached encodings: a learned head that is a :class:`ldh_jax.types.SplitHead` reads the
+obstacle and neighbour sets only through its encoder, and those sets (like the velocity
+part) depend only on the node, not on x_rand. :func:`with_caches` gives the tree a
+``[C, N, width]`` cache per such head, filled for the root; :func:`expand` encodes each
+new node once, as it is written, and then runs only Ψ on (goal part, velocity, cached
+encodings): K·N rows for H_d and N rows for H_s per step instead of full Deep Sets with
+fresh set selection. The numbers are the same ops on the same inputs, so the plans are the
+same as without the cache (tested). Heads that need the full observation (e.g. one
+wrapped in the safety layer, or the analytic heads) are called on full observations.
 """
 
 from __future__ import annotations
@@ -42,11 +52,12 @@ from jax.sharding import Mesh
 from ldh_jax.distributed import over_maps
 from ldh_jax.dynamics import clip_norm, edge_check, in_goal, propagate
 from ldh_jax.moving import PARKED_UNTIL, MovingObstacles, moving_clearance
-from ldh_jax.observation import observe
+from ldh_jax.observation import goal_parts, observe
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
 from ldh_jax.planner.tree import Tree
 from ldh_jax.problem import Problem
+from ldh_jax.types import SplitHead
 
 # The planner works to slightly tighter bounds than the validator accepts, so float32
 # rounding here can never produce a plan the float64 validator rejects.
@@ -119,6 +130,99 @@ def approx_steer(key, x_near, x_rand, dt, problem: Problem, config: PlannerConfi
     return u[jnp.argmin(d)]
 
 
+def cacheable(fn) -> bool:
+    """Whether the planner can cache ``fn``'s set encodings per node (a :class:`SplitHead`)."""
+    return isinstance(fn, SplitHead)
+
+
+def node_encodings(fn: SplitHead, x: jax.Array, problem: Problem, config: PlannerConfig) -> jax.Array:
+    """Every robot's set encodings at joint state x [N, 4]: [N, width] (the goal is unused)."""
+    return fn.encode(observe(x, x, problem, config.observation))
+
+
+def with_caches(tree: Tree, problem: Problem, config: PlannerConfig, steer_fn=None, distance_fn=None) -> Tree:
+    """The tree (one map) with an encoding cache for each given head, filled at the root.
+
+    Pass only heads that are :func:`cacheable`; a None head gets no cache.
+    """
+    root = tree.states[Tree.ROOT_INDEX]
+    caches = {}
+    for name, fn in (("steer_cache", steer_fn), ("distance_cache", distance_fn)):
+        if fn is not None:
+            enc = node_encodings(fn, root, problem, config)
+            caches[name] = jnp.zeros((tree.capacity,) + enc.shape, enc.dtype).at[Tree.ROOT_INDEX].set(enc)
+    return tree.replace(**caches)
+
+
+def _psi_at(fn: SplitHead, cache: jax.Array, x: jax.Array, x_rand: jax.Array, config: PlannerConfig) -> jax.Array:
+    """The head at node states x [..., N, 4] toward x_rand [N, 4] from their cached encodings."""
+    goal = jnp.vectorize(lambda xi: goal_parts(xi, x_rand, config.observation), signature="(n,d)->(n,d)")(x)
+    return fn.psi(cache, goal, x[..., 2:])
+
+
+def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k: Optional[int], *, prefix: int):
+    """Alg. 1 (2), the metric part: the nearest live node and (k given) the k nearest.
+
+    Scans slots [0, prefix) under ``state_distance + lambda_t |t - t_rand|``; ties go to
+    the lowest slot. Returns (nearest [] int, cand [k] int or None).
+    """
+    states, times = tree.states[:prefix], tree.times[:prefix]  # [P, N, 4], [P]
+    live = jnp.arange(prefix) < tree.count
+    d = state_distance(states, x_rand, config.velocity_weight) + lambda_t * jnp.abs(times - t_rand)
+    d = jnp.where(live, d, jnp.inf)
+    nearest = jnp.argmin(d)
+    if k is None:
+        return nearest, None
+    _, cand = jax.lax.top_k(-d, k)  # [k] the metric's k nearest
+    return nearest, cand
+
+
+def distance_pick(tree: Tree, problem: Problem, cand, x_rand, t_rand, lambda_t, config: PlannerConfig,
+                  distance_fn: DistanceFn) -> jax.Array:
+    """Alg. 1 (2), the learned part: the candidate (cand [K]) with the least summed H_d."""
+    x = tree.states[cand]  # [K, N, 4]
+    if tree.distance_cache is not None:
+        h = _psi_at(distance_fn, tree.distance_cache[cand], x, x_rand, config)  # [K, N]
+    else:
+        obs = jax.vmap(observe, in_axes=(0, None, None, None))(x, x_rand, problem, config.observation)
+        h = distance_fn(obs)
+    h = jnp.sum(h, axis=-1) + lambda_t * jnp.abs(tree.times[cand] - t_rand)  # [K]
+    h = jnp.where(cand < tree.count, h, jnp.inf)
+    return cand[jnp.argmin(h)]
+
+
+def learned_steer(tree: Tree, problem: Problem, nearest, x_rand, config: PlannerConfig, steer_fn: SteerFn) -> jax.Array:
+    """Alg. 1 (3), the learned part: H_s at node ``nearest`` toward x_rand, clipped: u [N, 2]."""
+    if tree.steer_cache is not None:
+        u = _psi_at(steer_fn, tree.steer_cache[nearest], tree.states[nearest], x_rand, config)
+    else:
+        u = steer_fn(observe(tree.states[nearest], x_rand, problem, config.observation))
+    return clip_norm(u, problem.max_acceleration)
+
+
+def encode_node(tree: Tree, problem: Problem, x_new, config: PlannerConfig, steer_fn, distance_fn) -> dict:
+    """The cache rows of a new node x_new [N, 4]: {cache field: [N, width]} for each cached head."""
+    heads = {"steer_cache": steer_fn, "distance_cache": distance_fn}
+    heads = {name: fn for name, fn in heads.items() if fn is not None and getattr(tree, name) is not None}
+    if not heads:
+        return {}
+    obs = observe(x_new, x_new, problem, config.observation)  # the sets only: the goal is unused
+    return {name: fn.encode(obs) for name, fn in heads.items()}
+
+
+def insert(tree: Tree, slot, x_new, t_new, parent, u, dt, cost, rows: dict) -> Tree:
+    """Alg. 1 (6): write a node into ``slot`` (C, out of range, drops every write)."""
+    return tree.replace(
+        **{name: getattr(tree, name).at[slot].set(row, mode="drop") for name, row in rows.items()},
+        states=tree.states.at[slot].set(x_new, mode="drop"),
+        times=tree.times.at[slot].set(t_new, mode="drop"),
+        parents=tree.parents.at[slot].set(parent.astype(jnp.int32), mode="drop"),
+        controls=tree.controls.at[slot].set(u, mode="drop"),
+        durations=tree.durations.at[slot].set(dt, mode="drop"),
+        costs=tree.costs.at[slot].set(cost, mode="drop"),
+    )
+
+
 def expand(
     tree: Tree,
     problem: Problem,
@@ -134,8 +238,10 @@ def expand(
     """One RRT iteration on one map (unbatched); nearest search reads slots [0, prefix).
 
     Requires prefix >= tree.count. ``budget`` [] is the iteration limit of this map.
-    ``moving``: other robots' planned trajectories, checked exactly in time along the edge
-    (the sequential planner); None for joint planning.
+    A head runs from the tree's encoding cache when the tree has one for it (see
+    :func:`with_caches`), otherwise on full observations. ``moving``: other robots'
+    planned trajectories, checked exactly in time along the edge (the sequential
+    planner); None for joint planning.
     """
     capacity = tree.capacity
     active = (~tree.solved) & (tree.iterations < budget) & (tree.count < capacity)
@@ -144,18 +250,12 @@ def expand(
     x_rand, t_rand, is_goal = sample_target(k_target, problem, config)
     lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)  # the goal set has no time
 
-    # Alg. 1 (2): nearest node over the live prefix only ...
-    states, times = tree.states[:prefix], tree.times[:prefix]  # [P, N, 4], [P]
-    live = jnp.arange(prefix) < tree.count
-    d = state_distance(states, x_rand, config.velocity_weight) + lambda_t * jnp.abs(times - t_rand)
-    d = jnp.where(live, d, jnp.inf)
-    nearest = jnp.argmin(d)
-    if distance_fn is not None:  # ... or, with probability beta_d, the best of the K nearest under H_d
-        _, cand = jax.lax.top_k(-d, config.k_nearest)  # [K] the metric's K nearest
-        obs = jax.vmap(observe, in_axes=(0, None, None, None))(states[cand], x_rand, problem, config.observation)
-        h = jnp.sum(distance_fn(obs), axis=-1) + lambda_t * jnp.abs(times[cand] - t_rand)  # [K]
-        h = jnp.where(live[cand], h, jnp.inf)
-        guided = cand[jnp.argmin(h)]
+    # Alg. 1 (2): nearest node over the live prefix only, or, with probability beta_d, the
+    # best of the K nearest under H_d.
+    k = None if distance_fn is None else config.k_nearest
+    nearest, cand = scan_nearest(tree, x_rand, t_rand, lambda_t, config, k, prefix=prefix)
+    if distance_fn is not None:
+        guided = distance_pick(tree, problem, cand, x_rand, t_rand, lambda_t, config, distance_fn)
         nearest = jnp.where(jax.random.uniform(k_pick) < config.beta_d, guided, nearest)
     x_near, t_near = tree.states[nearest], tree.times[nearest]
 
@@ -163,7 +263,7 @@ def expand(
     dt = jax.random.uniform(k_dt, minval=config.dt_min, maxval=config.dt_max)
     u = approx_steer(k_steer, x_near, x_rand, dt, problem, config)
     if steer_fn is not None:
-        u_h = clip_norm(steer_fn(observe(x_near, x_rand, problem, config.observation)), problem.max_acceleration)
+        u_h = learned_steer(tree, problem, nearest, x_rand, config, steer_fn)
         u = jnp.where(jax.random.uniform(k_mix) < config.beta_s, u_h, u)
 
     # Alg. 1 (4) and (5): propagate x_new and check the whole edge exactly.
@@ -179,18 +279,15 @@ def expand(
                            moving)
         park_ok = jnp.min(parked) >= config.edge_margin
     ok = ok & active
-    # Alg. 1 (6): add x_new (a rejected edge writes to slot C, out of range: dropped).
-    slot = jnp.where(ok, tree.count, capacity)  # capacity is out of range: the write is dropped
+    # Alg. 1 (6): add x_new (a rejected edge writes to slot C, out of range: dropped); a
+    # cached head's encodings of x_new are computed once, here (for nothing when dropped).
+    slot = jnp.where(ok, tree.count, capacity)
     # Alg. 1 (7): goal check.
     reached = ok & in_goal(x_new, problem) & park_ok
-    edge_cost = jnp.sum(u**2) * dt
+    cost = tree.costs[nearest] + jnp.sum(u**2) * dt
+    rows = encode_node(tree, problem, x_new, config, steer_fn, distance_fn)
+    tree = insert(tree, slot, x_new, t_near + dt, nearest, u, dt, cost, rows)
     return tree.replace(
-        states=tree.states.at[slot].set(x_new, mode="drop"),
-        times=tree.times.at[slot].set(t_near + dt, mode="drop"),
-        parents=tree.parents.at[slot].set(nearest.astype(jnp.int32), mode="drop"),
-        controls=tree.controls.at[slot].set(u, mode="drop"),
-        durations=tree.durations.at[slot].set(dt, mode="drop"),
-        costs=tree.costs.at[slot].set(tree.costs[nearest] + edge_cost, mode="drop"),
         count=tree.count + ok.astype(jnp.int32),
         iterations=tree.iterations + active.astype(jnp.int32),
         solved=tree.solved | reached,

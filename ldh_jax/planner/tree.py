@@ -5,6 +5,10 @@ the start. Shapes below are for one map; the engine stacks trees with a leading 
 ``B`` (``states: [B, C, N, 4]``). The same class carries host copies (numpy arrays cut to
 ``count``) in the planner's results, for plotting and path extraction.
 
+A tree may also carry per-node caches of the learned heads' set encodings
+(``steer_cache``, ``distance_cache``, see :func:`ldh_jax.planner.rrt.with_caches`); they
+are None when a head is not cached, and are left out of host copies.
+
 Nearest-neighbour search reads only a static prefix ``[0, P)`` of the buffers, with P
 taken from :func:`tier_sizes` (1k, 2k, 4k, ... then C), so a step costs O(live nodes)
 and not O(C); each tier is one compiled version of the kernel.
@@ -12,7 +16,7 @@ and not O(C); each tier is one compiled version of the kernel.
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import ClassVar, Optional
 
 import jax
 import jax.numpy as jnp
@@ -32,6 +36,8 @@ class Tree:
     iterations: jax.Array  # [] int32 expansions attempted
     solved: jax.Array  # [] bool, a node reached the goal set
     goal_node: jax.Array  # [] int32 slot of the first goal node, NO_NODE until solved
+    steer_cache: Optional[jax.Array] = None  # [C, N, W_s] H_s's set encodings per node; None: not cached
+    distance_cache: Optional[jax.Array] = None  # [C, N, W_d] H_d's set encodings per node; None: not cached
 
     ROOT_INDEX: ClassVar[int] = 0
     NO_PARENT: ClassVar[int] = -1
@@ -68,6 +74,16 @@ def tree_nbytes(num_robots: int, capacity: int) -> int:
     """Bytes of one map's tree, derived from the shapes :func:`init_tree` builds."""
     shapes = jax.eval_shape(lambda s: init_tree(s, capacity), jax.ShapeDtypeStruct((num_robots, 4), jnp.float32))
     return sum(int(np.prod(s.shape)) * s.dtype.itemsize for s in jax.tree.leaves(shapes))
+
+
+def cache_nbytes(num_robots: int, capacity: int, width: int) -> int:
+    """Bytes of one map's encoding cache of ``width`` floats per robot and node (float32)."""
+    return capacity * num_robots * width * 4
+
+
+def without_caches(tree: Tree) -> Tree:
+    """The tree without its encoding caches (what host copies and results carry)."""
+    return tree.replace(steer_cache=None, distance_cache=None)
 
 
 def tier_sizes(capacity: int, base: int) -> tuple[int, ...]:
