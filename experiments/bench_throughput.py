@@ -1,4 +1,4 @@
-"""Throughput of the batched planner kernel (plain RRT, the NONE variant).
+"""Throughput of the batched planner kernel: plain RRT, and all four variants at real tree sizes.
 
 ``python -m experiments.bench_throughput [--quick] [--out runs/bench_throughput.json]``
 
@@ -10,12 +10,24 @@ Prints and writes:
   nodes, not the capacity);
 * step time against the prefix tier at fixed capacity (what a growing tree pays);
 * peak memory (process RSS; device peak where the backend reports it), after allocating
-  the issue's target batch B=100 x N=16 x C=50k (full run only) next to its estimate.
+  the issue's target batch B=100 x N=16 x C=50k (full run only) next to its estimate;
+* guided expansions (``--sections guided``): NONE, STEER, DISTANCE and BOTH with the shipped
+  heads, N = 4, 8, 16, live trees of 1k, 10k and 30k nodes, at B = 1 and at the best B of
+  the plain table (at most ``--max-batch``). The trees are synthesized: valid joint states
+  (clear of boxes, walls and each other, speeds within bounds), see :func:`synthetic_states`.
+  Each row gives iterations/s and valid nodes/s of the full step, the time of its parts
+  measured as separate kernels (nearest search, heads, edge check with ApproxSteer,
+  insertion; per map and step), and the memory-bandwidth bound of the full prefix scan
+  (bandwidth / bytes the scan reads per step). ``old`` runs the heads on full observations
+  (``EngineConfig(node_cache=False)``), ``new`` from the per-node encoding caches; both in
+  the same run, on the same trees.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
+import math
 import os
 import platform
 import resource
@@ -23,14 +35,20 @@ import time
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ldh_jax.distributed import shard_batch
 from ldh_jax.fileio import atomic_write_json
 from ldh_jax.generate import generate_maps
 from ldh_jax.planner import PlannerConfig, bind_variant, init_tree, map_key, plan_instances, planning_problem, run_chunk
-from ldh_jax.planner.engine import estimate_memory, padded_obstacles
+from ldh_jax.dynamics import edge_check
+from ldh_jax.planner import VARIANTS
+from ldh_jax.planner.engine import attach_caches, estimate_memory, padded_obstacles
 from ldh_jax.planner.config import EngineConfig
-from ldh_jax.planner.tree import tree_nbytes
+from ldh_jax.planner.rrt import (
+    approx_steer, distance_pick, encode_node, insert, learned_steer, node_encodings, sample_target, scan_nearest,
+)
+from ldh_jax.planner.tree import prefix_for, tree_nbytes
 from ldh_jax.problem import stack_problems
 
 
@@ -108,21 +126,10 @@ def write_json(path: str, result: dict) -> None:
     print(f"wrote {path}")
 
 
-def main(argv=None) -> int:
-    global STEPS
-    ap = argparse.ArgumentParser(prog="python -m experiments.bench_throughput", description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="B in {1, 16}, N = 4 only")
-    ap.add_argument("--out", default="runs/bench_throughput.json")
-    ap.add_argument("--steps-per-call", type=int, default=None,
-                    help=f"static steps per jitted call (default: the engine's for this backend, {steps_per_call()})")
-    args = ap.parse_args(argv)
-    STEPS = args.steps_per_call or steps_per_call()
+def plain_table(args) -> tuple[list[dict], dict]:
+    """The NONE variant on small trees: throughput by B and N, capacity and prefix costs, memory."""
     batches, robots = ((1, 16), (4,)) if args.quick else ((1, 16, 64, 256), (4, 8, 16))
     config = bind_variant("NONE", PlannerConfig(capacity=4096)).config
-    dev = jax.devices()[0]
-    machine = f"{dev.platform}:{dev.device_kind}, {os.cpu_count()} CPU cores, {platform.processor() or platform.machine()}"
-    print(f"# bench_throughput on {machine}; jax {jax.__version__}; load average {os.getloadavg()[0]:.1f}; "
-          f"{steps_per_call()} steps per call")
     rows = []
     print(f"{'B':>4} {'N':>3} {'step ms':>9} {'expansions/s':>13} {'nodes/s':>10} {'per-map ratio':>14} {'compile s':>9}")
     for n in robots:
@@ -161,12 +168,274 @@ def main(argv=None) -> int:
     print(f"peak memory: RSS {mem['rss_peak_mb']:.0f} MB" + (f", device {mem['device_peak_mb']:.0f} MB" if "device_peak_mb" in mem else "")
           + f"{' after B=100 x N=16 x C=50k' if not args.quick else ''}; estimate for B=100 x N=16 x C=50k: "
           f"{paper / 1e9:.2f} GB (limit 24 GB)")
+    return rows, {"capacity": config.capacity, "throughput": rows, "capacity_step_ms": {str(k): v for k, v in capacity.items()},
+                  "capacity_ratio": ratio, "prefix_tiers": tiers, "memory": mem, "paper_scale_estimate_bytes": paper}
+
+
+# --- Guided expansions at live tree sizes (issue 13) ----------------------------------------
+
+GUIDED_SECONDS = 1.0  # measured wall time per configuration (after two warm-up calls), at least 3 calls
+COMPONENT_REPS = 256  # repetitions of each component kernel in one timed call (best of 3 calls)
+
+
+def synthetic_states(inst, count: int, rng: np.random.Generator) -> np.ndarray:
+    """``count`` valid joint states [count, N, 4] of ``inst``: node 0 is the start.
+
+    Positions are uniform in the free workspace (clear of boxes, walls and other robots),
+    velocities uniform in each robot's velocity disc. They stand in for a grown tree: the
+    cost of a step does not depend on where the nodes are, and growing 30k valid nodes at
+    16 robots (where most edges are rejected) would take hours.
+    """
+    n, r = inst.num_robots, float(np.max(inst.radius))
+    lo, hi = np.asarray(inst.workspace_min) + r, np.asarray(inst.workspace_max) - r
+    pos = np.zeros((count, n, 2))
+    for i in range(n):
+        todo = np.arange(count)
+        while todo.size:
+            p = rng.uniform(lo, hi, (todo.size, 2))
+            closest = np.clip(p[:, None, :], inst.box_lo[None], inst.box_hi[None])
+            ok = np.all(np.linalg.norm(p[:, None, :] - closest, axis=-1) > r + 0.01, axis=-1)
+            if i:
+                ok &= np.all(np.linalg.norm(p[:, None, :] - pos[todo, :i], axis=-1) > 2 * r + 0.01, axis=-1)
+            pos[todo[ok], i] = p[ok]
+            todo = todo[~ok]
+    speed = np.asarray(inst.max_velocity) * 0.99 * np.sqrt(rng.random((count, n)))
+    angle = 2 * np.pi * rng.random((count, n))
+    vel = np.stack([speed * np.cos(angle), speed * np.sin(angle)], axis=-1)
+    states = np.concatenate([pos, vel], axis=-1).astype(np.float32)
+    states[0] = inst.starts
+    return states
+
+
+@functools.partial(jax.jit, static_argnames=("cache",))
+def _fill_caches(trees, problems, config, fns, cache):
+    """The encodings of every slot (lax.map over nodes): caches for the heads marked in ``cache``."""
+    def one(tree, problem):
+        out = {}
+        for name, fn, on in zip(("steer_cache", "distance_cache"), fns, cache):
+            if on:
+                out[name] = jax.lax.map(lambda x: node_encodings(fn, x, problem, config), tree.states, batch_size=256)
+        return tree.replace(**out)
+    return jax.vmap(one)(trees, problems)
+
+
+def synthetic_trees(maps, live: int, config, fns, cache, seed=0):
+    """Trees [B, C, ...] of ``live`` valid nodes each, with encoding caches where ``cache`` says."""
+    rng = np.random.default_rng(seed)
+    problems = planning_problem(stack_problems(maps, padded_obstacles(maps, EngineConfig())))
+    trees = jax.vmap(init_tree, in_axes=(0, None))(problems.start, config.capacity)
+    states = np.zeros(trees.states.shape, np.float32)
+    times = np.zeros(trees.times.shape, np.float32)
+    parents = np.full(trees.parents.shape, -1, np.int32)
+    for b, inst in enumerate(maps):
+        states[b, :live] = synthetic_states(inst, live, rng)
+        times[b, 1:live] = np.sort(rng.uniform(0, 30, live - 1))
+        parents[b, 1:live] = (rng.random(live - 1) * np.arange(1, live)).astype(np.int32)
+    trees = trees.replace(states=jnp.asarray(states), times=jnp.asarray(times), parents=jnp.asarray(parents),
+                          count=jnp.full((len(maps),), live, jnp.int32))
+    if any(cache):
+        trees = attach_caches(trees, problems, config, fns, cache)
+        trees = _fill_caches(trees, problems, config, fns, cache)
+    keys = jnp.stack([map_key(0, m.name) for m in maps])
+    return trees, problems, keys, jnp.full((len(maps),), 2**31 - 1, jnp.int32)
+
+
+def _components(config, steer_fn, distance_fn, prefix):
+    """Jitted kernels [B] of the step's parts, each repeated COMPONENT_REPS times: name -> fn."""
+    def inputs(tree, problem, key, i):
+        k_t, k_s = jax.random.split(jax.random.fold_in(key, i))
+        x_rand, t_rand, _ = sample_target(k_t, problem, config)
+        return x_rand, t_rand, k_s, (i * 7919) % tree.count
+
+    def nearest(tree, problem, key, i):
+        x_rand, t_rand, _, _ = inputs(tree, problem, key, i)
+        k = None if distance_fn is None else config.k_nearest
+        near, cand = scan_nearest(tree, x_rand, t_rand, config.lambda_t, config, k, prefix=prefix)
+        return near + (0 if cand is None else jnp.sum(cand))
+
+    def heads(tree, problem, key, i):
+        x_rand, t_rand, _, node = inputs(tree, problem, key, i)
+        out = jnp.float32(0)
+        if distance_fn is not None:
+            cand = (node + jnp.arange(config.k_nearest)) % tree.count
+            out += distance_pick(tree, problem, cand, x_rand, t_rand, config.lambda_t, config, distance_fn)
+        if steer_fn is not None:
+            out += jnp.sum(learned_steer(tree, problem, node, x_rand, config, steer_fn))
+        rows = encode_node(tree, problem, tree.states[node], config, steer_fn, distance_fn)
+        return out + sum(jnp.sum(r) for r in rows.values())
+
+    def edge(tree, problem, key, i):
+        x_rand, _, k_s, node = inputs(tree, problem, key, i)
+        u = approx_steer(k_s, tree.states[node], x_rand, 0.4, problem, config)
+        x1, ok = edge_check(tree.states[node], u, 0.4, problem, margin=config.edge_margin)
+        return jnp.sum(x1) + ok
+
+    def repeat(part):
+        def run(trees, problems, keys):
+            body = lambda i, acc: acc + jax.vmap(part, in_axes=(0, 0, 0, None))(trees, problems, keys, i)
+            return jax.lax.fori_loop(0, COMPONENT_REPS, body, jnp.zeros(keys.shape, jnp.float32))
+        return jax.jit(run)
+
+    def inserts(trees, problems, keys):
+        def body(i, t):
+            def one(tree, problem):
+                node = (i * 7919) % tree.count
+                rows = {name: getattr(tree, name)[node] for name in ("steer_cache", "distance_cache")
+                        if getattr(tree, name) is not None}
+                slot = tree.count + i % 8  # stays below the prefix: a real write
+                return insert(tree, slot, tree.states[node], tree.times[node] + 0.1, node, tree.controls[node],
+                              jnp.float32(0.1), tree.costs[node], rows)
+            return jax.vmap(one)(t, problems)
+        return jax.lax.fori_loop(0, COMPONENT_REPS, body, trees).count
+
+    return {"nearest": repeat(nearest), "heads": repeat(heads), "edge": repeat(edge), "insert": jax.jit(inserts)}
+
+
+def _time(fn, *args, repeats=2):
+    """Seconds of one call, best of ``repeats`` after a compiling call."""
+    jax.block_until_ready(fn(*args))
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def memory_bandwidth() -> float:
+    """Bytes/s that one jitted sum streams from a 256 MB array (best of 3)."""
+    a = jnp.ones((64 * 2**20,), jnp.float32)
+    f = jax.jit(jnp.sum)
+    return a.nbytes / _time(f, a, repeats=3)
+
+
+def guided(variant: str, n: int, live: int, batch: int, cached: bool, steer, distance, bandwidth: float) -> dict:
+    """One configuration: full-step throughput and the time split of its parts."""
+    steps = steps_per_call()
+    prefix = prefix_for(live + 16 * steps, 2**40, 1024)
+    binding = bind_variant(variant, PlannerConfig(capacity=prefix, tier_base=1024), steer, distance)
+    config, fns = binding.config, (binding.steer_fn, binding.distance_fn)
+    cache = tuple(cached and fn is not None for fn in fns)
+    maps = generate_maps(n, 0.1, batch, 0)
+    state = synthetic_trees(maps, live, config, fns, cache)
+    trees, problems, keys, budgets = state
+    run = lambda t: run_chunk(t, problems, keys, budgets, config, *fns, prefix=prefix, num_steps=steps)
+    t0 = time.perf_counter()
+    trees = run(trees)
+    trees.count.block_until_ready()
+    compile_s = time.perf_counter() - t0
+    # A second warm-up call: on this CPU the first call after compiling is sometimes far
+    # slower than the rest (seen at 30k nodes), which is not the kernel's cost.
+    t0 = time.perf_counter()
+    trees = run(trees)
+    trees.count.block_until_ready()
+    room = (prefix - int(trees.count.max())) // steps - 1  # calls that stay within the prefix
+    calls = int(max(3, min(room, GUIDED_SECONDS / max(time.perf_counter() - t0, 1e-9))))
+    it0, n0 = int(trees.iterations.sum()), int(trees.count.sum())
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        trees = run(trees)
+    trees.count.block_until_ready()
+    dt = time.perf_counter() - t0
+    it1, n1 = int(trees.iterations.sum()), int(trees.count.sum())
+    split = {}
+    for name, fn in _components(config, *fns, prefix).items():
+        split[name + "_ms"] = 1e3 * _time(fn, trees, problems, keys, repeats=3) / COMPONENT_REPS
+    scan_bytes = prefix * (n * 4 + 1) * 4  # states and times of the prefix, per map and step
+    return {"variant": variant, "N": n, "live": live, "prefix": prefix, "B": batch, "path": "new" if cached else "old",
+            "cached": list(cache), "iterations_per_s": (it1 - it0) / dt, "nodes_per_s": (n1 - n0) / dt,
+            "step_ms": 1e3 * dt / (calls * steps), "compile_s": compile_s, **split,
+            "scan_bound_iterations_per_s": bandwidth / scan_bytes}
+
+
+def guided_table(args, plain_rows) -> tuple[list[dict], dict]:
+    from ldh_jax.heads import load_distance, load_steer
+
+    steer, distance = load_steer(None), load_distance(None)
+    bandwidth = memory_bandwidth()
+    print(f"\n# guided expansions, shipped heads, synthesized trees of valid nodes; memory bandwidth "
+          f"{bandwidth / 1e9:.1f} GB/s (one jitted sum); old = heads on full observations, new = cached encodings")
+    print(f"{'variant':>8} {'N':>3} {'live':>6} {'B':>3} {'path':>4} {'it/s':>8} {'nodes/s':>8} {'step ms':>8} "
+          f"{'near ms':>8} {'heads ms':>8} {'edge ms':>8} {'ins ms':>7} {'scan bound it/s':>15}")
+    rows = []
+    for n in args.robots:
+        best = max((r for r in plain_rows if r["N"] == n), key=lambda r: r["expansions_per_s"], default=None)
+        batches = sorted({1, min(args.max_batch, best["B"] if best else 1)}) if args.batches is None else args.batches
+        for live in args.live:
+            for b in batches:
+                for variant in args.variants:
+                    for path in args.paths:
+                        if variant == "NONE" and path == "old" and "new" in args.paths:
+                            continue  # no heads: both paths are the same code
+                        r = guided(variant, n, live, b, path == "new", steer, distance, bandwidth)
+                        rows.append(r)
+                        print(f"{variant:>8} {n:>3} {live:>6} {b:>3} {r['path']:>4} {r['iterations_per_s']:>8.0f} "
+                              f"{r['nodes_per_s']:>8.0f} {r['step_ms']:>8.3f} {r['nearest_ms']:>8.3f} "
+                              f"{r['heads_ms']:>8.3f} {r['edge_ms']:>8.3f} {r['insert_ms']:>7.3f} "
+                              f"{r['scan_bound_iterations_per_s']:>15.0f}", flush=True)
+    return rows, {"memory_bandwidth_bytes_per_s": bandwidth}
+
+
+def _ints(text: str) -> list[int]:
+    return [int(v) for v in text.split(",")]
+
+
+def main(argv=None) -> int:
+    global STEPS
+    ap = argparse.ArgumentParser(prog="python -m experiments.bench_throughput", description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="plain: B in {1, 16}, N = 4; guided: N = 4, 8, 1k and 30k nodes, NONE and BOTH, B = 1")
+    ap.add_argument("--out", default="runs/bench_throughput.json")
+    ap.add_argument("--steps-per-call", type=int, default=None,
+                    help=f"static steps per jitted call (default: the engine's for this backend, {steps_per_call()})")
+    ap.add_argument("--sections", default="plain,guided", help="comma list of: plain (NONE, small trees), guided")
+    ap.add_argument("--robots", type=_ints, default=None, help="guided: robot counts (default 4,8,16; quick 4,8)")
+    ap.add_argument("--live", type=_ints, default=None, help="guided: live nodes (default 1000,10000,30000; quick 1000,30000)")
+    ap.add_argument("--variants", default=None, help="guided: comma list (default all four; quick NONE,BOTH)")
+    ap.add_argument("--batches", type=_ints, default=None, help="guided: B values (default 1 and the plain table's best B)")
+    ap.add_argument("--max-batch", type=int, default=16, help="guided: cap on the best B (memory)")
+    ap.add_argument("--paths", default="old,new", help="guided: comma list of old (no encoding cache), new")
+    args = ap.parse_args(argv)
+    STEPS = args.steps_per_call or steps_per_call()
+    sections = set(args.sections.split(","))
+    args.robots = args.robots or ([4, 8] if args.quick else [4, 8, 16])
+    args.live = args.live or ([1000, 30000] if args.quick else [1000, 10000, 30000])
+    args.variants = args.variants.split(",") if args.variants else (["NONE", "BOTH"] if args.quick else list(VARIANTS))
+    args.paths = args.paths.split(",")
+    if args.quick and args.batches is None:
+        args.batches = [1]
+    dev = jax.devices()[0]
+    machine = f"{dev.platform}:{dev.device_kind}, {os.cpu_count()} CPU cores, {platform.processor() or platform.machine()}"
+    print(f"# bench_throughput on {machine}; jax {jax.__version__}; load average {os.getloadavg()[0]:.1f}; "
+          f"{steps_per_call()} steps per call")
     result = {"machine": machine, "jax": jax.__version__, "load_average": os.getloadavg()[0], "quick": args.quick,
-              "steps_per_call": steps_per_call(),
-              "capacity": config.capacity, "throughput": rows, "capacity_step_ms": {str(k): v for k, v in capacity.items()},
-              "capacity_ratio": ratio, "prefix_tiers": tiers, "memory": mem, "paper_scale_estimate_bytes": paper}
+              "steps_per_call": steps_per_call()}
+    rows = []
+    if "plain" in sections:
+        rows, plain = plain_table(args)
+        result.update(plain)
+    if "guided" in sections:
+        result["guided"], extra = guided_table(args, rows)
+        result.update(extra)
+        result["guided_ratios"] = guided_ratios(result["guided"])
     write_json(args.out, result)
     return 0
+
+
+def guided_ratios(rows: list[dict]) -> dict:
+    """The issue's two targets, where the rows hold them: new/old at 8 robots BOTH 30k, and 4 robots 30k vs 1k."""
+    out = {}
+    pick = lambda **kw: next((r for r in rows if all(r[k] == v for k, v in kw.items())), None)  # noqa: E731
+    for b in sorted({r["B"] for r in rows}):
+        old, new = pick(variant="BOTH", N=8, live=30000, B=b, path="old"), pick(variant="BOTH", N=8, live=30000, B=b, path="new")
+        if old and new:
+            out[f"BOTH_N8_30k_B{b}_new_over_old"] = new["iterations_per_s"] / old["iterations_per_s"]
+        for v in VARIANTS:
+            small, big = pick(variant=v, N=4, live=1000, B=b, path="new"), pick(variant=v, N=4, live=30000, B=b, path="new")
+            if small and big:
+                out[f"{v}_N4_B{b}_1k_over_30k"] = small["iterations_per_s"] / big["iterations_per_s"]
+    for k, v in out.items():
+        print(f"{k}: {v:.2f}")
+    return out
 
 
 if __name__ == "__main__":

@@ -57,7 +57,7 @@ class Head:
     info: dict
 
     def __call__(self, obs: Observation) -> jnp.ndarray:
-        return _bound_apply(self.model_cfg, self.params, obs)
+        return self.fn(obs)
 
     @property
     def fn(self) -> "HeadFn":

@@ -119,3 +119,18 @@ def test_repeated_calls_do_not_recompile(steer_dir):
     for seed in range(2, 5):
         steer(obs_batch(seed=seed))
     assert heads._apply_jit._cache_size() == before
+
+
+def test_loaded_head_is_a_split_head(steer_dir):
+    from ldh_jax.heads import HeadFn
+    from ldh_jax.types import SplitHead
+
+    path, cfg, params = steer_dir
+    head = load_head(path)
+    obs = obs_batch(seed=5)
+    fn = head.fn
+    assert isinstance(fn, HeadFn) and isinstance(fn, SplitHead) and fn.encoding_width == 2 * cfg.latent
+    np.testing.assert_array_equal(head(obs), fn(obs))
+    np.testing.assert_allclose(fn.psi(fn.encode(obs), obs.goal, obs.velocity), fn(obs), rtol=1e-6, atol=1e-7)
+    leaves = jax.tree.leaves(fn)  # the parameters are the leaves: traced, not baked into a kernel
+    assert len(leaves) == len(jax.tree.leaves(params))
