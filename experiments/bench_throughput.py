@@ -15,7 +15,8 @@ Prints and writes:
   heads, N = 4, 8, 16, live trees of 1k, 10k and 30k nodes, at B = 1 and at the best B of
   the plain table (at most ``--max-batch``). The trees are synthesized: valid joint states
   (clear of boxes, walls and each other, speeds within bounds), see :func:`synthetic_states`.
-  Each row gives iterations/s and valid nodes/s of the full step, the time of its parts
+  Each row gives iterations/s (of the median call; the mean over all calls is in the JSON,
+  with each call's time) and valid nodes/s (all calls) of the full step, the time of its parts
   measured as separate kernels (nearest search, heads, edge check with ApproxSteer,
   insertion; per map and step), and the memory-bandwidth bound of the full prefix scan
   (bandwidth / bytes the scan reads per step). ``old`` runs the heads on full observations
@@ -286,7 +287,7 @@ def _components(config, steer_fn, distance_fn, prefix):
                 return insert(tree, slot, tree.states[node], tree.times[node] + 0.1, node, tree.controls[node],
                               jnp.float32(0.1), tree.costs[node], rows)
             return jax.vmap(one)(t, problems)
-        return jax.lax.fori_loop(0, COMPONENT_REPS, body, trees).count
+        return jax.lax.fori_loop(0, COMPONENT_REPS, body, trees)  # all of it: the writes must not be dead code
 
     return {"nearest": repeat(nearest), "heads": repeat(heads), "edge": repeat(edge), "insert": jax.jit(inserts)}
 
@@ -309,43 +310,57 @@ def memory_bandwidth() -> float:
     return a.nbytes / _time(f, a, repeats=3)
 
 
-def guided(variant: str, n: int, live: int, batch: int, cached: bool, steer, distance, bandwidth: float) -> dict:
-    """One configuration: full-step throughput and the time split of its parts."""
+def guided(variant: str, n: int, live: int, batch: int, paths: list[str], steer, distance, bandwidth: float) -> list[dict]:
+    """One configuration, one row per path: full-step throughput and the time split of its parts.
+
+    The paths' calls alternate (old, new, old, new, ...), so a load that comes and goes on
+    a shared machine weighs on both alike; each call is synced and timed, and the median
+    call gives iterations/s.
+    """
     steps = steps_per_call()
     prefix = prefix_for(live + 16 * steps, 2**40, 1024)
     binding = bind_variant(variant, PlannerConfig(capacity=prefix, tier_base=1024), steer, distance)
     config, fns = binding.config, (binding.steer_fn, binding.distance_fn)
-    cache = tuple(cached and fn is not None for fn in fns)
     maps = generate_maps(n, 0.1, batch, 0)
-    state = synthetic_trees(maps, live, config, fns, cache)
-    trees, problems, keys, budgets = state
-    run = lambda t: run_chunk(t, problems, keys, budgets, config, *fns, prefix=prefix, num_steps=steps)
-    t0 = time.perf_counter()
-    trees = run(trees)
-    trees.count.block_until_ready()
-    compile_s = time.perf_counter() - t0
-    # A second warm-up call: on this CPU the first call after compiling is sometimes far
-    # slower than the rest (seen at 30k nodes), which is not the kernel's cost.
-    t0 = time.perf_counter()
-    trees = run(trees)
-    trees.count.block_until_ready()
-    room = (prefix - int(trees.count.max())) // steps - 1  # calls that stay within the prefix
-    calls = int(max(3, min(room, GUIDED_SECONDS / max(time.perf_counter() - t0, 1e-9))))
-    it0, n0 = int(trees.iterations.sum()), int(trees.count.sum())
-    t0 = time.perf_counter()
-    for _ in range(calls):
+    runs = {}
+    for path in paths:
+        cache = tuple(path == "new" and fn is not None for fn in fns)
+        trees, problems, keys, budgets = synthetic_trees(maps, live, config, fns, cache)
+        run = functools.partial(run_chunk, problems=problems, keys=keys, budgets=budgets, config=config,
+                                steer_fn=fns[0], distance_fn=fns[1], prefix=prefix, num_steps=steps)
+        t0 = time.perf_counter()
         trees = run(trees)
-    trees.count.block_until_ready()
-    dt = time.perf_counter() - t0
-    it1, n1 = int(trees.iterations.sum()), int(trees.count.sum())
-    split = {}
-    for name, fn in _components(config, *fns, prefix).items():
-        split[name + "_ms"] = 1e3 * _time(fn, trees, problems, keys, repeats=3) / COMPONENT_REPS
+        trees.count.block_until_ready()
+        compile_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        trees = run(trees)  # a second warm-up call: the first after compiling can be far slower
+        trees.count.block_until_ready()
+        runs[path] = {"trees": trees, "run": run, "cache": cache, "compile_s": compile_s, "calls": [],
+                      "warm_s": time.perf_counter() - t0, "start": (int(trees.iterations.sum()), int(trees.count.sum())),
+                      "problems": problems, "keys": keys}
+    room = (prefix - max(int(r["trees"].count.max()) for r in runs.values())) // steps - 1  # calls within the prefix
+    calls = int(max(3, min(room, GUIDED_SECONDS / max(max(r["warm_s"] for r in runs.values()), 1e-9))))
+    for _ in range(calls):
+        for r in runs.values():
+            t0 = time.perf_counter()
+            r["trees"] = r["run"](r["trees"])
+            r["trees"].count.block_until_ready()
+            r["calls"].append(time.perf_counter() - t0)
     scan_bytes = prefix * (n * 4 + 1) * 4  # states and times of the prefix, per map and step
-    return {"variant": variant, "N": n, "live": live, "prefix": prefix, "B": batch, "path": "new" if cached else "old",
-            "cached": list(cache), "iterations_per_s": (it1 - it0) / dt, "nodes_per_s": (n1 - n0) / dt,
-            "step_ms": 1e3 * dt / (calls * steps), "compile_s": compile_s, **split,
-            "scan_bound_iterations_per_s": bandwidth / scan_bytes}
+    rows = []
+    for path, r in runs.items():
+        trees, per_call = r["trees"], r["calls"]
+        (it0, n0), it1, n1 = r["start"], int(trees.iterations.sum()), int(trees.count.sum())
+        dt, median = float(np.sum(per_call)), float(np.median(per_call))
+        split = {}
+        for name, fn in _components(config, *fns, prefix).items():
+            split[name + "_ms"] = 1e3 * _time(fn, trees, r["problems"], r["keys"], repeats=3) / COMPONENT_REPS
+        rows.append({"variant": variant, "N": n, "live": live, "prefix": prefix, "B": batch, "path": path,
+                     "cached": list(r["cache"]), "iterations_per_s": (it1 - it0) / len(per_call) / median,
+                     "nodes_per_s": (n1 - n0) / dt, "mean_iterations_per_s": (it1 - it0) / dt,
+                     "step_ms": 1e3 * median / steps, "call_ms": [1e3 * c for c in per_call],
+                     "compile_s": r["compile_s"], **split, "scan_bound_iterations_per_s": bandwidth / scan_bytes})
+    return rows
 
 
 def guided_table(args, plain_rows) -> tuple[list[dict], dict]:
@@ -364,10 +379,8 @@ def guided_table(args, plain_rows) -> tuple[list[dict], dict]:
         for live in args.live:
             for b in batches:
                 for variant in args.variants:
-                    for path in args.paths:
-                        if variant == "NONE" and path == "old" and "new" in args.paths:
-                            continue  # no heads: both paths are the same code
-                        r = guided(variant, n, live, b, path == "new", steer, distance, bandwidth)
+                    paths = ["new"] if variant == "NONE" and "new" in args.paths else args.paths  # NONE: no heads
+                    for r in guided(variant, n, live, b, paths, steer, distance, bandwidth):
                         rows.append(r)
                         print(f"{variant:>8} {n:>3} {live:>6} {b:>3} {r['path']:>4} {r['iterations_per_s']:>8.0f} "
                               f"{r['nodes_per_s']:>8.0f} {r['step_ms']:>8.3f} {r['nearest_ms']:>8.3f} "

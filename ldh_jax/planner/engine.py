@@ -15,6 +15,12 @@ accounts); :func:`plan_batch` repeats four named steps:
   budget); calls are dispatched without waiting, so the host syncs once per chunk;
 * ``_run``: run the chunk and time it without compilation.
 
+Encoding caches: when a heuristic is a split learned head (:class:`ldh_jax.types.SplitHead`)
+and ``EngineConfig.node_cache`` is on, ``_open`` gives the trees a per-node cache of its set
+encodings (:func:`ldh_jax.planner.rrt.with_caches`) if the batch fits the memory limit with
+it (:func:`cache_plan`; otherwise a log line says it is off). The plans are the same either
+way; results and host trees never carry the caches.
+
 Accounting: a chunk's wall time, less the compilation inside it, is shared by the maps
 live in it on each device; a map's sum of shares is its ``map_seconds``, and
 ``PlanOptions.time_limit`` bounds it. Alone on one device a map's share is the wall clock

@@ -321,7 +321,8 @@ def run_chunk(
       problems: batched planning problems ``[B, ...]`` (see :func:`planning_problem`).
       keys: ``[B]`` per-map base keys. budgets: ``[B]`` int32 iteration limits.
       config: the planner config (its floats are traced: a beta sweep does not recompile).
-      steer_fn, distance_fn: heuristics or None (pytrees: wrap in ``jax.tree_util.Partial``).
+      steer_fn, distance_fn: heuristics or None (pytrees: wrap in ``jax.tree_util.Partial``;
+        a :class:`ldh_jax.types.SplitHead` runs from the trees' encoding cache if they have one).
       moving: batched :class:`ldh_jax.moving.MovingObstacles` ``[B, ...]`` or None.
       prefix: static, >= count + num_steps for every map.
       num_steps: static steps per call.
