@@ -189,6 +189,8 @@ def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=
     """
     if cfg.planner not in PLANNERS:
         raise InputError(None, "--planner", f"unknown planner {cfg.planner!r} (known: {', '.join(PLANNERS)})")
+    if cfg.baselines and not cfg.time_limit:
+        raise InputError(None, "--baselines", "the OMPL peers need a --time-limit (they have no iteration budget)")
     for v in cfg.variants + cfg.sequential:
         base, _, mod = v.partition("-")
         if base not in VARIANTS or (mod and mod not in MODIFIERS):
@@ -315,7 +317,7 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
                          " distance as the heads, the control), -safe (H_s behind the safety layer)")
     ap.add_argument("--baselines", nargs="*", default=None,
                     help="ompl-rrt ompl-sst (needs pip install -e .[baselines]); default: the protocol's, else both "
-                         "when the extra is installed; give the flag with no names for none")
+                         "when the extra is installed and there is a --time-limit; give the flag with no names for none")
     ap.add_argument("--planner", choices=PLANNERS)
     ap.add_argument("--sequential", nargs="*", default=None,
                     help="sequential-planner variants run beside the joint ones (paper/cpu: NONE BOTH)")
@@ -339,7 +341,9 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
     given = {k: tuple(v) if isinstance(v, list) else v for k, v in vars(a).items() if k in fields and v is not None}
     preset = PROTOCOLS.get(a.protocol, {})
     if "baselines" not in given and "baselines" not in preset:
-        given["baselines"] = tuple(BASELINES) if ompl_installed() else ()
+        # OMPL has no iteration budget: under --time-limit 0 the default is no peers.
+        timed = given.get("time_limit", preset.get("time_limit", EvalConfig.time_limit))
+        given["baselines"] = tuple(BASELINES) if timed and ompl_installed() else ()
     return EvalConfig(**{**preset, **given}), a
 
 

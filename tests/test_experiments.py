@@ -1,5 +1,6 @@
 """Tiny end-to-end runs of the evaluation and the beta sweep (analytic heuristics)."""
 
+import dataclasses
 import os
 
 import numpy as np
@@ -46,6 +47,18 @@ def test_evaluate_is_resumable_and_validates(tmp_path, heads):
     with pytest.raises(evaluate.InputError, match="time_limit"):
         evaluate.evaluate(evaluate.EvalConfig(**{**cfg.__dict__, "time_limit": 10}), str(tmp_path),
                           progress=False, log=logs.append, heads=heads)
+
+
+def test_an_iteration_budget_runs_no_ompl_peers_by_default_and_refuses_them_up_front(tmp_path, monkeypatch):
+    monkeypatch.setattr(evaluate, "ompl_installed", lambda: True)
+    timed, _ = evaluate.parse_args(["--robots", "2"])
+    assert timed.baselines == tuple(evaluate.BASELINES)
+    counted, _ = evaluate.parse_args(["--robots", "2", "--time-limit", "0", "--max-iterations", "100"])
+    assert counted.baselines == ()
+    cfg = dataclasses.replace(counted, baselines=("ompl-rrt",))
+    with pytest.raises(evaluate.InputError, match="--time-limit"):
+        evaluate.evaluate(cfg, str(tmp_path), progress=False)
+    assert not (tmp_path / "cells").exists()  # refused before any cell ran
 
 
 def test_evaluate_rejects_unknown_names(tmp_path):
