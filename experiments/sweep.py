@@ -122,7 +122,7 @@ def markdown_grid(run_dir: str, link_from: str | None = None) -> str:
     return (f"{config}, {maps} maps, budget: {budget_of(run_dir)}. Rows β_s, columns β_d; β_s = 0.5, β_d = 1 is "
             f"BOTH, β_s = β_d = 0 is NONE.\n\nSolved [95% CI]:\n\n{table(solved)}\nMean nodes (all maps):\n\n"
             f"{table(value('nodes'))}\nMean path cost (solved maps):\n\n{table(value('cost'))}\n"
-            f"Heatmaps: [`{rel}`]({rel})\n")
+            f"![β_s × β_d heatmaps of {config}: success rate, nodes, path cost]({rel})\n")
 
 
 def heatmaps(rows, beta_s, beta_d, path: str, title: str = "") -> None:
