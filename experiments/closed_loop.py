@@ -33,15 +33,13 @@ from jax.tree_util import Partial
 from tqdm import tqdm
 
 from ldh_jax.errors import InputError, cli_main
-from ldh_jax.generate import generate_maps
+from ldh_jax.generate import VALIDATION_SEED, generate_maps
 from ldh_jax.heads import load_head, pretrained_dir
 from ldh_jax.planner.heuristics import pd_steer
 from ldh_jax.fileio import atomic_write_csv, atomic_write_text
 from ldh_jax.rollout import REASONS, RolloutConfig
 from ldh_jax.safety import SafetyConfig
 from train.rollout import EVAL_SEED, rollout_instances
-
-VALIDATION_SEED = EVAL_SEED + 2  # maps for choosing between heads (EVAL_SEED + 1: train.distance's held-out rollouts)
 
 FIELDS = ("policy", "safety", "robots", "density", "maps", "success", "success_rate", "ci_low", "ci_high",
           "collision", "timeout", "mean_time_to_goal")

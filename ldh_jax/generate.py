@@ -111,6 +111,7 @@ def generate_instance(
 # so no evaluated map was seen in training.
 TRAIN_SEED = 0
 EVAL_SEED = 7919
+VALIDATION_SEED = EVAL_SEED + 2  # choosing between heads (EVAL_SEED + 1: train.distance's held-out rollouts)
 
 
 def map_name(num_robots: int, density: float, seed: int, index: int) -> str:

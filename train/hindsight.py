@@ -41,11 +41,11 @@ CLIP_SLACK = 1e-3  # a goal part within this of r_sense may have been clipped
 SAME_BOX = 0.5  # [m] a box's relative centre moves less than this between paired samples
 
 
-def _box_shift(obs_a: Observation, obs_b: Observation, ia: np.ndarray, ib: np.ndarray):
-    """p(b) − p(a) [P, 2] from a box seen in both observations, and whether one was found [P]."""
-    ca, cb = obs_a.obstacles[ia, :, :2], obs_b.obstacles[ib, :, :2]  # [P, M, 2] box centre - p
-    box_a = obs_a.obstacle_mask[ia] & np.any(obs_a.obstacles[ia, :, 2:] > 0, -1)  # walls have zero size
-    box_b = obs_b.obstacle_mask[ib] & np.any(obs_b.obstacles[ib, :, 2:] > 0, -1)
+def _box_shift(obs: Observation, ia: np.ndarray, ib: np.ndarray):
+    """p(ib) − p(ia) [P, 2] from a box seen at both points, and whether one was found [P]."""
+    ca, cb = obs.obstacles[ia, :, :2], obs.obstacles[ib, :, :2]  # [P, M, 2] box centre - p
+    box_a = obs.obstacle_mask[ia] & np.any(obs.obstacles[ia, :, 2:] > 0, -1)  # walls have zero size
+    box_b = obs.obstacle_mask[ib] & np.any(obs.obstacles[ib, :, 2:] > 0, -1)
     diff = ca[:, :, None, :] - cb[:, None, :, :]  # [P, M, M, 2] = p(b) - p(a) for the same box
     dist = np.linalg.norm(diff, axis=-1)
     dist = np.where(box_a[:, :, None] & box_b[:, None, :], dist, np.inf)
@@ -78,7 +78,7 @@ def hindsight_pairs(obs: Observation, time: np.ndarray, group: np.ndarray, tau: 
     ga, gb = obs.goal[src, :2], obs.goal[dst, :2]
     unclipped = (np.linalg.norm(ga, axis=-1) < r_sense - CLIP_SLACK) & (np.linalg.norm(gb, axis=-1) < r_sense - CLIP_SLACK)
     shift = ga - gb  # (g - p(t)) - (g - p(t + τ)) = p(t + τ) - p(t)
-    box_shift, seen = _box_shift(obs, obs, src, dst)
+    box_shift, seen = _box_shift(obs, src, dst)
     shift = np.where(unclipped[:, None], shift, box_shift)
     keep = unclipped | seen
     dv = obs.velocity[dst] - obs.velocity[src]
