@@ -15,10 +15,11 @@ import os
 import sys
 import time
 
-from ldh_jax.errors import cli_main
+from ldh_jax.errors import InputError, cli_main
 from ldh_jax.fileio import atomic_write_json
 from ldh_jax.heads import load_head
 from ldh_jax.models import config_for
+from ldh_jax.observation import ObservationConfig
 from ldh_jax.rollout import RolloutConfig
 from train.rollout import EVAL_SEED, closed_loop_eval, format_eval
 from train.trainer import CONFIGS, load_dataset, train
@@ -31,15 +32,19 @@ def _abspaths(data_dir) -> str | list[str]:
 
 
 def train_steer(data_dir, workdir: str, config: str = "small", seed: int = 0, *, eval_maps: int = 20,
-                stop_after: int | None = None, progress: bool = True, **overrides) -> dict:
-    """Train and evaluate; returns the summary also written to ``workdir/summary.json``."""
+                stop_after: int | None = None, progress: bool = True, model: dict | None = None,
+                **overrides) -> dict:
+    """Train and evaluate; returns the summary also written to ``workdir/summary.json``.
+
+    ``model`` overrides :class:`ldh_jax.models.ModelConfig` fields (``modes``, ``latent``, ...).
+    """
     train_cfg = dataclasses.replace(CONFIGS[config], seed=seed, **overrides)
     data = load_dataset(data_dir)
-    model_cfg = config_for("steer", data.obs_cfg)
+    model_cfg = config_for("steer", data.obs_cfg, **(model or {}))
     res = train(data, model_cfg, train_cfg, workdir, stop_after=stop_after, progress=progress,
                 info={"data": _abspaths(data_dir), "points": data.size, "config": config})
     summary = {
-        "kind": "steer", "config": config, "seed": seed, "data": _abspaths(data_dir), "points": data.size, "n_train": res.n_train,
+        "kind": "steer", "config": config, "modes": model_cfg.modes, "seed": seed, "data": _abspaths(data_dir), "points": data.size, "n_train": res.n_train,
         "n_val": res.n_val, "split": "map" if data.group is not None else "point", "best_epoch": res.best_epoch,
         "best_val_loss": res.best_val_loss,
         "final_train_loss": res.history[-1]["train_loss"] if res.history else None,
@@ -69,10 +74,27 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--epochs", type=int, default=None, help="override the config's epoch count")
     ap.add_argument("--eval-maps", type=int, default=20, help="held-out maps per (robots, density); 0 skips")
+    ap.add_argument("--modes", type=int, default=1,
+                    help="candidate accelerations, trained winner-take-all (1: a single MSE output)")
+    ap.add_argument("--score-weight", type=float, default=None,
+                    help="multi-mode heads: weight of the scores' cross-entropy (default 0.01)")
+    ap.add_argument("--latent", type=int, default=None, help="width of the set encodings (default 16)")
+    ap.add_argument("--hidden", type=int, default=None, help="width of every hidden layer (default 64)")
     args = ap.parse_args(argv)
     over = {} if args.epochs is None else {"epochs": args.epochs}
-    s = train_steer(args.data, args.workdir, args.config, args.seed, eval_maps=args.eval_maps, **over)
-    print(f"steer: {s['points']} points, best val MSE {s['best_val_loss']:.4g} at epoch {s['best_epoch']},"
+    if args.score_weight is not None:
+        over["score_weight"] = args.score_weight
+    model = {"modes": args.modes}
+    if args.latent is not None:
+        model["latent"] = args.latent
+    if args.hidden is not None:
+        model.update(phi_hidden=(args.hidden,), rho_hidden=(args.hidden,), psi_hidden=(args.hidden,))
+    try:
+        config_for("steer", ObservationConfig(), **model)
+    except ValueError as err:
+        raise InputError(None, "modes", str(err)) from None
+    s = train_steer(args.data, args.workdir, args.config, args.seed, eval_maps=args.eval_maps, model=model, **over)
+    print(f"steer: {s['points']} points, best val loss {s['best_val_loss']:.4g} at epoch {s['best_epoch']},"
           f" {s['train_seconds_total']:.0f} s of training")
     if "closed_loop" in s:
         print(format_eval(s["closed_loop"]))

@@ -55,11 +55,14 @@ class PlannerConfig:
 # CPU: measured on 2 cores (bench_throughput). Accelerators: a step costs a few kernel
 # launches, so longer calls and chunks amortize dispatch and the per-chunk host sync;
 # these are first guesses until experiments/gpu_bench.sh has run on a card.
+# Nearest search: "index" (ldh_jax.planner.nn_index) on CPU, where bench_throughput
+# measures it faster on large trees; the brute-force scan on accelerators until measured.
 BACKEND_DEFAULTS: dict[str, dict] = {
-    "cpu": {"chunk_seconds": 0.5, "steps_per_call": 32},
-    "gpu": {"chunk_seconds": 1.0, "steps_per_call": 128},
-    "tpu": {"chunk_seconds": 1.0, "steps_per_call": 128},
+    "cpu": {"chunk_seconds": 0.5, "steps_per_call": 32, "nn": "index"},
+    "gpu": {"chunk_seconds": 1.0, "steps_per_call": 128, "nn": "brute"},
+    "tpu": {"chunk_seconds": 1.0, "steps_per_call": 128, "nn": "brute"},
 }
+NN_SEARCHES = ("brute", "index")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,6 +75,12 @@ class EngineConfig:
     obstacle_bucket: int = 8  # obstacle slots are padded to a multiple of this (fewer compiled shapes)
     devices: Optional[int] = None  # local devices the map axis is sharded over; None: all of them
     node_cache: bool = True  # cache learned heads' set encodings per tree node (same plans, faster); off where memory is short
+    nn: Optional[str] = None  # nearest search, "brute" or "index" (same plans); None: per backend
+    index_min_prefix: int = 4096  # with nn="index", trees whose search prefix is below this scan by brute force
+
+    def __post_init__(self):
+        if self.nn is not None and self.nn not in NN_SEARCHES:
+            raise ValueError(f"EngineConfig.nn must be one of {NN_SEARCHES}, got {self.nn!r}")
 
     def resolved(self, backend: Optional[str] = None) -> "EngineConfig":
         """This config with the None fields set for ``backend`` (default: JAX's default backend).

@@ -15,6 +15,13 @@ accounts); :func:`plan_batch` repeats four named steps:
   budget); calls are dispatched without waiting, so the host syncs once per chunk;
 * ``_run``: run the chunk and time it without compilation.
 
+Nearest search: with ``EngineConfig.nn`` = "index" and a search prefix of at least
+``index_min_prefix``, ``_index`` (re)builds each tree's exact index
+(:mod:`ldh_jax.planner.nn_index`) before a chunk when the tier changed or the nodes
+added since the last build could overflow the index's brute-force tail, and shortens the
+chunk so that they cannot. The index returns the nodes the brute-force scan would, ties
+included, so the plans are the same either way.
+
 Encoding caches: when a heuristic is a split learned head (:class:`ldh_jax.types.SplitHead`)
 and ``EngineConfig.node_cache`` is on, ``_open`` gives the trees a per-node cache of its set
 encodings (:func:`ldh_jax.planner.rrt.with_caches`) if the batch fits the memory limit with
@@ -62,6 +69,7 @@ from ldh_jax.distributed import (
 )
 from ldh_jax.errors import InputError
 from ldh_jax.planner.config import EngineConfig, PlannerConfig, PlanOptions, plan_options
+from ldh_jax.planner import nn_index
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
 from ldh_jax.moving import MovingObstacles
 from ldh_jax.planner.rrt import cacheable, planning_problem, run_chunk, with_caches
@@ -128,6 +136,8 @@ def estimate_memory(batch: int, num_robots: int, num_obstacles: int, config: Pla
     of the heads whose encodings the trees cache (0: none), part of each tree.
     """
     per_tree = tree_nbytes(num_robots, config.capacity) + cache_nbytes(num_robots, config.capacity, cache_width)
+    if engine.nn == "index" or (engine.nn is None and engine.resolved().nn == "index"):
+        per_tree += nn_index.index_nbytes(num_robots, config.capacity)
     trees = batch * per_tree
     repack = trees / max(engine.bucket_ratio, 1)
     prefix = batch * config.capacity * (num_robots * 4 + 2) * 4
@@ -231,6 +241,7 @@ class Batch:
     live: np.ndarray  # [B] bool, a real map that has not finished
     count: np.ndarray  # [B] int, nodes per tree at the last collect
     iters: np.ndarray  # [B] int, expansions per tree at the last collect
+    index_age: int = 0  # expansions since the trees' nearest-node indexes were built (>= nodes added)
 
     def live_per_device(self, shards: int) -> np.ndarray:
         """[B] the number of live maps in the device block of each slot (blocks of B / shards)."""
@@ -356,7 +367,7 @@ def _repack(batch: Batch, buckets: Sequence[int], ledger: Ledger, mesh, log) -> 
         moved = _gather(moved, jnp.asarray(index))
     else:
         moved, budgets = gather_batch(moved, jnp.asarray(index), mesh), shard_batch(budgets, mesh)
-    return Batch(*moved[:3], budgets, moved[3], slots, keep, batch.count[index], batch.iters[index])
+    return Batch(*moved[:3], budgets, moved[3], slots, keep, batch.count[index], batch.iters[index], batch.index_age)
 
 
 def _schedule(batch: Batch, ledger: Ledger, step_time: dict, clock: Clock, options: PlanOptions,
@@ -385,6 +396,34 @@ def _schedule(batch: Batch, ledger: Ledger, step_time: dict, clock: Clock, optio
     return prefix, max(1, min(calls, int(seconds / max(per_step * steps, 1e-9))))
 
 
+@functools.partial(jax.jit, static_argnames=("prefix", "leaf", "tail", "group"), donate_argnames=("trees",))
+def _build_indexes(trees: Tree, velocity_weight, lambda_t, *, prefix: int, leaf: int, tail: int, group: int) -> Tree:
+    build = functools.partial(nn_index.build_index, prefix=prefix, leaf=leaf, tail=tail, group=group,
+                              velocity_weight=velocity_weight, lambda_t=lambda_t)
+    return trees.replace(nn_index=jax.vmap(build)(trees.states, trees.times, trees.count))
+
+
+def _index(batch: Batch, config: PlannerConfig, engine: EngineConfig, prefix: int, calls: int) -> tuple[Batch, int]:
+    """Trees with an up-to-date nearest-node index for a chunk at ``prefix``, and the chunk's calls.
+
+    Builds the indexes when the trees have none (and the prefix reached
+    ``engine.index_min_prefix``), when the tier changed, or when the chunk could add more
+    nodes than the index's tail holds; then caps the chunk so that the tail never overflows.
+    """
+    steps = engine.steps_per_call
+    current = batch.trees.nn_index
+    if current is None and prefix < engine.index_min_prefix:
+        return batch, calls
+    leaf = nn_index.leaf_size(batch.trees.num_robots)
+    size = nn_index.padded_prefix(prefix, leaf)
+    tail = max(nn_index.tail_size(size), steps)
+    if current is None or current.prefix != size or current.tail != tail or batch.index_age + steps > tail:
+        trees = _build_indexes(batch.trees, config.velocity_weight, config.lambda_t, prefix=prefix, leaf=leaf,
+                               tail=tail, group=nn_index.GROUP)
+        batch = dataclasses.replace(batch, trees=trees, index_age=0)
+    return batch, max(1, min(calls, (tail - batch.index_age) // steps))
+
+
 def _run(batch: Batch, config: PlannerConfig, fns: tuple, prefix: int, calls: int, steps: int, mesh) -> tuple[Batch, float]:
     """``calls`` calls of ``steps`` expansions, dispatched without waiting; one sync at the end.
 
@@ -397,7 +436,8 @@ def _run(batch: Batch, config: PlannerConfig, fns: tuple, prefix: int, calls: in
                           prefix=prefix, num_steps=steps, mesh=mesh)
     trees.count.block_until_ready()
     wall = time.perf_counter() - t0
-    return dataclasses.replace(batch, trees=trees), max(0.0, wall - compile_seconds(w0, time.time()))
+    age = batch.index_age + calls * steps if trees.nn_index is not None else 0
+    return dataclasses.replace(batch, trees=trees, index_age=age), max(0.0, wall - compile_seconds(w0, time.time()))
 
 
 def _ignore(*_) -> None:
@@ -441,6 +481,8 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
             break
         batch = _repack(batch, buckets, ledger, mesh, log)
         prefix, calls = _schedule(batch, ledger, step_time, clock, options, config, engine, shards)
+        if engine.nn == "index":
+            batch, calls = _index(batch, config, engine, prefix, calls)
         batch, work = _run(batch, config, fns, prefix, calls, engine.steps_per_call, mesh)
         ledger.charge(batch, work, shards)
         step_time[(len(batch.slots), prefix)] = work / (calls * engine.steps_per_call)

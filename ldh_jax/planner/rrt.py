@@ -54,7 +54,9 @@ from ldh_jax.dynamics import clip_norm, edge_check, in_goal, propagate
 from ldh_jax.moving import PARKED_UNTIL, MovingObstacles, moving_clearance
 from ldh_jax.observation import goal_parts, observe
 from ldh_jax.planner.config import PlannerConfig
+from ldh_jax.planner import nn_index
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
+from ldh_jax.planner.nn_index import state_distance
 from ldh_jax.planner.tree import Tree
 from ldh_jax.problem import Problem
 from ldh_jax.types import SplitHead
@@ -72,22 +74,6 @@ def planning_problem(problem: Problem) -> Problem:
         max_acceleration=problem.max_acceleration * (1 - BOUND_SHRINK),
         goal_threshold=problem.goal_threshold * (1 - GOAL_SHRINK),
     )
-
-
-def state_distance(x: jax.Array, target: jax.Array, velocity_weight) -> jax.Array:
-    """Hand-tuned joint metric: x [..., N, 4], target [N, 4] -> [...].
-
-    Euclidean over all robots' positions, with velocity differences scaled by
-    ``velocity_weight``. The sum over robots is unrolled (N is static): XLA then
-    vectorizes along the node axis instead of reducing tiny minor axes, which made the
-    nearest-node scan ~30% faster on CPU for N = 4.
-    """
-    d = x - target
-    w2 = velocity_weight**2
-    sq = 0.0
-    for i in range(x.shape[-2]):
-        sq = sq + d[..., i, 0] ** 2 + d[..., i, 1] ** 2 + w2 * (d[..., i, 2] ** 2 + d[..., i, 3] ** 2)
-    return jnp.sqrt(sq)
 
 
 def _disc(key: jax.Array, radius: jax.Array, shape: tuple[int, ...]) -> jax.Array:
@@ -164,11 +150,16 @@ def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k:
     """Alg. 1 (2), the metric part: the nearest live node and (k given) the k nearest.
 
     Scans slots [0, prefix) under ``state_distance + lambda_t |t - t_rand|``; ties go to
-    the lowest slot. Returns (nearest [] int, cand [k] int or None).
+    the lowest slot. Returns (nearest [] int, cand [k] int or None). With an index on the
+    tree (:mod:`ldh_jax.planner.nn_index`) the same nodes come from the index instead.
     """
+    if tree.nn_index is not None:
+        _, best = nn_index.query(tree.nn_index, tree.states, tree.times, tree.count, x_rand, t_rand, lambda_t,
+                                 config.velocity_weight, 1 if k is None else k)
+        return best[0], (None if k is None else best)
     states, times = tree.states[:prefix], tree.times[:prefix]  # [P, N, 4], [P]
     live = jnp.arange(prefix) < tree.count
-    d = state_distance(states, x_rand, config.velocity_weight) + lambda_t * jnp.abs(times - t_rand)
+    d = nn_index.node_distance(states, times, x_rand, t_rand, lambda_t, config.velocity_weight)
     d = jnp.where(live, d, jnp.inf)
     nearest = jnp.argmin(d)
     if k is None:

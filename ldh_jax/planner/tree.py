@@ -7,7 +7,9 @@ the start. Shapes below are for one map; the engine stacks trees with a leading 
 
 A tree may also carry per-node caches of the learned heads' set encodings
 (``steer_cache``, ``distance_cache``, see :func:`ldh_jax.planner.rrt.with_caches`); they
-are None when a head is not cached, and are left out of host copies.
+are None when a head is not cached, and are left out of host copies. So is the exact
+nearest-node index (``nn_index``, :mod:`ldh_jax.planner.nn_index`), which the engine
+rebuilds between chunks when ``EngineConfig.nn`` is "index".
 
 Nearest-neighbour search reads only a static prefix ``[0, P)`` of the buffers, with P
 taken from :func:`tier_sizes` (1k, 2k, 4k, ... then C), so a step costs O(live nodes)
@@ -16,7 +18,7 @@ and not O(C); each tier is one compiled version of the kernel.
 
 from __future__ import annotations
 
-from typing import ClassVar, Optional
+from typing import Any, ClassVar, Optional
 
 import jax
 import jax.numpy as jnp
@@ -38,6 +40,7 @@ class Tree:
     goal_node: jax.Array  # [] int32 slot of the first goal node, NO_NODE until solved
     steer_cache: Optional[jax.Array] = None  # [C, N, W_s] H_s's set encodings per node; None: not cached
     distance_cache: Optional[jax.Array] = None  # [C, N, W_d] H_d's set encodings per node; None: not cached
+    nn_index: Optional[Any] = None  # an NNIndex over the first nodes; None: brute-force nearest search
 
     ROOT_INDEX: ClassVar[int] = 0
     NO_PARENT: ClassVar[int] = -1
@@ -82,8 +85,8 @@ def cache_nbytes(num_robots: int, capacity: int, width: int) -> int:
 
 
 def without_caches(tree: Tree) -> Tree:
-    """The tree without its encoding caches (what host copies and results carry)."""
-    return tree.replace(steer_cache=None, distance_cache=None)
+    """The tree without its encoding caches and index (what host copies and results carry)."""
+    return tree.replace(steer_cache=None, distance_cache=None, nn_index=None)
 
 
 def tier_sizes(capacity: int, base: int) -> tuple[int, ...]:

@@ -1,0 +1,128 @@
+"""The exact nearest-node index: the same nodes as the brute-force scan, ties included.
+
+The brute-force reference is the planner's own rule: ``argmin`` of the metric over the
+live slots (ties to the lowest slot) and ``lax.top_k`` of its negation for the K-NN
+pre-filter (ties to the lower index). Trees below are built on a coarse lattice with
+duplicated nodes, so exact ties in distance are common.
+"""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ldh_jax.generate import generate_maps
+from ldh_jax.heads import load_distance, load_steer
+from ldh_jax.planner import EngineConfig, PlannerConfig, bind_variant, plan_instances
+from ldh_jax.planner.nn_index import build_index, node_distance, padded_prefix, query
+
+W, LT = 0.3, 0.05
+
+
+def lattice_tree(rng, capacity, count, n, dup=0.3):
+    """States on a 0.5 m / 0.1 m/s lattice, times on a 0.5 s one, ~dup of them repeated."""
+    pos = rng.integers(0, 16, (capacity, n, 2)) * 0.5
+    vel = rng.integers(-3, 4, (capacity, n, 2)) * 0.1
+    states = np.concatenate([pos, vel], -1).astype(np.float32)
+    times = (rng.integers(0, 40, capacity) * 0.5).astype(np.float32)
+    again = rng.random(capacity) < dup
+    src = rng.integers(0, capacity, capacity)
+    states[again], times[again] = states[src[again]], times[src[again]]
+    states[count:], times[count:] = 0.0, 0.0  # empty slots hold zeros, as init_tree leaves them
+    return jnp.asarray(states), jnp.asarray(times)
+
+
+@functools.partial(jax.jit, static_argnames=("k",))
+def brute(states, times, count, x, t, lt, k):
+    """Jitted, as in the planner (op-by-op evaluation may round differently from a fused kernel)."""
+    d = node_distance(states, times, x, t, lt, W)
+    d = jnp.where(jnp.arange(states.shape[0]) < count, d, jnp.inf)
+    neg, top = jax.lax.top_k(-d, k)
+    return jnp.argmin(d), top, -neg
+
+
+@functools.partial(jax.jit, static_argnames=("prefix", "leaf", "tail", "k"))
+def indexed(states, times, indexed_count, count, x, t, lt, *, prefix, leaf, tail, k):
+    idx = build_index(states, times, indexed_count, prefix=prefix, leaf=leaf, tail=tail, group=4,
+                      velocity_weight=W, lambda_t=LT)
+    return query(idx, states, times, count, x, t, lt, W, k)
+
+
+def queries(rng, n, m, states, count):
+    """Lattice targets (ties), jittered ones, and copies of tree nodes (distance 0)."""
+    out = []
+    for j in range(m):
+        if j % 3 == 0:
+            x = states[rng.integers(0, count)]
+        else:
+            p = rng.integers(0, 16, (n, 2)) * 0.5 + (0 if j % 3 == 1 else rng.normal(0, 0.2, (n, 2)))
+            x = jnp.asarray(np.concatenate([p, rng.integers(-3, 4, (n, 2)) * 0.1], -1), jnp.float32)
+        out.append((x, float(rng.integers(0, 40) * 0.5), 0.0 if j % 2 else LT))
+    return out
+
+
+@pytest.mark.parametrize("n, capacity, count, built, leaf", [
+    (2, 1024, 1000, 1000, 16),  # no tail
+    (2, 1024, 900, 700, 16),  # a tail of 200 after the build
+    (3, 3000, 2999, 2500, 32),  # capacity not a power of two: the index pads past it
+    (4, 512, 40, 20, 8),  # a small tree in a larger index
+])
+def test_query_returns_the_brute_force_nodes_ties_included(n, capacity, count, built, leaf):
+    rng = np.random.default_rng(count)
+    states, times = lattice_tree(rng, capacity, count, n)
+    prefix = min(capacity, padded_prefix(count, leaf))
+    ties = 0
+    for x, t, lt in queries(rng, n, 24, states, count):
+        near, top, ref = brute(states, times, count, x, t, lt, 10)
+        for k in (1, 10):
+            d, s = indexed(states, times, built, count, x, t, lt, prefix=prefix, leaf=leaf, tail=512, k=k)
+            assert int(s[0]) == int(near)
+            if k == 10:
+                np.testing.assert_array_equal(np.asarray(s), np.asarray(top))
+                np.testing.assert_array_equal(np.asarray(d), np.asarray(ref))
+                ties += int(np.sum(np.diff(np.asarray(d)) == 0))
+    assert ties > 0, "the lattice trees should produce tied distances"
+
+
+def test_vmapped_query_matches_per_map_queries():
+    rng = np.random.default_rng(5)
+    trees = [lattice_tree(rng, 1024, c, 2) for c in (1000, 600, 300)]
+    states = jnp.stack([s for s, _ in trees])
+    times = jnp.stack([t for _, t in trees])
+    counts = jnp.asarray([1000, 600, 300])
+    x = states[:, 7] + 0.01
+    f = functools.partial(indexed, prefix=1024, leaf=16, tail=512, k=10)
+    batched = jax.vmap(f, in_axes=(0, 0, 0, 0, 0, None, None))(states, times, counts - 100, counts, x, 3.0, LT)
+    for b in range(3):
+        _, top, _ = brute(states[b], times[b], counts[b], x[b], 3.0, LT, 10)
+        np.testing.assert_array_equal(np.asarray(batched[1][b]), np.asarray(top))
+
+
+def test_unknown_nn_search_is_refused():
+    with pytest.raises(ValueError, match="nn must be one of"):
+        EngineConfig(nn="kdtree")
+
+
+def _same_plans(a, b):
+    for x, y in zip(a, b):
+        assert (x.success, x.iterations, x.nodes) == (y.success, y.iterations, y.nodes)
+        for name in ("states", "times", "parents", "controls", "durations", "costs"):
+            np.testing.assert_array_equal(getattr(x.tree, name), getattr(y.tree, name))
+
+
+@pytest.mark.parametrize("variant", ["NONE", "BOTH"])
+def test_a_seed_gives_the_same_trees_with_the_index_and_the_brute_force_scan(variant):
+    # Small tiers so that the index is built, rebuilt on tail overflow and on tier changes
+    # within a short run; BOTH uses the K-NN pre-filter and the shipped heads.
+    cfg = PlannerConfig(capacity=1024, tier_base=256)
+    heads = (load_steer(None), load_distance(None)) if variant == "BOTH" else (None, None)
+    b = bind_variant(variant, cfg, *heads)
+    # Maps that the variant does not solve within the budget: the trees grow past 512 nodes.
+    maps = generate_maps(3, 0.1, 3, 0)[2:] if variant == "NONE" else generate_maps(3, 0.2, 3, 0)[2:]
+    kw = dict(steer_fn=b.steer_fn, distance_fn=b.distance_fn, seed=3, max_iterations=1500, progress=False)
+    plain = plan_instances(maps, b.config, engine=EngineConfig(nn="brute"), **kw)
+    fast = plan_instances(maps, b.config, engine=EngineConfig(nn="index", index_min_prefix=256, steps_per_call=64), **kw)
+    assert plain[0].nodes > 512, "the tree should outgrow several index builds and tier changes"
+    _same_plans(plain, fast)
