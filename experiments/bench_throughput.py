@@ -13,15 +13,24 @@ Prints and writes:
   the issue's target batch B=100 x N=16 x C=50k (full run only) next to its estimate;
 * guided expansions (``--sections guided``): NONE, STEER, DISTANCE and BOTH with the shipped
   heads, N = 4, 8, 16, live trees of 1k, 10k and 30k nodes, at B = 1 and at the best B of
-  the plain table (at most ``--max-batch``). The trees are synthesized: valid joint states
-  (clear of boxes, walls and each other, speeds within bounds), see :func:`synthetic_states`.
+  the plain table (at most ``--max-batch``). With ``--trees grown`` (the default) the trees
+  are real RRT trees, grown by the planner (NONE, to the node count) and kept in
+  ``--tree-cache``; the nearest-node index depends on how a tree's nodes spread, so it must
+  be measured on real trees. ``--trees synthetic`` uses uniform valid joint states instead
+  (clear of boxes, walls and each other, speeds within bounds; :func:`synthetic_states`),
+  for robot counts where growing 30k nodes would take hours (16 robots: almost every edge
+  is rejected).
   Each row gives iterations/s (of the median call; the mean over all calls is in the JSON,
   with each call's time) and valid nodes/s (all calls) of the full step, the time of its parts
   measured as separate kernels (nearest search, heads, edge check with ApproxSteer,
   insertion; per map and step), and the memory-bandwidth bound of the full prefix scan
-  (bandwidth / bytes the scan reads per step). ``old`` runs the heads on full observations
-  (``EngineConfig(node_cache=False)``), ``new`` from the per-node encoding caches; both in
-  the same run, on the same trees.
+  (bandwidth / bytes the scan reads per step). Paths, in the same run, on the same trees,
+  their calls alternating: ``old`` runs the heads on full observations
+  (``EngineConfig(node_cache=False)``) with the brute-force nearest scan (the code before
+  issue #13), ``new`` from the per-node encoding caches, ``index`` from the caches with the
+  exact nearest-node index (:mod:`ldh_jax.planner.nn_index`), rebuilt inside the timed calls
+  whenever its tail would overflow, as the engine does. The ratios use the mean over all
+  calls, so the index's rebuilds are paid for.
 """
 
 from __future__ import annotations
@@ -44,7 +53,8 @@ from ldh_jax.generate import generate_maps
 from ldh_jax.planner import PlannerConfig, bind_variant, init_tree, map_key, plan_instances, planning_problem, run_chunk
 from ldh_jax.dynamics import edge_check
 from ldh_jax.planner import VARIANTS
-from ldh_jax.planner.engine import attach_caches, estimate_memory, padded_obstacles
+from ldh_jax.planner import nn_index
+from ldh_jax.planner.engine import _build_indexes, attach_caches, estimate_memory, padded_obstacles
 from ldh_jax.planner.config import EngineConfig
 from ldh_jax.planner.rrt import (
     approx_steer, distance_pick, encode_node, insert, learned_steer, node_encodings, sample_target, scan_nearest,
@@ -220,8 +230,37 @@ def _fill_caches(trees, problems, config, fns, cache):
     return jax.vmap(one)(trees, problems)
 
 
-def synthetic_trees(maps, live: int, config, fns, cache, seed=0):
-    """Trees [B, C, ...] of ``live`` valid nodes each, with encoding caches where ``cache`` says."""
+def grown_nodes(inst, live: int, cache_dir: str) -> dict:
+    """A real RRT tree of ``live`` nodes on ``inst`` (NONE, seed 0, grown to capacity), cached as .npz."""
+    path = os.path.join(cache_dir, f"{inst.name}_{live}.npz")
+    if os.path.exists(path):
+        with np.load(path) as z:
+            return {k: z[k] for k in ("states", "times", "parents")}
+    (res,) = plan_instances([inst], bind_variant("NONE", PlannerConfig(capacity=live)).config, seed=0,
+                            max_iterations=200 * live, progress=False)
+    if res.nodes < live:
+        raise RuntimeError(f"{inst.name}: the tree stopped at {res.nodes} nodes ({res.reason or 'solved'})")
+    nodes = {"states": res.tree.states, "times": res.tree.times, "parents": res.tree.parents}
+    os.makedirs(cache_dir, exist_ok=True)
+    tmp = path + ".tmp.npz"
+    np.savez(tmp, **nodes)
+    os.replace(tmp, path)
+    return nodes
+
+
+def synthetic_nodes(inst, live: int, rng) -> dict:
+    parents = np.full(live, -1, np.int32)
+    parents[1:] = (rng.random(live - 1) * np.arange(1, live)).astype(np.int32)
+    times = np.zeros(live, np.float32)
+    times[1:] = np.sort(rng.uniform(0, 30, live - 1))
+    return {"states": synthetic_states(inst, live, rng), "times": times, "parents": parents}
+
+
+def synthetic_trees(maps, live: int, config, fns, cache, seed=0, grown: str | None = None):
+    """Trees [B, C, ...] of ``live`` valid nodes each, with encoding caches where ``cache`` says.
+
+    ``grown``: a folder of grown trees (:func:`grown_nodes`); None: synthetic states.
+    """
     rng = np.random.default_rng(seed)
     problems = planning_problem(stack_problems(maps, padded_obstacles(maps, EngineConfig())))
     trees = jax.vmap(init_tree, in_axes=(0, None))(problems.start, config.capacity)
@@ -229,9 +268,8 @@ def synthetic_trees(maps, live: int, config, fns, cache, seed=0):
     times = np.zeros(trees.times.shape, np.float32)
     parents = np.full(trees.parents.shape, -1, np.int32)
     for b, inst in enumerate(maps):
-        states[b, :live] = synthetic_states(inst, live, rng)
-        times[b, 1:live] = np.sort(rng.uniform(0, 30, live - 1))
-        parents[b, 1:live] = (rng.random(live - 1) * np.arange(1, live)).astype(np.int32)
+        nodes = grown_nodes(inst, live, grown) if grown else synthetic_nodes(inst, live, rng)
+        states[b, :live], times[b, :live], parents[b, :live] = nodes["states"], nodes["times"], nodes["parents"]
     trees = trees.replace(states=jnp.asarray(states), times=jnp.asarray(times), parents=jnp.asarray(parents),
                           count=jnp.full((len(maps),), live, jnp.int32))
     if any(cache):
@@ -310,7 +348,26 @@ def memory_bandwidth() -> float:
     return a.nbytes / _time(f, a, repeats=3)
 
 
-def guided(variant: str, n: int, live: int, batch: int, paths: list[str], steer, distance, bandwidth: float) -> list[dict]:
+def _index_runner(run, config, prefix: int, steps: int):
+    """``run`` with the engine's index upkeep: (re)build before a call whose steps could overflow the tail."""
+    state = {"age": None}
+
+    def call(trees):
+        lf = nn_index.leaf_size(trees.num_robots)
+        size = nn_index.padded_prefix(prefix, lf)
+        tail = max(nn_index.tail_size(size), steps)
+        if state["age"] is None or state["age"] + steps > tail:
+            trees = _build_indexes(trees, config.velocity_weight, config.lambda_t, prefix=prefix, leaf=lf, tail=tail,
+                                   group=nn_index.GROUP)
+            state["age"] = 0
+        state["age"] += steps
+        return run(trees)
+
+    return call
+
+
+def guided(variant: str, n: int, live: int, batch: int, paths: list[str], steer, distance, bandwidth: float,
+           grown: str | None = None) -> list[dict]:
     """One configuration, one row per path: full-step throughput and the time split of its parts.
 
     The paths' calls alternate (old, new, old, new, ...), so a load that comes and goes on
@@ -324,10 +381,12 @@ def guided(variant: str, n: int, live: int, batch: int, paths: list[str], steer,
     maps = generate_maps(n, 0.1, batch, 0)
     runs = {}
     for path in paths:
-        cache = tuple(path == "new" and fn is not None for fn in fns)
-        trees, problems, keys, budgets = synthetic_trees(maps, live, config, fns, cache)
+        cache = tuple(path != "old" and fn is not None for fn in fns)
+        trees, problems, keys, budgets = synthetic_trees(maps, live, config, fns, cache, grown=grown)
         run = functools.partial(run_chunk, problems=problems, keys=keys, budgets=budgets, config=config,
                                 steer_fn=fns[0], distance_fn=fns[1], prefix=prefix, num_steps=steps)
+        if path == "index":
+            run = _index_runner(run, config, prefix, steps)
         t0 = time.perf_counter()
         trees = run(trees)
         trees.count.block_until_ready()
@@ -355,7 +414,16 @@ def guided(variant: str, n: int, live: int, batch: int, paths: list[str], steer,
         split = {}
         for name, fn in _components(config, *fns, prefix).items():
             split[name + "_ms"] = 1e3 * _time(fn, trees, r["problems"], r["keys"], repeats=3) / COMPONENT_REPS
+        if path == "index":  # the components above read the index as the calls left it
+            lf = nn_index.leaf_size(n)
+            size = nn_index.padded_prefix(prefix, lf)
+            one = functools.partial(nn_index.build_index, prefix=prefix, leaf=lf, tail=max(nn_index.tail_size(size), steps),
+                                    group=nn_index.GROUP, velocity_weight=config.velocity_weight,
+                                    lambda_t=config.lambda_t)
+            build = jax.jit(lambda t: jax.vmap(one)(t.states, t.times, t.count))  # not donating: timed thrice
+            split["index_build_ms"] = 1e3 * _time(build, trees, repeats=3)
         rows.append({"variant": variant, "N": n, "live": live, "prefix": prefix, "B": batch, "path": path,
+                     "trees": "grown" if grown else "synthetic",
                      "cached": list(r["cache"]), "iterations_per_s": (it1 - it0) / len(per_call) / median,
                      "nodes_per_s": (n1 - n0) / dt, "mean_iterations_per_s": (it1 - it0) / dt,
                      "step_ms": 1e3 * median / steps, "call_ms": [1e3 * c for c in per_call],
@@ -368,8 +436,9 @@ def guided_table(args, plain_rows) -> tuple[list[dict], dict]:
 
     steer, distance = load_steer(None), load_distance(None)
     bandwidth = memory_bandwidth()
-    print(f"\n# guided expansions, shipped heads, synthesized trees of valid nodes; memory bandwidth "
-          f"{bandwidth / 1e9:.1f} GB/s (one jitted sum); old = heads on full observations, new = cached encodings")
+    print(f"\n# guided expansions, shipped heads, {args.trees} trees; memory bandwidth {bandwidth / 1e9:.1f} GB/s"
+          " (one jitted sum); old = heads on full observations and brute-force scan, new = cached encodings,"
+          " index = cached encodings and the exact nearest-node index")
     print(f"{'variant':>8} {'N':>3} {'live':>6} {'B':>3} {'path':>4} {'it/s':>8} {'nodes/s':>8} {'step ms':>8} "
           f"{'near ms':>8} {'heads ms':>8} {'edge ms':>8} {'ins ms':>7} {'scan bound it/s':>15}")
     rows = []
@@ -379,8 +448,10 @@ def guided_table(args, plain_rows) -> tuple[list[dict], dict]:
         for live in args.live:
             for b in batches:
                 for variant in args.variants:
-                    paths = ["new"] if variant == "NONE" and "new" in args.paths else args.paths  # NONE: no heads
-                    for r in guided(variant, n, live, b, paths, steer, distance, bandwidth):
+                    # NONE has no heads: old and new are the same code.
+                    paths = [p for p in args.paths if p != "old"] if variant == "NONE" else args.paths
+                    grown = args.tree_cache if args.trees == "grown" else None
+                    for r in guided(variant, n, live, b, paths, steer, distance, bandwidth, grown):
                         rows.append(r)
                         print(f"{variant:>8} {n:>3} {live:>6} {b:>3} {r['path']:>4} {r['iterations_per_s']:>8.0f} "
                               f"{r['nodes_per_s']:>8.0f} {r['step_ms']:>8.3f} {r['nearest_ms']:>8.3f} "
@@ -406,7 +477,11 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", default=None, help="guided: comma list (default all four; quick NONE,BOTH)")
     ap.add_argument("--batches", type=_ints, default=None, help="guided: B values (default 1 and the plain table's best B)")
     ap.add_argument("--max-batch", type=int, default=16, help="guided: cap on the best B (memory)")
-    ap.add_argument("--paths", default="old,new", help="guided: comma list of old (no encoding cache), new")
+    ap.add_argument("--paths", default="old,new,index",
+                    help="guided: comma list of old (no encoding cache, brute-force scan), new (cache), index (cache + index)")
+    ap.add_argument("--trees", default="grown", choices=("grown", "synthetic"),
+                    help="guided: real RRT trees grown by the planner (cached in --tree-cache), or uniform valid states")
+    ap.add_argument("--tree-cache", default="runs/bench_trees", help="guided: folder of grown trees")
     args = ap.parse_args(argv)
     STEPS = args.steps_per_call or steps_per_call()
     sections = set(args.sections.split(","))
@@ -434,18 +509,64 @@ def main(argv=None) -> int:
     return 0
 
 
+def markdown_guided(path: str) -> str:
+    """The guided-expansion table of one benchmark JSON, for the README (``<!-- bench:begin FILE -->``).
+
+    Iterations/s are means over all timed calls (index rebuilds included); the nearest-search
+    component is shown for the brute-force scan (``new``) and the index.
+    """
+    import json
+
+    with open(path) as fh:
+        result = json.load(fh)
+    rows = result.get("guided", [])
+    by = {}
+    for r in rows:
+        by.setdefault((r["N"], r["live"], r["B"], r["variant"]), {})[r["path"]] = r
+    fmt = lambda v, spec=",.0f": "" if v is None else format(v, spec)  # noqa: E731
+    lines = [f"Machine: {result['machine']}, jax {result['jax']}, load average {result['load_average']:.1f} at the"
+             f" start; trees: {', '.join(sorted({r.get('trees', 'synthetic') for r in rows}))}.", "",
+             "| N | live nodes | B | variant | old it/s | new it/s | index it/s | index / old | nearest ms (scan → index)"
+             " | index build ms | scan bound it/s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for (n, live, b, variant), paths in sorted(by.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2],
+                                                                           VARIANTS.index(kv[0][3]))):
+        rate = {p: r["mean_iterations_per_s"] for p, r in paths.items()}
+        base = rate.get("old", rate.get("new") if variant == "NONE" else None)
+        ratio = rate["index"] / base if "index" in rate and base else None
+        near = " → ".join(fmt(paths[p]["nearest_ms"], ".3f") for p in ("new", "index") if p in paths)
+        any_row = next(iter(paths.values()))
+        lines.append(f"| {n} | {live:,} | {b} | {variant} | {fmt(rate.get('old'))} | {fmt(rate.get('new'))} |"
+                     f" {fmt(rate.get('index'))} | {fmt(ratio, '.2f')}{'×' if ratio else ''} | {near} |"
+                     f" {fmt(paths.get('index', {}).get('index_build_ms'), '.1f')} |"
+                     f" {fmt(any_row['scan_bound_iterations_per_s'])} |")
+    ratios = result.get("guided_ratios", {})
+    if ratios:
+        lines += ["", "Ratios (`guided_ratios` in the JSON): " + "; ".join(f"`{k}` {v:.2f}" for k, v in ratios.items()) + "."]
+    return "\n".join(lines) + "\n"
+
+
 def guided_ratios(rows: list[dict]) -> dict:
-    """The issue's two targets, where the rows hold them: new/old at 8 robots BOTH 30k, and 4 robots 30k vs 1k."""
+    """The issue's two targets, where the rows hold them, from mean iterations/s over all calls.
+
+    ``BOTH_N8_30k_B{b}_{path}_over_old``: 8 robots, BOTH, 30k nodes, each path against the
+    code before the issue; ``{variant}_N4_B{b}_{path}_1k_over_30k``: what 4 robots lose
+    from 1k to 30k live nodes (the target is at most 2).
+    """
     out = {}
     pick = lambda **kw: next((r for r in rows if all(r[k] == v for k, v in kw.items())), None)  # noqa: E731
+    rate = lambda r: r["mean_iterations_per_s"]  # noqa: E731
     for b in sorted({r["B"] for r in rows}):
-        old, new = pick(variant="BOTH", N=8, live=30000, B=b, path="old"), pick(variant="BOTH", N=8, live=30000, B=b, path="new")
-        if old and new:
-            out[f"BOTH_N8_30k_B{b}_new_over_old"] = new["iterations_per_s"] / old["iterations_per_s"]
+        old = pick(variant="BOTH", N=8, live=30000, B=b, path="old")
+        for path in ("new", "index"):
+            new = pick(variant="BOTH", N=8, live=30000, B=b, path=path)
+            if old and new:
+                out[f"BOTH_N8_30k_B{b}_{path}_over_old"] = rate(new) / rate(old)
         for v in VARIANTS:
-            small, big = pick(variant=v, N=4, live=1000, B=b, path="new"), pick(variant=v, N=4, live=30000, B=b, path="new")
-            if small and big:
-                out[f"{v}_N4_B{b}_1k_over_30k"] = small["iterations_per_s"] / big["iterations_per_s"]
+            for path in ("new", "index"):
+                small, big = pick(variant=v, N=4, live=1000, B=b, path=path), pick(variant=v, N=4, live=30000, B=b, path=path)
+                if small and big:
+                    out[f"{v}_N4_B{b}_{path}_1k_over_30k"] = rate(small) / rate(big)
     for k, v in out.items():
         print(f"{k}: {v:.2f}")
     return out

@@ -9,8 +9,10 @@ and the paper's claims beside ours.
 ``python -m experiments.claims --readme README.md`` regenerates the README's sections
 between ``<!-- results:begin DIR -->`` / ``<!-- results:end -->`` and
 ``<!-- claims:begin DIR -->`` / ``<!-- claims:end -->`` from the committed run folder DIR
-(relative to the README), and those between ``<!-- sweep:begin DIR -->`` / ``<!-- sweep:end -->``
-from a committed beta sweep (:func:`experiments.sweep.markdown_grid`); ``--check`` exits 1 instead of writing when they differ.
+(relative to the README), those between ``<!-- sweep:begin DIR -->`` / ``<!-- sweep:end -->``
+from a committed beta sweep (:func:`experiments.sweep.markdown_grid`), and those between
+``<!-- bench:begin FILE -->`` / ``<!-- bench:end -->`` from a committed benchmark JSON
+(:func:`experiments.bench_throughput.markdown_guided`); ``--check`` exits 1 instead of writing when they differ.
 
 Every comparison is computed two ways: over all maps of the two cells (nodes and time of
 an unsolved map count with what it spent; cost over each variant's solved maps), and
@@ -61,7 +63,7 @@ PAPER = {
     ("sequential BOTH vs NONE", "nodes"): 88.0, ("sequential BOTH vs NONE", "failure rate"): 93.0,
 }
 
-SECTION = re.compile(r"(<!-- (results|claims|sweep):begin (\S+) -->\n)(.*?)(<!-- \2:end -->)", re.S)
+SECTION = re.compile(r"(<!-- (results|claims|sweep|bench):begin (\S+) -->\n)(.*?)(<!-- \2:end -->)", re.S)
 
 
 def load_rows(paths: Sequence[str]) -> list[dict]:
@@ -290,6 +292,10 @@ def render_readme(text: str, root: str) -> str:
             from experiments.sweep import markdown_grid
 
             return m.group(1) + markdown_grid(os.path.join(root, directory), link_from=root) + m.group(5)
+        if m.group(2) == "bench":  # a benchmark JSON (experiments.bench_throughput --sections guided)
+            from experiments.bench_throughput import markdown_guided
+
+            return m.group(1) + markdown_guided(os.path.join(root, directory)) + m.group(5)
         if directory not in cache:
             cache[directory] = sections(os.path.join(root, directory), link_from=root)
         return m.group(1) + cache[directory][m.group(2)] + m.group(5)

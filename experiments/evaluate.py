@@ -71,6 +71,7 @@ class EvalConfig:
     distance: str | None = None
     workers: int = os.cpu_count() or 1  # OMPL worker processes
     devices: int | None = None  # local devices the planner shards maps over; None: all
+    nn: str | None = None  # nearest-node search, "brute" or "index" (same plans); None: per backend
 
 
 # Presets of --protocol; explicit flags override their fields.
@@ -126,7 +127,8 @@ def plan_options(cfg: EvalConfig, progress: bool):
     from ldh_jax.planner import EngineConfig, PlanOptions
 
     return PlanOptions(seed=cfg.seed, time_limit=cfg.time_limit or None, max_iterations=cfg.max_iterations,
-                       batch=cfg.batch, progress=progress, keep_trees=False, engine=EngineConfig(devices=cfg.devices))
+                       batch=cfg.batch, progress=progress, keep_trees=False,
+                       engine=EngineConfig(devices=cfg.devices, nn=cfg.nn))
 
 
 def run_planner_cell(cfg: EvalConfig, insts: list[Instance], planner: str, variant: str, out: str, cfgname: str,
@@ -334,6 +336,8 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
     ap.add_argument("--distance", default=None, help="distance checkpoint (default: the shipped head)")
     ap.add_argument("--workers", type=int, help="OMPL worker processes (default: one per core)")
     ap.add_argument("--devices", type=int, default=None, help="local devices to shard maps over (default: all)")
+    ap.add_argument("--nn", default=None, choices=("brute", "index"),
+                    help="nearest-node search (same plans; default: per backend)")
     ap.add_argument("--out", default="runs/eval")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)

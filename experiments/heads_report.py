@@ -87,9 +87,51 @@ def _failed_round(fail_dir: str) -> list[str]:
         f" timeout: where the policy stalls), {t['kept']} of {t['maps']} expert starts were kept, {t['points']:,}"
         f" labels. The head retrained on the expert data and both rounds ({steer['points']:,} points, best validation"
         f" MSE {steer['best_val_loss']:.4g}) against the shipped head, both behind the layer, on validation maps"
-        f" ({val['maps']} per config, seed {val['seed']}, not the reported maps). It is not shipped:",
+        f" ({val['maps']} per config, seed {val['seed']}, not the reported maps). Within the intervals at this"
+        " width; the shipped head is trained on the same data with a wider network (candidates below):",
         "",
         *_dagger_table(before, after),
+        "",
+    ]
+
+
+def _network(model: dict) -> str:
+    modes = model.get("modes", 1)
+    text = f"{model['psi_hidden'][0]} wide, latent {model['latent']}"
+    return text + (f", {modes} modes" if modes > 1 else "")
+
+
+def _candidates(cand_dir: str) -> list[str]:
+    """The steer-head candidates on validation maps, when their folder is committed (else nothing)."""
+    if not os.path.isdir(cand_dir):
+        return []
+    manifest = _json(os.path.join(cand_dir, "candidates.json"))
+    configs = [(4, 0.1), (4, 0.2), (8, 0.1), (8, 0.2)]
+    head = " | ".join(f"{n}r/{d:.0%}" for n, d in configs)
+    lines = [f"| head | data | network | points | best val. loss | {head} |",
+             "|---|---|---|---|---|" + "---|" * len(configs)]
+    maps = seed = None
+    for name in manifest["order"]:
+        d = os.path.join(cand_dir, name)
+        summary = _json(os.path.join(d, "steer_summary.json"))
+        model = _json(os.path.join(d, "model_config.json"))
+        val = _json(os.path.join(d, "validation_settings.json"))
+        maps, seed = val["maps"], val["seed"]
+        rows = {(int(r["robots"]), float(r["density"])): r for r in _csv(os.path.join(d, "validation.csv"))
+                if r["policy"] == "learned" and r["safety"] == "on"}
+        data = summary["data"] if isinstance(summary["data"], list) else [summary["data"]]
+        cells = [f"{float(rows[c]['success_rate']):.0%} [{float(rows[c]['ci_low']):.0%}, {float(rows[c]['ci_high']):.0%}]"
+                 if c in rows else "" for c in configs]
+        tag = f"**{name}** (shipped)" if name == manifest["shipped"] else name
+        note = manifest.get("notes", {}).get(name)
+        lines.append(f"| {tag}{': ' + note if note else ''} | {' + '.join(os.path.basename(x) for x in data)} |"
+                     f" {_network(model)} | {summary['points']:,} | {summary['best_val_loss']:.4g} | {' | '.join(cells)} |")
+    return [
+        f"Steer-head candidates (`{cand_dir}`), each behind the safety layer on the same validation maps ({maps} per"
+        f" config, seed {seed}, not the reported maps); success with bootstrap 95% CIs. A multi-mode head's loss is"
+        " its winner-take-all loss, not an MSE:",
+        "",
+        *lines,
         "",
     ]
 
@@ -122,7 +164,10 @@ def report(heads_dir: str, closed_loop_dir: str) -> str:
         "",
         *_data_table(data),
         "",
-        f"Steer head: {steer['points']:,} points, {steer['n_train']:,} train / {steer['n_val']:,} validation"
+        f"Steer head: {steer['points']:,} points"
+        + (f" ({' + '.join(os.path.basename(x) for x in steer['data'])})" if isinstance(steer.get("data"), list) else "")
+        + (f", Deep Sets {_network(steer['model'])}" if "model" in steer else "")
+        + f", {steer['n_train']:,} train / {steer['n_val']:,} validation"
         f" (split by {steer.get('split', 'point')}), {steer['epochs_done']} epochs in {steer['train_seconds_total']:.0f} s,"
         f" best validation MSE {steer['best_val_loss']:.4g}.",
         "",
@@ -136,13 +181,14 @@ def report(heads_dir: str, closed_loop_dir: str) -> str:
         "",
         f"One DAgger round (`{os.path.join(dag_dir, 'dagger_manifest.json')}`): {dt['maps']} visited states of the"
         f" steer head's rollouts became expert starts, {dt['kept']} were kept, {dt['points']:,} labels (the visited"
-        f" states only, weight {dag['settings']['data']['point_weight']}). The head retrained on the expert data plus"
-        f" these ({dag_steer['points']:,} points) was not better on the same 50 held-out maps per config, so the"
-        " shipped head is the one before the round:",
+        f" states only, weight {dag['settings']['data']['point_weight']}). The 64-wide head retrained on the expert data"
+        f" plus these ({dag_steer['points']:,} points) was not better than the one before the round on the same 50"
+        " held-out maps per config:",
         "",
         *_dagger_table(before, after),
         "",
         *_failed_round(os.path.join(heads_dir, "dagger_failed")),
+        *_candidates(os.path.join(heads_dir, "candidates")),
         f"Closed loop, each policy alone on 100 held-out maps per configuration (`{closed_loop_dir}`):",
         "",
         closed,

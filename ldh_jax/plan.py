@@ -44,7 +44,7 @@ from ldh_jax import distributed
 from ldh_jax.errors import InputError, cli_main
 from ldh_jax.fileio import atomic_write_text
 from ldh_jax.planner import (
-    VARIANTS, EngineConfig, MapResult, PlannerConfig, PlanOptions, analytic_heuristics, bind_variant, plan_instances,
+    NN_SEARCHES, VARIANTS, EngineConfig, MapResult, PlannerConfig, PlanOptions, analytic_heuristics, bind_variant, plan_instances,
 )
 from ldh_jax.problem import Instance, load_instance
 from ldh_jax.results import guard_settings, read_results, write_results
@@ -122,6 +122,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--memory-limit-gb", type=float, default=EngineConfig.memory_limit_gb)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--devices", type=int, default=None, help="local devices to shard maps over (default: all)")
+    ap.add_argument("--nn", default=None, choices=NN_SEARCHES,
+                    help="nearest-node search: brute-force scan or the exact index; same plans (default: per backend)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--no-progress", action="store_true")
     return ap
@@ -216,7 +218,7 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
     options = PlanOptions(seed=args.seed, time_limit=args.time_limit or None,
                           batch_time_limit=args.batch_time_limit or None, max_iterations=args.max_iterations,
                           batch=args.batch, progress=not args.no_progress, keep_trees=False,
-                          engine=EngineConfig(memory_limit_gb=args.memory_limit_gb, devices=args.devices))
+                          engine=EngineConfig(memory_limit_gb=args.memory_limit_gb, devices=args.devices, nn=args.nn))
     if todo:
         plan_instances(todo, binding.config, options, steer_fn=binding.steer_fn, distance_fn=binding.distance_fn,
                        on_result=finished)

@@ -14,8 +14,7 @@ import numpy as np
 import pytest
 
 from ldh_jax.generate import generate_maps
-from ldh_jax.heads import load_distance, load_steer
-from ldh_jax.planner import EngineConfig, PlannerConfig, bind_variant, plan_instances
+from ldh_jax.planner import EngineConfig, PlannerConfig, analytic_heuristics, bind_variant, plan_instances
 from ldh_jax.planner.nn_index import build_index, node_distance, padded_prefix, query
 
 W, LT = 0.3, 0.05
@@ -115,12 +114,12 @@ def _same_plans(a, b):
 @pytest.mark.parametrize("variant", ["NONE", "BOTH"])
 def test_a_seed_gives_the_same_trees_with_the_index_and_the_brute_force_scan(variant):
     # Small tiers so that the index is built, rebuilt on tail overflow and on tier changes
-    # within a short run; BOTH uses the K-NN pre-filter and the shipped heads.
+    # within a short run; BOTH uses the K-NN pre-filter (with the analytic heads: the index
+    # does not depend on which heads run, and they compile fast).
     cfg = PlannerConfig(capacity=1024, tier_base=256)
-    heads = (load_steer(None), load_distance(None)) if variant == "BOTH" else (None, None)
-    b = bind_variant(variant, cfg, *heads)
-    # Maps that the variant does not solve within the budget: the trees grow past 512 nodes.
-    maps = generate_maps(3, 0.1, 3, 0)[2:] if variant == "NONE" else generate_maps(3, 0.2, 3, 0)[2:]
+    b = bind_variant(variant, cfg, *(analytic_heuristics() if variant == "BOTH" else (None, None)))
+    # Maps the variant does not solve within the budget: the trees grow past 512 nodes.
+    maps = generate_maps(3, 0.1, 3, 0)[2:] if variant == "NONE" else generate_maps(4, 0.1, 1, 0)
     kw = dict(steer_fn=b.steer_fn, distance_fn=b.distance_fn, seed=3, max_iterations=1500, progress=False)
     plain = plan_instances(maps, b.config, engine=EngineConfig(nn="brute"), **kw)
     fast = plan_instances(maps, b.config, engine=EngineConfig(nn="index", index_min_prefix=256, steps_per_call=64), **kw)

@@ -44,7 +44,7 @@ def train_steer(data_dir, workdir: str, config: str = "small", seed: int = 0, *,
     res = train(data, model_cfg, train_cfg, workdir, stop_after=stop_after, progress=progress,
                 info={"data": _abspaths(data_dir), "points": data.size, "config": config})
     summary = {
-        "kind": "steer", "config": config, "modes": model_cfg.modes, "seed": seed, "data": _abspaths(data_dir), "points": data.size, "n_train": res.n_train,
+        "kind": "steer", "config": config, "model": dataclasses.asdict(model_cfg), "seed": seed, "data": _abspaths(data_dir), "points": data.size, "n_train": res.n_train,
         "n_val": res.n_val, "split": "map" if data.group is not None else "point", "best_epoch": res.best_epoch,
         "best_val_loss": res.best_val_loss,
         "final_train_loss": res.history[-1]["train_loss"] if res.history else None,

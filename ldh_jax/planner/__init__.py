@@ -1,6 +1,6 @@
 """Batched kinodynamic RRT with pluggable decentralized heuristics (the paper's Algorithm 1)."""
 
-from ldh_jax.planner.config import EngineConfig, PlannerConfig, PlanOptions, plan_options
+from ldh_jax.planner.config import NN_SEARCHES, EngineConfig, PlannerConfig, PlanOptions, plan_options
 from ldh_jax.planner.engine import (
     MapResult, PlannerMemoryError, estimate_memory, map_key, plan_batch, plan_instances, solution_of,
 )
@@ -11,7 +11,7 @@ from ldh_jax.planner.rrt import expand, planning_problem, run_chunk
 from ldh_jax.planner.tree import Tree, init_tree, path_to, tier_sizes
 
 __all__ = [
-    "Binding", "DistanceFn", "EngineConfig", "MapResult", "PlanOptions", "PlannerConfig", "PlannerMemoryError", "SteerFn",
+    "Binding", "DistanceFn", "EngineConfig", "NN_SEARCHES", "MapResult", "PlanOptions", "PlannerConfig", "PlannerMemoryError", "SteerFn",
     "Tree", "VARIANTS", "analytic_heuristics", "bind_variant", "estimate_memory", "expand", "init_tree",
     "map_key", "metric_distance", "path_to", "pd_steer", "plan_batch", "plan_instances", "plan_options", "planning_problem",
     "run_chunk", "solution_of", "tier_sizes",
