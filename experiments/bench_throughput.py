@@ -431,6 +431,24 @@ def guided(variant: str, n: int, live: int, batch: int, paths: list[str], steer,
     return rows
 
 
+def ompl_rates(robots: list[int], seconds: float) -> list[dict]:
+    """OMPL control::RRT's propagations/s on each N's first bench map (the existing peer), or [] without OMPL."""
+    from experiments.baselines import ompl
+
+    try:
+        ompl.require_ompl()
+    except ompl.MissingExtra:
+        return []
+    out = []
+    for n in robots:
+        inst = generate_maps(n, 0.1, 1, 0)[0]
+        (_, row), = ompl.plan_many([inst], "rrt", seconds, 0, 1)
+        out.append({"N": n, "planner": "OMPL-RRT", "map": inst.name, "seconds": seconds,
+                    "propagations_per_s": float(row["propagations_per_s"] or 0.0)})
+        print(f"OMPL-RRT N={n} {inst.name}: {out[-1]['propagations_per_s']:,.0f} propagations/s", flush=True)
+    return out
+
+
 def guided_table(args, plain_rows) -> tuple[list[dict], dict]:
     from ldh_jax.heads import load_distance, load_steer
 
@@ -481,6 +499,8 @@ def main(argv=None) -> int:
                     help="guided: comma list of old (no encoding cache, brute-force scan), new (cache), index (cache + index)")
     ap.add_argument("--trees", default="grown", choices=("grown", "synthetic"),
                     help="guided: real RRT trees grown by the planner (cached in --tree-cache), or uniform valid states")
+    ap.add_argument("--ompl-seconds", type=float, default=10.0,
+                    help="guided: run OMPL's control::RRT this long on each N's first map for its propagations/s (0: skip)")
     ap.add_argument("--tree-cache", default="runs/bench_trees", help="guided: folder of grown trees")
     args = ap.parse_args(argv)
     STEPS = args.steps_per_call or steps_per_call()
@@ -504,6 +524,7 @@ def main(argv=None) -> int:
     if "guided" in sections:
         result["guided"], extra = guided_table(args, rows)
         result.update(extra)
+        result["ompl"] = ompl_rates(args.robots, args.ompl_seconds) if args.ompl_seconds > 0 else []
         result["guided_ratios"] = guided_ratios(result["guided"])
     write_json(args.out, result)
     return 0
@@ -540,6 +561,11 @@ def markdown_guided(path: str) -> str:
                      f" {fmt(rate.get('index'))} | {fmt(ratio, '.2f')}{'×' if ratio else ''} | {near} |"
                      f" {fmt(paths.get('index', {}).get('index_build_ms'), '.1f')} |"
                      f" {fmt(any_row['scan_bound_iterations_per_s'])} |")
+    if result.get("ompl"):
+        lines += ["", "The OMPL peer on the first bench map of each N (one propagation and its collision check"
+                  " per OMPL step; an iteration here is one propagation and its exact edge check): "
+                  + "; ".join(f"{o['planner']} N = {o['N']}: {o['propagations_per_s']:,.0f} propagations/s"
+                              for o in result["ompl"]) + "."]
     ratios = result.get("guided_ratios", {})
     if ratios:
         lines += ["", "Ratios (`guided_ratios` in the JSON): " + "; ".join(f"`{k}` {v:.2f}" for k, v in ratios.items()) + "."]

@@ -19,3 +19,27 @@ def test_synthetic_states_are_valid_joint_states():
     gaps = np.linalg.norm(p[:, :, None, :] - p[:, None, :, :], axis=-1) + np.eye(4) * 1e9
     assert np.min(gaps) > 2 * r
     assert np.all(np.linalg.norm(x[1:, :, 2:], axis=-1) <= inst.max_velocity)
+
+
+def test_guided_markdown_and_ratios_from_a_json(tmp_path):
+    import json
+
+    from experiments.bench_throughput import guided_ratios, markdown_guided
+
+    def row(variant, n, live, path, rate, near):
+        return {"variant": variant, "N": n, "live": live, "B": 1, "path": path, "trees": "grown",
+                "mean_iterations_per_s": rate, "nearest_ms": near, "index_build_ms": 12.5 if path == "index" else None,
+                "scan_bound_iterations_per_s": 5000.0}
+
+    rows = [row("BOTH", 8, 30000, "old", 400.0, 4.0), row("BOTH", 8, 30000, "new", 380.0, 4.1),
+            row("BOTH", 8, 30000, "index", 2000.0, 0.3), row("NONE", 4, 1000, "index", 9000.0, 0.1),
+            row("NONE", 4, 30000, "index", 6000.0, 0.2)]
+    ratios = guided_ratios(rows)
+    assert ratios["BOTH_N8_30k_B1_index_over_old"] == 5.0
+    assert ratios["NONE_N4_B1_index_1k_over_30k"] == 1.5
+    path = tmp_path / "bench.json"
+    path.write_text(json.dumps({"machine": "m", "jax": "j", "load_average": 0.4, "guided": rows, "guided_ratios": ratios,
+                                "ompl": [{"N": 4, "planner": "OMPL-RRT", "propagations_per_s": 4000.0}]}))
+    text = markdown_guided(str(path))
+    assert "| 8 | 30,000 | 1 | BOTH | 400 | 380 | 2,000 | 5.00× | 4.100 → 0.300 | 12.5 | 5,000 |" in text
+    assert "OMPL-RRT N = 4: 4,000 propagations/s" in text and "`BOTH_N8_30k_B1_index_over_old` 5.00" in text
