@@ -19,10 +19,10 @@ from ldh_jax.safety import SafetyConfig
 from train.rollout import EVAL_SEED, rollout_instances
 
 MAPS = 16
-# Measured with the shipped head on these 16 maps: 15 with the safety layer, 7 without it
-# (the PD control behind the same layer: 10).
+# Measured with the shipped head (steer_big) on these 16 maps: 15 with the safety layer, 14
+# without it (the PD control behind the same layer: 10). The head before it: 15 and 7.
 FLOOR_SAFE = 13  # with the safety layer
-FLOOR_PLAIN = 5  # without it
+FLOOR_PLAIN = 12  # without it
 
 
 def _successes(policy, safety: bool, obs_cfg) -> int:

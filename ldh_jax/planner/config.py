@@ -55,10 +55,11 @@ class PlannerConfig:
 # CPU: measured on 2 cores (bench_throughput). Accelerators: a step costs a few kernel
 # launches, so longer calls and chunks amortize dispatch and the per-chunk host sync;
 # these are first guesses until experiments/gpu_bench.sh has run on a card.
-# Nearest search: "index" (ldh_jax.planner.nn_index) on CPU, where bench_throughput
-# measures it faster on large trees; the brute-force scan on accelerators until measured.
+# Nearest search: the brute-force scan everywhere. On this 2-core CPU the exact index
+# (ldh_jax.planner.nn_index, --nn index) is faster at 4 robots and 30k nodes but slower at
+# 8 robots (docs/results/bench/guided_quick.json); accelerators are unmeasured.
 BACKEND_DEFAULTS: dict[str, dict] = {
-    "cpu": {"chunk_seconds": 0.5, "steps_per_call": 32, "nn": "index"},
+    "cpu": {"chunk_seconds": 0.5, "steps_per_call": 32, "nn": "brute"},
     "gpu": {"chunk_seconds": 1.0, "steps_per_call": 128, "nn": "brute"},
     "tpu": {"chunk_seconds": 1.0, "steps_per_call": 128, "nn": "brute"},
 }

@@ -397,10 +397,15 @@ def _schedule(batch: Batch, ledger: Ledger, step_time: dict, clock: Clock, optio
 
 
 @functools.partial(jax.jit, static_argnames=("prefix", "leaf", "tail", "group"), donate_argnames=("trees",))
-def _build_indexes(trees: Tree, velocity_weight, lambda_t, *, prefix: int, leaf: int, tail: int, group: int) -> Tree:
+def _build_indexes_jit(trees: Tree, velocity_weight, lambda_t, *, prefix: int, leaf: int, tail: int, group: int) -> Tree:
     build = functools.partial(nn_index.build_index, prefix=prefix, leaf=leaf, tail=tail, group=group,
                               velocity_weight=velocity_weight, lambda_t=lambda_t)
     return trees.replace(nn_index=jax.vmap(build)(trees.states, trees.times, trees.count))
+
+
+def _build_indexes(trees: Tree, velocity_weight, lambda_t, **static) -> Tree:
+    """Trees [B, ...] with a fresh index each; the old one is dropped first, so every rebuild shares one compile."""
+    return _build_indexes_jit(trees.replace(nn_index=None), velocity_weight, lambda_t, **static)
 
 
 def _index(batch: Batch, config: PlannerConfig, engine: EngineConfig, prefix: int, calls: int) -> tuple[Batch, int]:
