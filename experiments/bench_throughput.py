@@ -547,7 +547,7 @@ def markdown_guided(path: str) -> str:
     fmt = lambda v, spec=",.0f": "" if v is None else format(v, spec)  # noqa: E731
     lines = [f"Machine: {result['machine']}, jax {result['jax']}, load average {result['load_average']:.1f} at the"
              f" start; trees: {', '.join(sorted({r.get('trees', 'synthetic') for r in rows}))}.", "",
-             "| N | live nodes | B | variant | old it/s | new it/s | index it/s | index / old | nearest ms (scan → index)"
+             "| N | live nodes | B | variant | old it/s | new it/s | index it/s | index / old (NONE: / new) | nearest ms (scan → index)"
              " | index build ms | scan bound it/s |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for (n, live, b, variant), paths in sorted(by.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2],

@@ -111,17 +111,16 @@ def _same_plans(a, b):
             np.testing.assert_array_equal(getattr(x.tree, name), getattr(y.tree, name))
 
 
-@pytest.mark.parametrize("variant", ["NONE", "BOTH"])
-def test_a_seed_gives_the_same_trees_with_the_index_and_the_brute_force_scan(variant):
-    # Small tiers so that the index is built, rebuilt on tail overflow and on tier changes
-    # within a short run; BOTH uses the K-NN pre-filter (with the analytic heads: the index
-    # does not depend on which heads run, and they compile fast).
-    cfg = PlannerConfig(capacity=1024, tier_base=256)
-    b = bind_variant(variant, cfg, *(analytic_heuristics() if variant == "BOTH" else (None, None)))
-    # Maps the variant does not solve within the budget: the trees grow past 512 nodes.
-    maps = generate_maps(3, 0.1, 3, 0)[2:] if variant == "NONE" else generate_maps(4, 0.1, 1, 0)
+def test_a_seed_gives_the_same_trees_with_the_index_and_the_brute_force_scan():
+    # Small tiers, so that the index is built, rebuilt on tail overflow and on tier changes
+    # within a short run. BOTH with beta_d = 0.5 uses both the 1-NN and the K-NN
+    # pre-filter (with the analytic heads: the index does not depend on which heads run,
+    # and they compile fast).
+    b = bind_variant("BOTH", PlannerConfig(capacity=1024, tier_base=256), *analytic_heuristics())
+    config = b.config.replace(beta_d=0.5)
+    maps = generate_maps(4, 0.1, 1, 0)  # not solved within the budget: the tree grows past 512 nodes
     kw = dict(steer_fn=b.steer_fn, distance_fn=b.distance_fn, seed=3, max_iterations=1500, progress=False)
-    plain = plan_instances(maps, b.config, engine=EngineConfig(nn="brute"), **kw)
-    fast = plan_instances(maps, b.config, engine=EngineConfig(nn="index", index_min_prefix=256, steps_per_call=64), **kw)
+    plain = plan_instances(maps, config, engine=EngineConfig(nn="brute"), **kw)
+    fast = plan_instances(maps, config, engine=EngineConfig(nn="index", index_min_prefix=256, steps_per_call=64), **kw)
     assert plain[0].nodes > 512, "the tree should outgrow several index builds and tier changes"
     _same_plans(plain, fast)

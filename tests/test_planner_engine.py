@@ -174,7 +174,8 @@ def test_learned_heads_plan_the_same_with_and_without_the_encoding_cache():
     kw = dict(steer_fn=b.steer_fn, distance_fn=b.distance_fn, seed=1, max_iterations=100, progress=False)
     notes = []
     cached = plan_instances(maps, b.config, log=notes.append, **kw)
-    assert any("encoding cache 64 floats" in n for n in notes), notes
+    width = b.steer_fn.encoding_width + b.distance_fn.encoding_width  # both shipped heads are cached
+    assert any(f"encoding cache {width} floats" in n for n in notes), notes
     plain = plan_instances(maps, b.config, engine=EngineConfig(node_cache=False), **kw)
     for x, y in zip(cached, plain):
         _same(x, y)
