@@ -53,6 +53,7 @@ from ldh_jax.generate import generate_maps
 from ldh_jax.planner import PlannerConfig, bind_variant, init_tree, map_key, plan_instances, planning_problem, run_chunk
 from ldh_jax.dynamics import edge_check
 from ldh_jax.planner import VARIANTS
+from experiments.bench_report import guided_ratios
 from ldh_jax.planner import nn_index
 from ldh_jax.planner.engine import _build_indexes, attach_caches, estimate_memory, padded_obstacles
 from ldh_jax.planner.config import EngineConfig
@@ -353,12 +354,10 @@ def _index_runner(run, config, prefix: int, steps: int):
     state = {"age": None}
 
     def call(trees):
-        lf = nn_index.leaf_size(trees.num_robots)
-        size = nn_index.padded_prefix(prefix, lf)
-        tail = max(nn_index.tail_size(size), steps)
-        if state["age"] is None or state["age"] + steps > tail:
-            trees = _build_indexes(trees, config.velocity_weight, config.lambda_t, prefix=prefix, leaf=lf, tail=tail,
-                                   group=nn_index.GROUP)
+        shape = nn_index.layout(trees.num_robots, prefix, steps)
+        del shape["size"]
+        if state["age"] is None or state["age"] + steps > shape["tail"]:
+            trees = _build_indexes(trees, config.velocity_weight, config.lambda_t, prefix=prefix, **shape)
             state["age"] = 0
         state["age"] += steps
         return run(trees)
@@ -415,11 +414,10 @@ def guided(variant: str, n: int, live: int, batch: int, paths: list[str], steer,
         for name, fn in _components(config, *fns, prefix).items():
             split[name + "_ms"] = 1e3 * _time(fn, trees, r["problems"], r["keys"], repeats=3) / COMPONENT_REPS
         if path == "index":  # the components above read the index as the calls left it
-            lf = nn_index.leaf_size(n)
-            size = nn_index.padded_prefix(prefix, lf)
-            one = functools.partial(nn_index.build_index, prefix=prefix, leaf=lf, tail=max(nn_index.tail_size(size), steps),
-                                    group=nn_index.GROUP, velocity_weight=config.velocity_weight,
-                                    lambda_t=config.lambda_t)
+            shape = nn_index.layout(n, prefix, steps)
+            del shape["size"]
+            one = functools.partial(nn_index.build_index, prefix=prefix, velocity_weight=config.velocity_weight,
+                                    lambda_t=config.lambda_t, **shape)
             build = jax.jit(lambda t: jax.vmap(one)(t.states, t.times, t.count))  # not donating: timed thrice
             split["index_build_ms"] = 1e3 * _time(build, trees, repeats=3)
         rows.append({"variant": variant, "N": n, "live": live, "prefix": prefix, "B": batch, "path": path,
@@ -528,74 +526,6 @@ def main(argv=None) -> int:
         result["guided_ratios"] = guided_ratios(result["guided"])
     write_json(args.out, result)
     return 0
-
-
-def markdown_guided(path: str) -> str:
-    """The guided-expansion table of one benchmark JSON, for the README (``<!-- bench:begin FILE -->``).
-
-    Iterations/s are means over all timed calls (index rebuilds included); the nearest-search
-    component is shown for the brute-force scan (``new``) and the index.
-    """
-    import json
-
-    with open(path) as fh:
-        result = json.load(fh)
-    rows = result.get("guided", [])
-    by = {}
-    for r in rows:
-        by.setdefault((r["N"], r["live"], r["B"], r["variant"]), {})[r["path"]] = r
-    fmt = lambda v, spec=",.0f": "" if v is None else format(v, spec)  # noqa: E731
-    lines = [f"Machine: {result['machine']}, jax {result['jax']}, load average {result['load_average']:.1f} at the"
-             f" start; trees: {', '.join(sorted({r.get('trees', 'synthetic') for r in rows}))}.", "",
-             "| N | live nodes | B | variant | old it/s | new it/s | index it/s | index / old (NONE: / new) | nearest ms (scan → index)"
-             " | index build ms | scan bound it/s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for (n, live, b, variant), paths in sorted(by.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2],
-                                                                           VARIANTS.index(kv[0][3]))):
-        rate = {p: r["mean_iterations_per_s"] for p, r in paths.items()}
-        base = rate.get("old", rate.get("new") if variant == "NONE" else None)
-        ratio = rate["index"] / base if "index" in rate and base else None
-        near = " → ".join(fmt(paths[p]["nearest_ms"], ".3f") for p in ("new", "index") if p in paths)
-        any_row = next(iter(paths.values()))
-        lines.append(f"| {n} | {live:,} | {b} | {variant} | {fmt(rate.get('old'))} | {fmt(rate.get('new'))} |"
-                     f" {fmt(rate.get('index'))} | {fmt(ratio, '.2f')}{'×' if ratio else ''} | {near} |"
-                     f" {fmt(paths.get('index', {}).get('index_build_ms'), '.1f')} |"
-                     f" {fmt(any_row['scan_bound_iterations_per_s'])} |")
-    if result.get("ompl"):
-        lines += ["", "The OMPL peer on the first bench map of each N (one propagation and its collision check"
-                  " per OMPL step; an iteration here is one propagation and its exact edge check): "
-                  + "; ".join(f"{o['planner']} N = {o['N']}: {o['propagations_per_s']:,.0f} propagations/s"
-                              for o in result["ompl"]) + "."]
-    ratios = result.get("guided_ratios", {})
-    if ratios:
-        lines += ["", "Ratios (`guided_ratios` in the JSON): " + "; ".join(f"`{k}` {v:.2f}" for k, v in ratios.items()) + "."]
-    return "\n".join(lines) + "\n"
-
-
-def guided_ratios(rows: list[dict]) -> dict:
-    """The issue's two targets, where the rows hold them, from mean iterations/s over all calls.
-
-    ``BOTH_N8_30k_B{b}_{path}_over_old``: 8 robots, BOTH, 30k nodes, each path against the
-    code before the issue; ``{variant}_N4_B{b}_{path}_1k_over_30k``: what 4 robots lose
-    from 1k to 30k live nodes (the target is at most 2).
-    """
-    out = {}
-    pick = lambda **kw: next((r for r in rows if all(r[k] == v for k, v in kw.items())), None)  # noqa: E731
-    rate = lambda r: r["mean_iterations_per_s"]  # noqa: E731
-    for b in sorted({r["B"] for r in rows}):
-        old = pick(variant="BOTH", N=8, live=30000, B=b, path="old")
-        for path in ("new", "index"):
-            new = pick(variant="BOTH", N=8, live=30000, B=b, path=path)
-            if old and new:
-                out[f"BOTH_N8_30k_B{b}_{path}_over_old"] = rate(new) / rate(old)
-        for v in VARIANTS:
-            for path in ("new", "index"):
-                small, big = pick(variant=v, N=4, live=1000, B=b, path=path), pick(variant=v, N=4, live=30000, B=b, path=path)
-                if small and big:
-                    out[f"{v}_N4_B{b}_{path}_1k_over_30k"] = rate(small) / rate(big)
-    for k, v in out.items():
-        print(f"{k}: {v:.2f}")
-    return out
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ between ``<!-- results:begin DIR -->`` / ``<!-- results:end -->`` and
 (relative to the README), those between ``<!-- sweep:begin DIR -->`` / ``<!-- sweep:end -->``
 from a committed beta sweep (:func:`experiments.sweep.markdown_grid`), and those between
 ``<!-- bench:begin FILE -->`` / ``<!-- bench:end -->`` from a committed benchmark JSON
-(:func:`experiments.bench_throughput.markdown_guided`); ``--check`` exits 1 instead of writing when they differ.
+(:func:`experiments.bench_report.markdown_guided`); ``--check`` exits 1 instead of writing when they differ.
 
 Every comparison is computed two ways: over all maps of the two cells (nodes and time of
 an unsolved map count with what it spent; cost over each variant's solved maps), and
@@ -293,7 +293,7 @@ def render_readme(text: str, root: str) -> str:
 
             return m.group(1) + markdown_grid(os.path.join(root, directory), link_from=root) + m.group(5)
         if m.group(2) == "bench":  # a benchmark JSON (experiments.bench_throughput --sections guided)
-            from experiments.bench_throughput import markdown_guided
+            from experiments.bench_report import markdown_guided
 
             return m.group(1) + markdown_guided(os.path.join(root, directory)) + m.group(5)
         if directory not in cache:

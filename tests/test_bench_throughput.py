@@ -24,7 +24,7 @@ def test_synthetic_states_are_valid_joint_states():
 def test_guided_markdown_and_ratios_from_a_json(tmp_path):
     import json
 
-    from experiments.bench_throughput import guided_ratios, markdown_guided
+    from experiments.bench_report import guided_ratios, markdown_guided
 
     def row(variant, n, live, path, rate, near):
         return {"variant": variant, "N": n, "live": live, "B": 1, "path": path, "trees": "grown",

@@ -419,12 +419,10 @@ def _index(batch: Batch, config: PlannerConfig, engine: EngineConfig, prefix: in
     current = batch.trees.nn_index
     if current is None and prefix < engine.index_min_prefix:
         return batch, calls
-    leaf = nn_index.leaf_size(batch.trees.num_robots)
-    size = nn_index.padded_prefix(prefix, leaf)
-    tail = max(nn_index.tail_size(size), steps)
+    shape = nn_index.layout(batch.trees.num_robots, prefix, steps)
+    size, tail = shape.pop("size"), shape["tail"]
     if current is None or current.prefix != size or current.tail != tail or batch.index_age + steps > tail:
-        trees = _build_indexes(batch.trees, config.velocity_weight, config.lambda_t, prefix=prefix, leaf=leaf,
-                               tail=tail, group=nn_index.GROUP)
+        trees = _build_indexes(batch.trees, config.velocity_weight, config.lambda_t, prefix=prefix, **shape)
         batch = dataclasses.replace(batch, trees=trees, index_age=0)
     return batch, max(1, min(calls, (tail - batch.index_age) // steps))
 

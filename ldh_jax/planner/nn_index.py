@@ -151,6 +151,17 @@ def tail_size(prefix: int) -> int:
     return max(512, prefix // 16)
 
 
+def layout(num_robots: int, prefix: int, steps: int) -> dict:
+    """The static build arguments for a search prefix: leaf, tail (at least one call's steps) and group.
+
+    ``size`` (the padded index size) is the ``prefix`` of the index that these build, so a
+    caller compares it with ``NNIndex.prefix`` to see whether the index still fits.
+    """
+    leaf = leaf_size(num_robots)
+    size = padded_prefix(prefix, leaf)
+    return {"leaf": leaf, "tail": max(tail_size(size), steps), "group": GROUP, "size": size}
+
+
 def index_nbytes(num_robots: int, capacity: int) -> int:
     """Bytes of one map's largest index (float32 coordinates, int32 slots)."""
     leaf = leaf_size(num_robots)
