@@ -2,7 +2,7 @@
 
 :func:`markdown_guided` fills a ``<!-- bench:begin FILE -->`` section (``experiments.claims
 --readme``); :func:`guided_ratios` is what ``experiments.bench_throughput`` stores under
-``guided_ratios``. Both read rows only, so they run without JAX.
+``guided_ratios``. Both read the rows only.
 """
 
 from __future__ import annotations
