@@ -58,9 +58,10 @@ from ldh_jax.planner import nn_index
 from ldh_jax.planner.engine import _build_indexes, attach_caches, estimate_memory, padded_obstacles
 from ldh_jax.planner.config import EngineConfig
 from ldh_jax.planner.rrt import (
-    approx_steer, distance_pick, encode_node, insert, learned_steer, node_encodings, sample_target, scan_nearest,
+    approx_steer, distance_pick, encode_node, insert, learned_steer, node_encodings, node_fields, sample_target,
+    scan_nearest,
 )
-from ldh_jax.planner.tree import prefix_for, tree_nbytes
+from ldh_jax.planner.tree import node_table, prefix_for, tree_nbytes
 from ldh_jax.problem import stack_problems
 
 
@@ -272,6 +273,7 @@ def synthetic_trees(maps, live: int, config, fns, cache, seed=0, grown: str | No
         nodes = grown_nodes(inst, live, grown) if grown else synthetic_nodes(inst, live, rng)
         states[b, :live], times[b, :live], parents[b, :live] = nodes["states"], nodes["times"], nodes["parents"]
     trees = trees.replace(states=jnp.asarray(states), times=jnp.asarray(times), parents=jnp.asarray(parents),
+                          table=node_table(jnp.asarray(states), jnp.asarray(times), trees.controls, trees.durations, trees.costs),
                           count=jnp.full((len(maps),), live, jnp.int32))
     if any(cache):
         trees = attach_caches(trees, problems, config, fns, cache)
@@ -323,8 +325,8 @@ def _components(config, steer_fn, distance_fn, prefix):
                 rows = {name: getattr(tree, name)[node] for name in ("steer_cache", "distance_cache")
                         if getattr(tree, name) is not None}
                 slot = tree.count + i % 8  # stays below the prefix: a real write
-                return insert(tree, slot, tree.states[node], tree.times[node] + 0.1, node, tree.controls[node],
-                              jnp.float32(0.1), tree.costs[node], rows)
+                x, t, u, c = node_fields(tree, node, "states", "times", "controls", "costs")  # as the step reads
+                return insert(tree, slot, x, t + 0.1, node, u, jnp.float32(0.1), c, lambda _: rows)[0]
             return jax.vmap(one)(t, problems)
         return jax.lax.fori_loop(0, COMPONENT_REPS, body, trees)  # all of it: the writes must not be dead code
 
@@ -382,6 +384,8 @@ def guided(variant: str, n: int, live: int, batch: int, paths: list[str], steer,
     for path in paths:
         cache = tuple(path != "old" and fn is not None for fn in fns)
         trees, problems, keys, budgets = synthetic_trees(maps, live, config, fns, cache, grown=grown)
+        if path == "old":  # the code path before this work: row-major scan, heads on full observations
+            trees = trees.replace(table=None)
         run = functools.partial(run_chunk, problems=problems, keys=keys, budgets=budgets, config=config,
                                 steer_fn=fns[0], distance_fn=fns[1], prefix=prefix, num_steps=steps)
         if path == "index":
@@ -453,7 +457,8 @@ def guided_table(args, plain_rows) -> tuple[list[dict], dict]:
     steer, distance = load_steer(None), load_distance(None)
     bandwidth = memory_bandwidth()
     print(f"\n# guided expansions, shipped heads, {args.trees} trees; memory bandwidth {bandwidth / 1e9:.1f} GB/s"
-          " (one jitted sum); old = heads on full observations and brute-force scan, new = cached encodings,"
+          " (one jitted sum); old = heads on full observations and row-major brute-force scan, new = cached"
+          " encodings and coordinate-major brute-force scan,"
           " index = cached encodings and the exact nearest-node index")
     print(f"{'variant':>8} {'N':>3} {'live':>6} {'B':>3} {'path':>4} {'it/s':>8} {'nodes/s':>8} {'step ms':>8} "
           f"{'near ms':>8} {'heads ms':>8} {'edge ms':>8} {'ins ms':>7} {'scan bound it/s':>15}")
@@ -494,7 +499,8 @@ def main(argv=None) -> int:
     ap.add_argument("--batches", type=_ints, default=None, help="guided: B values (default 1 and the plain table's best B)")
     ap.add_argument("--max-batch", type=int, default=16, help="guided: cap on the best B (memory)")
     ap.add_argument("--paths", default="old,new,index",
-                    help="guided: comma list of old (no encoding cache, brute-force scan), new (cache), index (cache + index)")
+                    help="guided: comma list of old (no encoding cache, row-major brute-force scan), new (cache, "
+                         "coordinate-major brute-force scan), index (cache + index)")
     ap.add_argument("--trees", default="grown", choices=("grown", "synthetic"),
                     help="guided: real RRT trees grown by the planner (cached in --tree-cache), or uniform valid states")
     ap.add_argument("--ompl-seconds", type=float, default=10.0,

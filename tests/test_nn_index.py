@@ -15,7 +15,7 @@ import pytest
 
 from ldh_jax.generate import generate_maps
 from ldh_jax.planner import EngineConfig, PlannerConfig, analytic_heuristics, bind_variant, plan_instances
-from ldh_jax.planner.nn_index import build_index, node_distance, padded_prefix, query
+from ldh_jax.planner.nn_index import build_index, node_distance, padded_prefix, points_of, query
 
 W, LT = 0.3, 0.05
 
@@ -46,7 +46,7 @@ def brute(states, times, count, x, t, lt, k):
 def indexed(states, times, indexed_count, count, x, t, lt, *, prefix, leaf, tail, k):
     idx = build_index(states, times, indexed_count, prefix=prefix, leaf=leaf, tail=tail, group=4,
                       velocity_weight=W, lambda_t=LT)
-    return query(idx, states, times, count, x, t, lt, W, k)
+    return query(idx, points_of(states, times), count, x, t, lt, W, k)
 
 
 def queries(rng, n, m, states, count):
@@ -124,3 +124,23 @@ def test_a_seed_gives_the_same_trees_with_the_index_and_the_brute_force_scan():
     fast = plan_instances(maps, config, engine=EngineConfig(nn="index", index_min_prefix=256, steps_per_call=64), **kw)
     assert plain[0].nodes > 512, "the tree should outgrow several index builds and tier changes"
     _same_plans(plain, fast)
+
+
+@pytest.mark.parametrize("m", [60, 600, 2048, 6001, 40000])
+def test_blocked_selection_matches_argmin_and_top_k_ties_included(m):
+    # smallest_k replaces argmin (k = 1) and lax.top_k in the brute-force scan; it must order
+    # by (value, position) exactly as those do: lattice values (many ties), +inf (dead
+    # slots), and sizes below, at and past the blocked path's threshold, not multiples of a block.
+    from ldh_jax.planner.nn_index import smallest_k
+
+    rng = np.random.default_rng(m)
+    f = jax.jit(lambda d: (smallest_k(d, 1)[1][0], *smallest_k(d, 10)))
+    ref = jax.jit(lambda d: (jnp.argmin(d), *jax.lax.top_k(-d, 10)))
+    for trial in range(6):
+        d = (rng.integers(0, 50 if trial % 2 else 4000, m) * 0.25).astype(np.float32)
+        d[rng.random(m) < (0.999 if trial == 5 else 0.2)] = np.inf  # trial 5: fewer than 10 finite
+        near, vals, pos = f(jnp.asarray(d))
+        want_near, neg, want_pos = ref(jnp.asarray(d))
+        assert int(near) == int(want_near)
+        np.testing.assert_array_equal(np.asarray(pos), np.asarray(want_pos))
+        np.testing.assert_array_equal(np.asarray(vals), -np.asarray(neg))

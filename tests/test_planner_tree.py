@@ -24,8 +24,8 @@ def test_init_tree_shapes_and_sentinels():
 
 def test_tree_nbytes_hand_count():
     # C=10, N=2: states 10*2*4*4 + controls 10*2*2*4 + 4 per-node float/int32 arrays 4*10*4
-    # + count, iterations, goal_node (int32) + solved (bool).
-    assert tree_nbytes(2, 10) == 320 + 160 + 160 + 12 + 1
+    # + the node table (6N + 3) * 10 * 4 + count, iterations, goal_node (int32) + solved (bool).
+    assert tree_nbytes(2, 10) == 320 + 160 + 160 + 600 + 12 + 1
 
 
 def test_tiers():

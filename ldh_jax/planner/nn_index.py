@@ -86,7 +86,37 @@ def node_distance(states: jax.Array, times: jax.Array, x_rand: jax.Array, t_rand
     return state_distance(states, x_rand, velocity_weight) + lambda_t * jnp.abs(times - t_rand)
 
 
-def _block_distance(block: jax.Array, x_rand: jax.Array, t_rand, lambda_t, velocity_weight) -> jax.Array:
+SELECT_BLOCK = 128  # the most positions per block of :func:`smallest_k`
+
+
+def smallest_k(d: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
+    """The k smallest of d [M] by (value, position), ascending: values [k] and positions [k] int32.
+
+    The same as ``-lax.top_k(-d, k)`` (ties to the lower position), in two small steps
+    instead of one ``top_k`` over all M: the k blocks of positions with the least minima
+    (by (minimum, block)), then ``top_k`` over their members. Exact: an element outside
+    those blocks has k block minima before it in (value, position) order.
+
+    Besides being faster for large M, this keeps XLA:CPU from turning a ``top_k`` whose
+    first entry is also read on its own (the 1-NN) into a full stable sort of all M,
+    which it did for M = 2048 in the planner's step (0.3 ms instead of 5 us).
+    """
+    m = d.shape[0]
+    block = min(SELECT_BLOCK, 2 ** int(math.floor(math.log2(max(1, m // (4 * k))))))
+    if block < 8:
+        neg, pos = jax.lax.top_k(-d, k)
+        return -neg, pos.astype(jnp.int32)
+    nb = -(-m // block)
+    padded = jnp.concatenate([d, jnp.full((nb * block - m,), jnp.inf, d.dtype)]) if nb * block > m else d
+    blocks = padded.reshape(nb, block)
+    _, chosen = jax.lax.top_k(-jnp.min(blocks, axis=1), k)  # [k] blocks, by (minimum, block)
+    chosen = jnp.sort(chosen)  # members in position order, so top_k's ties go to the lower position
+    neg, pos = jax.lax.top_k(-blocks[chosen].reshape(-1), k)
+    slots = chosen[pos // block] * block + pos % block
+    return -neg, slots.astype(jnp.int32)
+
+
+def block_distance(block: jax.Array, x_rand: jax.Array, t_rand, lambda_t, velocity_weight) -> jax.Array:
     """:func:`node_distance` on coordinate-major blocks [..., D, L] -> [..., L].
 
     The same operations in the same order as ``state_distance`` (robot by robot,
@@ -103,6 +133,11 @@ def _block_distance(block: jax.Array, x_rand: jax.Array, t_rand, lambda_t, veloc
 def _coords(states: jax.Array, times: jax.Array) -> jax.Array:
     """Box coordinates [..., 4N + 1]: the raw state followed by time."""
     return jnp.concatenate([states.reshape(*states.shape[:-2], -1), times[..., None]], axis=-1)
+
+
+def points_of(states: jax.Array, times: jax.Array) -> jax.Array:
+    """Nodes coordinate-major: states [C, N, 4] and times [C] -> [4N + 1, C] (what :func:`query` reads)."""
+    return _coords(states, times).T
 
 
 def _metric_weights(num_robots: int, velocity_weight, lambda_t) -> jax.Array:
@@ -235,24 +270,24 @@ def _smallest(d: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
     return -neg, pos
 
 
-def query(index: NNIndex, states: jax.Array, times: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand,
-          lambda_t, velocity_weight, k: int) -> tuple[jax.Array, jax.Array]:
+def query(index: NNIndex, points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand, lambda_t,
+          velocity_weight, k: int) -> tuple[jax.Array, jax.Array]:
     """The k nearest live slots by (distance, slot): (distances [k], slots [k] int32).
 
-    Needs ``count - index.indexed <= index.tail`` and ``count >= k`` (the engine uses the
-    index on large trees only). Without the sorts a best-first search would use: leaves
-    are taken ``group`` at a time by ``top_k`` of the remaining bounds, each opened leaf
-    gives its k best by ``top_k`` (its members are sorted by slot, so ties go to the lower
-    slot), and these merge into the running k best.
+    ``points`` [4N + 1, C]: the tree's nodes coordinate-major (the first rows of its node
+    table, :func:`points_of`). Needs ``count - index.indexed <= index.tail`` and
+    ``count >= k`` (the engine uses the index on large trees only). Without the sorts a
+    best-first search would use: leaves are taken ``group`` at a time by ``top_k`` of the
+    remaining bounds, each opened leaf gives its k best by ``top_k`` (its members are
+    sorted by slot, so ties go to the lower slot), and these merge into the running k best.
     """
-    capacity = states.shape[0]
+    capacity = points.shape[-1]
     # The tail: slots [indexed, count), read as one static-size slice (in slot order).
     start = jnp.minimum(index.indexed, capacity - index.tail)
     ts = start + jnp.arange(index.tail, dtype=jnp.int32)
-    tx = jax.lax.dynamic_slice_in_dim(states, start, index.tail)
-    tt = jax.lax.dynamic_slice_in_dim(times, start, index.tail)
+    block = jax.lax.dynamic_slice_in_dim(points, start, index.tail, axis=1)
     ok = (ts >= index.indexed) & (ts < count)
-    d = jnp.where(ok, node_distance(tx, tt, x_rand, t_rand, lambda_t, velocity_weight), jnp.inf)
+    d = jnp.where(ok, block_distance(block, x_rand, t_rand, lambda_t, velocity_weight), jnp.inf)
     best_d, pos = _smallest(d, k)
     # Entries that are not nodes get distinct slots >= C, so every (distance, slot) is distinct.
     best_s = jnp.where(jnp.isfinite(best_d), ts[pos], capacity + jnp.arange(k, dtype=jnp.int32))
@@ -271,7 +306,7 @@ def query(index: NNIndex, states: jax.Array, times: jax.Array, count: jax.Array,
         _, rows = jax.lax.top_k(-lb_left, g)  # the g unopened leaves of least bound
         opened = lb_left[rows] <= bd[k - 1]
         s = index.slots[rows]  # [g, L]
-        dist = _block_distance(index.coords[rows], x_rand, t_rand, lambda_t, velocity_weight)  # [g, L]
+        dist = block_distance(index.coords[rows], x_rand, t_rand, lambda_t, velocity_weight)  # [g, L]
         dist = jnp.where((s < index.indexed) & opened[:, None], dist, jnp.inf)
         vd, vp = _smallest(dist, kk)  # [g, kk]
         vs = jnp.take_along_axis(s, vp, axis=1).reshape(-1)

@@ -57,7 +57,7 @@ from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner import nn_index
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
 from ldh_jax.planner.nn_index import state_distance
-from ldh_jax.planner.tree import Tree
+from ldh_jax.planner.tree import Tree, table_column, table_fields
 from ldh_jax.problem import Problem
 from ldh_jax.types import SplitHead
 
@@ -154,40 +154,59 @@ def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k:
     tree (:mod:`ldh_jax.planner.nn_index`) the same nodes come from the index instead.
     """
     if tree.nn_index is not None:
-        _, best = nn_index.query(tree.nn_index, tree.states, tree.times, tree.count, x_rand, t_rand, lambda_t,
+        points = tree.table[: 4 * tree.num_robots + 1] if tree.table is not None else nn_index.points_of(
+            tree.states, tree.times)
+        _, best = nn_index.query(tree.nn_index, points, tree.count, x_rand, t_rand, lambda_t,
                                  config.velocity_weight, 1 if k is None else k)
         return best[0], (None if k is None else best)
-    states, times = tree.states[:prefix], tree.times[:prefix]  # [P, N, 4], [P]
     live = jnp.arange(prefix) < tree.count
-    d = nn_index.node_distance(states, times, x_rand, t_rand, lambda_t, config.velocity_weight)
-    d = jnp.where(live, d, jnp.inf)
-    nearest = jnp.argmin(d)
-    if k is None:
-        return nearest, None
-    _, cand = jax.lax.top_k(-d, k)  # [k] the metric's k nearest
-    return nearest, cand
+    if tree.table is None:  # row by row over [P, N, 4]: the code path before the node table
+        states, times = tree.states[:prefix], tree.times[:prefix]
+        d = nn_index.node_distance(states, times, x_rand, t_rand, lambda_t, config.velocity_weight)
+        d = jnp.where(live, d, jnp.inf)
+        nearest = jnp.argmin(d)
+        if k is None:
+            return nearest, None
+        _, cand = jax.lax.top_k(-d, k)  # [k] the metric's k nearest
+        return nearest, cand
+    # Coordinate-major [4N + 1, P]: bit-identical distances, then the same argmin and top_k
+    # orderings from a cheaper selection (nn_index.smallest_k).
+    points = tree.table[: 4 * tree.num_robots + 1, :prefix]
+    d = jnp.where(live, nn_index.block_distance(points, x_rand, t_rand, lambda_t, config.velocity_weight), jnp.inf)
+    _, cand = nn_index.smallest_k(d, 1 if k is None else k)
+    return cand[0], (None if k is None else cand)
+
+
+def node_fields(tree: Tree, idx, *names: str) -> tuple:
+    """The named fields of nodes ``idx`` (an int or [K] ints), read from the node table if the tree has one."""
+    if tree.table is None:
+        return tuple(getattr(tree, name)[idx] for name in names)
+    fields = table_fields(tree.table, idx, tree.num_robots)
+    return tuple(fields[name] for name in names)
 
 
 def distance_pick(tree: Tree, problem: Problem, cand, x_rand, t_rand, lambda_t, config: PlannerConfig,
                   distance_fn: DistanceFn) -> jax.Array:
     """Alg. 1 (2), the learned part: the candidate (cand [K]) with the least summed H_d."""
-    x = tree.states[cand]  # [K, N, 4]
-    if tree.distance_cache is not None:
+    cached = tree.distance_cache is not None
+    x, t = node_fields(tree, cand, "states", "times")  # [K, N, 4], [K]
+    if cached:
         h = _psi_at(distance_fn, tree.distance_cache[cand], x, x_rand, config)  # [K, N]
     else:
         obs = jax.vmap(observe, in_axes=(0, None, None, None))(x, x_rand, problem, config.observation)
         h = distance_fn(obs)
-    h = jnp.sum(h, axis=-1) + lambda_t * jnp.abs(tree.times[cand] - t_rand)  # [K]
+    h = jnp.sum(h, axis=-1) + lambda_t * jnp.abs(t - t_rand)  # [K]
     h = jnp.where(cand < tree.count, h, jnp.inf)
     return cand[jnp.argmin(h)]
 
 
 def learned_steer(tree: Tree, problem: Problem, nearest, x_rand, config: PlannerConfig, steer_fn: SteerFn) -> jax.Array:
     """Alg. 1 (3), the learned part: H_s at node ``nearest`` toward x_rand, clipped: u [N, 2]."""
+    (x,) = node_fields(tree, nearest, "states")
     if tree.steer_cache is not None:
-        u = _psi_at(steer_fn, tree.steer_cache[nearest], tree.states[nearest], x_rand, config)
+        u = _psi_at(steer_fn, tree.steer_cache[nearest], x, x_rand, config)
     else:
-        u = steer_fn(observe(tree.states[nearest], x_rand, problem, config.observation))
+        u = steer_fn(observe(x, x_rand, problem, config.observation))
     return clip_norm(u, problem.max_acceleration)
 
 
@@ -201,17 +220,38 @@ def encode_node(tree: Tree, problem: Problem, x_new, config: PlannerConfig, stee
     return {name: fn.encode(obs) for name, fn in heads.items()}
 
 
-def insert(tree: Tree, slot, x_new, t_new, parent, u, dt, cost, rows: dict) -> Tree:
-    """Alg. 1 (6): write a node into ``slot`` (C, out of range, drops every write)."""
-    return tree.replace(
-        **{name: getattr(tree, name).at[slot].set(row, mode="drop") for name, row in rows.items()},
-        states=tree.states.at[slot].set(x_new, mode="drop"),
-        times=tree.times.at[slot].set(t_new, mode="drop"),
-        parents=tree.parents.at[slot].set(parent.astype(jnp.int32), mode="drop"),
-        controls=tree.controls.at[slot].set(u, mode="drop"),
-        durations=tree.durations.at[slot].set(dt, mode="drop"),
-        costs=tree.costs.at[slot].set(cost, mode="drop"),
-    )
+def only_if(pred, fn, *operands):
+    """``fn(*operands)`` where ``pred`` [] holds, zeros elsewhere, computed only when needed.
+
+    A one-trip ``while_loop``: unbatched it runs ``fn`` only if ``pred``; vmapped over maps
+    it runs once if any map's ``pred`` holds (keeping the zeros where it does not), since
+    a batched ``lax.cond`` would run ``fn`` always. For work whose result is used only
+    where ``pred`` holds, such as the encodings of a node whose write is dropped.
+    """
+    zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *operands))
+    _, out = jax.lax.while_loop(lambda c: c[0], lambda c: (jnp.zeros_like(c[0]), fn(*operands)), (pred, zeros))
+    return out
+
+
+def insert(tree: Tree, slot, x_new, t_new, parent, u, dt, cost, encode=None) -> tuple[Tree, jax.Array]:
+    """Alg. 1 (6): write a node into ``slot`` (C, out of range, drops every write).
+
+    ``encode``: x [N, 4] -> {cache field: row} for the cached heads, or None. Returns the
+    tree and the state as written. With a node table, its column is written first and
+    every other buffer (and ``encode``) takes its value from that column read back, so no
+    write reads an old row (see :mod:`ldh_jax.planner.tree`).
+    """
+    fields = {"states": x_new, "times": t_new, "controls": u, "durations": dt, "costs": cost}
+    out = {}
+    if tree.table is not None:
+        table = tree.table.at[:, slot].set(table_column(x_new, t_new, u, dt, cost), mode="drop")
+        fields = table_fields(table, jnp.minimum(slot, tree.capacity - 1), tree.num_robots)
+        out["table"] = table
+    rows = {} if encode is None else only_if(slot < tree.capacity, encode, fields["states"])  # accepted nodes only
+    out.update({name: getattr(tree, name).at[slot].set(row, mode="drop") for name, row in rows.items()})
+    out.update({name: getattr(tree, name).at[slot].set(value, mode="drop") for name, value in fields.items()})
+    out["parents"] = tree.parents.at[slot].set(parent.astype(jnp.int32), mode="drop")
+    return tree.replace(**out), fields["states"]
 
 
 def expand(
@@ -248,7 +288,7 @@ def expand(
     if distance_fn is not None:
         guided = distance_pick(tree, problem, cand, x_rand, t_rand, lambda_t, config, distance_fn)
         nearest = jnp.where(jax.random.uniform(k_pick) < config.beta_d, guided, nearest)
-    x_near, t_near = tree.states[nearest], tree.times[nearest]
+    x_near, t_near, cost_near = node_fields(tree, nearest, "states", "times", "costs")
 
     # Alg. 1 (3): steer: ApproxSteer, or with probability beta_s the learned H_s.
     dt = jax.random.uniform(k_dt, minval=config.dt_min, maxval=config.dt_max)
@@ -259,25 +299,27 @@ def expand(
 
     # Alg. 1 (4) and (5): propagate x_new and check the whole edge exactly.
     x_new, ok = edge_check(x_near, u, dt, problem, margin=config.edge_margin)
-    park_ok = True
     if moving is not None:
         clearance = jax.vmap(moving_clearance, in_axes=(0, 0, None, None, 0, None))
         gap = clearance(x_near[:, :2], x_near[:, 2:], t_near, dt, problem.radius, moving)
         ok = ok & (jnp.min(gap) >= config.edge_margin)
-        # A robot that stops here stays parked for good, and earlier robots' plans never saw
-        # it: it may only finish where none of them passes later.
-        parked = clearance(x_new[:, :2], jnp.zeros_like(x_new[:, 2:]), t_near + dt, PARKED_UNTIL, problem.radius,
-                           moving)
-        park_ok = jnp.min(parked) >= config.edge_margin
     ok = ok & active
     # Alg. 1 (6): add x_new (a rejected edge writes to slot C, out of range: dropped); a
     # cached head's encodings of x_new are computed once, here (for nothing when dropped).
     slot = jnp.where(ok, tree.count, capacity)
-    # Alg. 1 (7): goal check.
-    reached = ok & in_goal(x_new, problem) & park_ok
-    cost = tree.costs[nearest] + jnp.sum(u**2) * dt
-    rows = encode_node(tree, problem, x_new, config, steer_fn, distance_fn)
-    tree = insert(tree, slot, x_new, t_near + dt, nearest, u, dt, cost, rows)
+    cost = cost_near + jnp.sum(u**2) * dt
+    cached = tree.steer_cache is not None or tree.distance_cache is not None
+    encode = functools.partial(encode_node, tree, problem, config=config, steer_fn=steer_fn,
+                               distance_fn=distance_fn) if cached else None
+    tree, x_new = insert(tree, slot, x_new, t_near + dt, nearest, u, dt, cost, encode)
+    # Alg. 1 (7): goal check, on the state as written (the same floats, read back).
+    reached = ok & in_goal(x_new, problem)
+    if moving is not None:
+        # A robot that stops here stays parked for good, and earlier robots' plans never saw
+        # it: it may only finish where none of them passes later.
+        parked = clearance(x_new[:, :2], jnp.zeros_like(x_new[:, 2:]), t_near + dt, PARKED_UNTIL, problem.radius,
+                           moving)
+        reached = reached & (jnp.min(parked) >= config.edge_margin)
     return tree.replace(
         count=tree.count + ok.astype(jnp.int32),
         iterations=tree.iterations + active.astype(jnp.int32),

@@ -5,6 +5,16 @@ the start. Shapes below are for one map; the engine stacks trees with a leading 
 ``B`` (``states: [B, C, N, 4]``). The same class carries host copies (numpy arrays cut to
 ``count``) in the planner's results, for plotting and path extraction.
 
+``table`` is a coordinate-major copy of every float a node holds, ``[6N + 3, C]``: per
+slot its state (4N rows, robot by robot), time, control (2N), duration and cost
+(:func:`table_rows`). The step reads nodes only from it: the nearest-node scan reads its
+first 4N + 1 rows as contiguous vectors along the node axis (several times faster on
+CPU than striding through ``[C, N, 4]``), and the new node's column is written first and
+read back for every other buffer's write. XLA would otherwise fuse the gathers of old rows
+into the other buffers' writes and copy whole buffers each step to keep the old values
+(two ~4 MB copies of the states per step at 8 robots and 30k slots). A tree without a
+table (None) runs the code path from before it, which the benchmark keeps as ``old``.
+
 A tree may also carry per-node caches of the learned heads' set encodings
 (``steer_cache``, ``distance_cache``, see :func:`ldh_jax.planner.rrt.with_caches`); they
 are None when a head is not cached, and are left out of host copies. So is the exact
@@ -38,6 +48,7 @@ class Tree:
     iterations: jax.Array  # [] int32 expansions attempted
     solved: jax.Array  # [] bool, a node reached the goal set
     goal_node: jax.Array  # [] int32 slot of the first goal node, NO_NODE until solved
+    table: Optional[jax.Array] = None  # [6N + 3, C] coordinate-major node table (table_rows); None: none kept
     steer_cache: Optional[jax.Array] = None  # [C, N, W_s] H_s's set encodings per node; None: not cached
     distance_cache: Optional[jax.Array] = None  # [C, N, W_d] H_d's set encodings per node; None: not cached
     nn_index: Optional[Any] = None  # an NNIndex over the first nodes; None: brute-force nearest search
@@ -61,6 +72,7 @@ def init_tree(start: jax.Array, capacity: int) -> Tree:
     states = jnp.zeros((capacity, n, 4), start.dtype).at[Tree.ROOT_INDEX].set(start)
     return Tree(
         states=states,
+        table=node_table(states, *(jnp.zeros((capacity,) + s, start.dtype) for s in ((), (n, 2), (), ()))),
         times=jnp.zeros((capacity,), start.dtype),
         parents=jnp.full((capacity,), Tree.NO_PARENT, jnp.int32),
         controls=jnp.zeros((capacity, n, 2), start.dtype),
@@ -84,9 +96,43 @@ def cache_nbytes(num_robots: int, capacity: int, width: int) -> int:
     return capacity * num_robots * width * 4
 
 
+def table_rows(num_robots: int) -> dict:
+    """The rows of each field in a node table: {field: slice}."""
+    n = num_robots
+    return {"states": slice(0, 4 * n), "times": slice(4 * n, 4 * n + 1), "controls": slice(4 * n + 1, 6 * n + 1),
+            "durations": slice(6 * n + 1, 6 * n + 2), "costs": slice(6 * n + 2, 6 * n + 3)}
+
+
+def table_column(x, t, u, dt, cost) -> jax.Array:
+    """One node's table column [6N + 3] from its state [N, 4], time, control [N, 2], duration and cost."""
+    scalars = jnp.stack([jnp.asarray(t, x.dtype), jnp.asarray(dt, x.dtype), jnp.asarray(cost, x.dtype)])
+    return jnp.concatenate([x.reshape(-1), scalars[:1], u.reshape(-1), scalars[1:]])
+
+
+def node_table(states, times, controls, durations, costs) -> jax.Array:
+    """The node table [..., 6N + 3, C] of node buffers [..., C, ...] (inverse of :func:`table_fields`)."""
+    lead = states.shape[:-2]
+    parts = [states.reshape(*lead, -1), times[..., None], controls.reshape(*lead, -1), durations[..., None],
+             costs[..., None]]
+    return jnp.swapaxes(jnp.concatenate(parts, axis=-1), -1, -2)
+
+
+def table_fields(table: jax.Array, idx, num_robots: int) -> dict:
+    """The fields of the nodes ``idx`` (an int, or [K] ints) of one map's table [6N + 3, C].
+
+    {"states": [..., N, 4], "times": [...], "controls": [..., N, 2], "durations": [...], "costs": [...]}.
+    """
+    col = table[:, idx]
+    col = col if col.ndim == 1 else col.T  # [F] or [K, F]
+    lead, rows = col.shape[:-1], table_rows(num_robots)
+    return {"states": col[..., rows["states"]].reshape(*lead, num_robots, 4), "times": col[..., rows["times"]][..., 0],
+            "controls": col[..., rows["controls"]].reshape(*lead, num_robots, 2),
+            "durations": col[..., rows["durations"]][..., 0], "costs": col[..., rows["costs"]][..., 0]}
+
+
 def without_caches(tree: Tree) -> Tree:
-    """The tree without its encoding caches and index (what host copies and results carry)."""
-    return tree.replace(steer_cache=None, distance_cache=None, nn_index=None)
+    """The tree without its encoding caches, node table and index (what host copies and results carry)."""
+    return tree.replace(steer_cache=None, distance_cache=None, nn_index=None, table=None)
 
 
 def tier_sizes(capacity: int, base: int) -> tuple[int, ...]:
