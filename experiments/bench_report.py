@@ -26,20 +26,24 @@ def markdown_guided(path: str) -> str:
     for r in rows:
         by.setdefault((r["N"], r["live"], r["B"], r["variant"]), {})[r["path"]] = r
     fmt = lambda v, spec=",.0f": "" if v is None else format(v, spec)  # noqa: E731
+    ratio = lambda a, b: f"{a / b:.2f}×" if a is not None and b else ""  # noqa: E731
+    kinds = {}
+    for r in rows:
+        kinds.setdefault(r.get("trees", "synthetic"), set()).add(r["N"])
+    trees = "; ".join(f"{kind} for N = {', '.join(map(str, sorted(ns)))}" for kind, ns in sorted(kinds.items()))
     lines = [f"Machine: {result['machine']}, jax {result['jax']}, load average {result['load_average']:.1f} at the"
-             f" start; trees: {', '.join(sorted({r.get('trees', 'synthetic') for r in rows}))}.", "",
-             "| N | live nodes | B | variant | old it/s | new it/s | index it/s | index / old (NONE: / new) | nearest ms (scan → index)"
-             " | index build ms | scan bound it/s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             f" start; trees: {trees}.", "",
+             "| N | live nodes | B | variant | old it/s | new it/s | index it/s | new / old | index / new"
+             " | nearest ms (new → index) | index build ms | scan bound it/s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for (n, live, b, variant), paths in sorted(by.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2],
                                                                            VARIANTS.index(kv[0][3]))):
         rate = {p: r["mean_iterations_per_s"] for p, r in paths.items()}
-        base = rate.get("old", rate.get("new") if variant == "NONE" else None)
-        ratio = rate["index"] / base if "index" in rate and base else None
         near = " → ".join(fmt(paths[p]["nearest_ms"], ".3f") for p in ("new", "index") if p in paths)
         any_row = next(iter(paths.values()))
         lines.append(f"| {n} | {live:,} | {b} | {variant} | {fmt(rate.get('old'))} | {fmt(rate.get('new'))} |"
-                     f" {fmt(rate.get('index'))} | {fmt(ratio, '.2f')}{'×' if ratio else ''} | {near} |"
+                     f" {fmt(rate.get('index'))} | {ratio(rate.get('new'), rate.get('old'))} |"
+                     f" {ratio(rate.get('index'), rate.get('new'))} | {near} |"
                      f" {fmt(paths.get('index', {}).get('index_build_ms'), '.1f')} |"
                      f" {fmt(any_row['scan_bound_iterations_per_s'])} |")
     if result.get("ompl"):

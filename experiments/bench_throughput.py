@@ -235,9 +235,14 @@ def _fill_caches(trees, problems, config, fns, cache):
 def grown_nodes(inst, live: int, cache_dir: str) -> dict:
     """A real RRT tree of ``live`` nodes on ``inst`` (NONE, seed 0, grown to capacity), cached as .npz."""
     path = os.path.join(cache_dir, f"{inst.name}_{live}.npz")
-    if os.path.exists(path):
-        with np.load(path) as z:
-            return {k: z[k] for k in ("states", "times", "parents")}
+    # A tree grown to capacity C is the first C nodes of the same seed's larger tree (capacity
+    # changes no result: tests/test_planner_rrt.py), so a larger cached tree serves too.
+    sizes = sorted(int(f[len(inst.name) + 1:-4]) for f in (os.listdir(cache_dir) if os.path.isdir(cache_dir) else [])
+                   if f.startswith(inst.name + "_") and f.endswith(".npz") and f[len(inst.name) + 1:-4].isdigit())
+    larger = next((size for size in sizes if size >= live), None)
+    if larger is not None:
+        with np.load(os.path.join(cache_dir, f"{inst.name}_{larger}.npz")) as z:
+            return {k: z[k][:live] for k in ("states", "times", "parents")}
     (res,) = plan_instances([inst], bind_variant("NONE", PlannerConfig(capacity=live)).config, seed=0,
                             max_iterations=200 * live, progress=False)
     if res.nodes < live:
@@ -471,7 +476,7 @@ def guided_table(args, plain_rows) -> tuple[list[dict], dict]:
                 for variant in args.variants:
                     # NONE has no heads: old and new are the same code.
                     paths = [p for p in args.paths if p != "old"] if variant == "NONE" else args.paths
-                    grown = args.tree_cache if args.trees == "grown" else None
+                    grown = args.tree_cache if args.trees == "grown" and n <= args.grown_max_robots else None
                     for r in guided(variant, n, live, b, paths, steer, distance, bandwidth, grown):
                         rows.append(r)
                         print(f"{variant:>8} {n:>3} {live:>6} {b:>3} {r['path']:>4} {r['iterations_per_s']:>8.0f} "
@@ -506,6 +511,9 @@ def main(argv=None) -> int:
     ap.add_argument("--ompl-seconds", type=float, default=10.0,
                     help="guided: run OMPL's control::RRT this long on each N's first map for its propagations/s (0: skip)")
     ap.add_argument("--tree-cache", default="runs/bench_trees", help="guided: folder of grown trees")
+    ap.add_argument("--grown-max-robots", type=int, default=8,
+                    help="guided: grown trees up to this N, uniform valid states above (growing 30k nodes of"
+                         " plain RRT at 16 robots takes hours); each row records which it used")
     args = ap.parse_args(argv)
     STEPS = args.steps_per_call or steps_per_call()
     sections = set(args.sections.split(","))

@@ -41,5 +41,7 @@ def test_guided_markdown_and_ratios_from_a_json(tmp_path):
     path.write_text(json.dumps({"machine": "m", "jax": "j", "load_average": 0.4, "guided": rows, "guided_ratios": ratios,
                                 "ompl": [{"N": 4, "planner": "OMPL-RRT", "propagations_per_s": 4000.0}]}))
     text = markdown_guided(str(path))
-    assert "| 8 | 30,000 | 1 | BOTH | 400 | 380 | 2,000 | 5.00× | 4.100 → 0.300 | 12.5 | 5,000 |" in text
+    assert "| 8 | 30,000 | 1 | BOTH | 400 | 380 | 2,000 | 0.95× | 5.26× | 4.100 → 0.300 | 12.5 | 5,000 |" in text
+    assert "| 4 | 1,000 | 1 | NONE |  |  | 9,000 |  |  | 0.100 | 12.5 | 5,000 |" in text  # no old, no new: no ratios
+    assert "trees: grown for N = 4, 8." in text
     assert "OMPL-RRT N = 4: 4,000 propagations/s" in text and "`BOTH_N8_30k_B1_index_over_old` 5.00" in text

@@ -55,6 +55,7 @@ from ldh_jax.moving import PARKED_UNTIL, MovingObstacles, moving_clearance
 from ldh_jax.observation import goal_parts, observe
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner import nn_index
+from ldh_jax.planner.lazy import only_if
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
 from ldh_jax.planner.nn_index import state_distance
 from ldh_jax.planner.tree import Tree, table_column, table_fields
@@ -218,19 +219,6 @@ def encode_node(tree: Tree, problem: Problem, x_new, config: PlannerConfig, stee
         return {}
     obs = observe(x_new, x_new, problem, config.observation)  # the sets only: the goal is unused
     return {name: fn.encode(obs) for name, fn in heads.items()}
-
-
-def only_if(pred, fn, *operands):
-    """``fn(*operands)`` where ``pred`` [] holds, zeros elsewhere, computed only when needed.
-
-    A one-trip ``while_loop``: unbatched it runs ``fn`` only if ``pred``; vmapped over maps
-    it runs once if any map's ``pred`` holds (keeping the zeros where it does not), since
-    a batched ``lax.cond`` would run ``fn`` always. For work whose result is used only
-    where ``pred`` holds, such as the encodings of a node whose write is dropped.
-    """
-    zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *operands))
-    _, out = jax.lax.while_loop(lambda c: c[0], lambda c: (jnp.zeros_like(c[0]), fn(*operands)), (pred, zeros))
-    return out
 
 
 def insert(tree: Tree, slot, x_new, t_new, parent, u, dt, cost, encode=None) -> tuple[Tree, jax.Array]:

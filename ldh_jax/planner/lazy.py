@@ -1,0 +1,19 @@
+"""Work done only where it is needed, under ``vmap`` too."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def only_if(pred, fn, *operands):
+    """``fn(*operands)`` where ``pred`` [] holds, zeros elsewhere, computed only when needed.
+
+    A one-trip ``while_loop``: unbatched it runs ``fn`` only if ``pred``; vmapped over maps
+    it runs once if any map's ``pred`` holds (keeping the zeros where it does not), since
+    a batched ``lax.cond`` would run ``fn`` always. For work whose result is used only
+    where ``pred`` holds, such as the encodings of a node whose write is dropped.
+    """
+    zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *operands))
+    _, out = jax.lax.while_loop(lambda c: c[0], lambda c: (jnp.zeros_like(c[0]), fn(*operands)), (pred, zeros))
+    return out
