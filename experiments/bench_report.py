@@ -57,6 +57,31 @@ def markdown_guided(path: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def markdown_plain(path: str) -> str:
+    """The plain-RRT section of one benchmark JSON (``--sections plain``), for ``<!-- plain:begin FILE -->``:
+    throughput by B and N, the capacity and prefix-tier step times, and memory."""
+    with open(path) as fh:
+        result = json.load(fh)
+    lines = [f"Machine: {result['machine']}, jax {result['jax']}, load average {result['load_average']:.1f} at the"
+             f" start; plain RRT (NONE) on trees of capacity {result['capacity']:,}.", "",
+             "| B | N | step [ms] | expansions/s | valid nodes/s | vs B = 1 |", "|---|---|---|---|---|---|"]
+    for r in result["throughput"]:
+        lines.append(f"| {r['B']} | {r['N']} | {r['step_ms']:.3f} | {r['expansions_per_s']:,.0f} | {r['nodes_per_s']:,.0f} |"
+                     f" {r['speedup_vs_B1']:.1f}× |")
+    cap = result["capacity_step_ms"]
+    small, big = cap["4096"]["step_ms"], cap["65536"]["step_ms"]
+    tiers = ", ".join(f"{t['prefix'] // 1024}k {t['step_ms']:.2f} ms" for t in result["prefix_tiers"])
+    mem = result["memory"]
+    lines += ["", f"- Step time at ~1k live nodes (N = 4): {small:.3f} ms at capacity 4k, {big:.3f} ms at 64k (ratio"
+              f" {result['capacity_ratio']:.2f}; target ≤ 1.5). By prefix tier (capacity 64k): {tiers}.",
+              f"- Memory: B = 100 maps × 16 robots × 50k capacity is estimated at"
+              f" {result['paper_scale_estimate_bytes'] / 1e9:.1f} GB (printed before allocating; a batch over the limit"
+              f" is refused with a one-line error); the benchmark's peak RSS"
+              + (" after allocating and running it" if not result.get("quick") else " (quick run: not allocated)")
+              + f" was {mem['rss_peak_mb'] / 1024:.1f} GB."]
+    return "\n".join(lines) + "\n"
+
+
 def guided_ratios(rows: list[dict]) -> dict:
     """The issue's two targets, where the rows hold them, from mean iterations/s over all calls.
 

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import json
 import math
 import os
 import platform
@@ -467,18 +468,34 @@ def guided_table(args, plain_rows) -> tuple[list[dict], dict]:
           " index = cached encodings and the exact nearest-node index")
     print(f"{'variant':>8} {'N':>3} {'live':>6} {'B':>3} {'path':>4} {'it/s':>8} {'nodes/s':>8} {'step ms':>8} "
           f"{'near ms':>8} {'heads ms':>8} {'edge ms':>8} {'ins ms':>7} {'scan bound it/s':>15}")
+    # Finished configurations are kept in OUT.partial.json as they end: a crashed or interrupted
+    # run resumes there (the same settings only), and the final JSON replaces it at the end.
+    partial = args.out + ".partial.json"
+    settings = {"robots": args.robots, "live": args.live, "variants": args.variants, "paths": args.paths,
+                "trees": args.trees, "grown_max_robots": args.grown_max_robots, "steps": steps_per_call()}
     rows = []
+    if os.path.exists(partial):
+        with open(partial) as fh:
+            saved = json.load(fh)
+        if saved.get("settings") == settings:
+            rows = saved["rows"]
+            print(f"resuming: {len(rows)} rows from {partial}")
+    done = {(r["variant"], r["N"], r["live"], r["B"]) for r in rows}
     for n in args.robots:
         best = max((r for r in plain_rows if r["N"] == n), key=lambda r: r["expansions_per_s"], default=None)
         batches = sorted({1, min(args.max_batch, best["B"] if best else 1)}) if args.batches is None else args.batches
         for live in args.live:
             for b in batches:
                 for variant in args.variants:
-                    # NONE has no heads: old and new are the same code.
-                    paths = [p for p in args.paths if p != "old"] if variant == "NONE" else args.paths
+                    paths = args.paths  # NONE too: its old path is the row-major scan without the node table
                     grown = args.tree_cache if args.trees == "grown" and n <= args.grown_max_robots else None
-                    for r in guided(variant, n, live, b, paths, steer, distance, bandwidth, grown):
-                        rows.append(r)
+                    if (variant, n, live, b) in done:
+                        continue
+                    jax.clear_caches()  # every configuration compiles its own kernels: do not keep them all
+                    new_rows = guided(variant, n, live, b, paths, steer, distance, bandwidth, grown)
+                    rows.extend(new_rows)
+                    atomic_write_json(partial, {"settings": settings, "rows": rows})
+                    for r in new_rows:
                         print(f"{variant:>8} {n:>3} {live:>6} {b:>3} {r['path']:>4} {r['iterations_per_s']:>8.0f} "
                               f"{r['nodes_per_s']:>8.0f} {r['step_ms']:>8.3f} {r['nearest_ms']:>8.3f} "
                               f"{r['heads_ms']:>8.3f} {r['edge_ms']:>8.3f} {r['insert_ms']:>7.3f} "
@@ -539,6 +556,8 @@ def main(argv=None) -> int:
         result["ompl"] = ompl_rates(args.robots, args.ompl_seconds) if args.ompl_seconds > 0 else []
         result["guided_ratios"] = guided_ratios(result["guided"])
     write_json(args.out, result)
+    if os.path.exists(args.out + ".partial.json"):
+        os.remove(args.out + ".partial.json")
     return 0
 
 

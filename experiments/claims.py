@@ -12,7 +12,8 @@ between ``<!-- results:begin DIR -->`` / ``<!-- results:end -->`` and
 (relative to the README), those between ``<!-- sweep:begin DIR -->`` / ``<!-- sweep:end -->``
 from a committed beta sweep (:func:`experiments.sweep.markdown_grid`), and those between
 ``<!-- bench:begin FILE -->`` / ``<!-- bench:end -->`` from a committed benchmark JSON
-(:func:`experiments.bench_report.markdown_guided`); ``--check`` exits 1 instead of writing when they differ.
+(:func:`experiments.bench_report.markdown_guided`; ``plain:begin`` for the plain-RRT table,
+:func:`~experiments.bench_report.markdown_plain`); ``--check`` exits 1 instead of writing when they differ.
 
 Every comparison is computed two ways: over all maps of the two cells (nodes and time of
 an unsolved map count with what it spent; cost over each variant's solved maps), and
@@ -63,7 +64,7 @@ PAPER = {
     ("sequential BOTH vs NONE", "nodes"): 88.0, ("sequential BOTH vs NONE", "failure rate"): 93.0,
 }
 
-SECTION = re.compile(r"(<!-- (results|claims|sweep|bench):begin (\S+) -->\n)(.*?)(<!-- \2:end -->)", re.S)
+SECTION = re.compile(r"(<!-- (results|claims|sweep|bench|plain):begin (\S+) -->\n)(.*?)(<!-- \2:end -->)", re.S)
 
 
 def load_rows(paths: Sequence[str]) -> list[dict]:
@@ -296,6 +297,10 @@ def render_readme(text: str, root: str) -> str:
             from experiments.bench_report import markdown_guided
 
             return m.group(1) + markdown_guided(os.path.join(root, directory)) + m.group(5)
+        if m.group(2) == "plain":  # a benchmark JSON (experiments.bench_throughput --sections plain)
+            from experiments.bench_report import markdown_plain
+
+            return m.group(1) + markdown_plain(os.path.join(root, directory)) + m.group(5)
         if directory not in cache:
             cache[directory] = sections(os.path.join(root, directory), link_from=root)
         return m.group(1) + cache[directory][m.group(2)] + m.group(5)

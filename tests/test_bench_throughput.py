@@ -45,3 +45,21 @@ def test_guided_markdown_and_ratios_from_a_json(tmp_path):
     assert "| 4 | 1,000 | 1 | NONE |  |  | 9,000 |  |  | 0.100 | 12.5 | 5,000 |" in text  # no old, no new: no ratios
     assert "trees: grown for N = 4, 8." in text
     assert "OMPL-RRT N = 4: 4,000 propagations/s" in text and "`BOTH_N8_30k_B1_index_over_old` 5.00" in text
+
+
+def test_plain_markdown_from_a_json(tmp_path):
+    import json
+
+    from experiments.bench_report import markdown_plain
+
+    rows = [{"B": 1, "N": 4, "step_ms": 0.02, "expansions_per_s": 50000.0, "nodes_per_s": 30000.0, "speedup_vs_B1": 1.0},
+            {"B": 16, "N": 4, "step_ms": 0.3, "expansions_per_s": 53333.0, "nodes_per_s": 25000.0, "speedup_vs_B1": 1.07}]
+    path = tmp_path / "plain.json"
+    path.write_text(json.dumps({"machine": "m", "jax": "j", "load_average": 0.5, "quick": False, "capacity": 4096,
+                                "throughput": rows, "capacity_step_ms": {"4096": {"step_ms": 0.44}, "65536": {"step_ms": 0.43}},
+                                "capacity_ratio": 0.43 / 0.44, "prefix_tiers": [{"prefix": 1024, "step_ms": 0.34}],
+                                "memory": {"rss_peak_mb": 3788.8}, "paper_scale_estimate_bytes": 3.8e9}))
+    text = markdown_plain(str(path))
+    assert "| 16 | 4 | 0.300 | 53,333 | 25,000 | 1.1× |" in text
+    assert "0.440 ms at capacity 4k, 0.430 ms at 64k (ratio 0.98" in text and "1k 0.34 ms" in text
+    assert "estimated at 3.8 GB" in text and "after allocating and running it was 3.7 GB" in text

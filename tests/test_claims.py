@@ -78,9 +78,9 @@ def test_the_readmes_generated_sections_agree_with_the_committed_results():
     with open(os.path.join(ROOT, "README.md")) as fh:
         text = fh.read()
     marked = claims.SECTION.findall(text)
-    assert {m[1] for m in marked} == {"results", "claims", "sweep", "bench"}, "README lost its generated sections"
-    for _, kind, directory, _, _ in marked:  # a bench marker names its JSON file, the others a run folder
-        path = os.path.join(ROOT, directory) if kind == "bench" else os.path.join(
+    assert {m[1] for m in marked} == {"results", "claims", "sweep", "bench", "plain"}, "README lost its generated sections"
+    for _, kind, directory, _, _ in marked:  # a bench or plain marker names its JSON file, the others a run folder
+        path = os.path.join(ROOT, directory) if kind in ("bench", "plain") else os.path.join(
             ROOT, directory, "sweep.csv" if kind == "sweep" else "results.csv")
         assert os.path.isfile(path), directory
     assert claims.render_readme(text, ROOT) == text, "run python -m experiments.claims --readme README.md"

@@ -105,7 +105,7 @@ def test_a_tiny_per_map_time_limit_stops_a_map_after_one_call():
     assert res.reason == "timeout" and res.iterations == steps and res.map_seconds > 0
 
 
-# 4-robot maps that plain RRT does not solve in 2048 expansions; one prefix tier (= capacity),
+# 4-robot maps that plain RRT does not solve in 6144 expansions; one prefix tier (= capacity),
 # so a map does the same work per step alone and in a batch.
 # Room for about a second of expansions per map, so that on an idle machine a map still ends on
 # its time limit, not on a full tree.
@@ -119,11 +119,13 @@ def share_maps():
 
 def test_a_map_gets_the_same_share_alone_and_in_a_batch_of_8(share_maps):
     cfg = bind_variant("NONE", SHARE).config
-    kw = dict(seed=0, max_iterations=2048, progress=False)
+    # 6144 expansions: enough chunk time that the host's fixed work per call (about 0.1-0.5 s,
+    # more on a loaded machine) cannot outweigh it now that a step takes ~0.05 ms.
+    kw = dict(seed=0, max_iterations=6144, progress=False)
     t0 = time.perf_counter()
     batch = plan_instances(share_maps, cfg, **kw)
     wall = time.perf_counter() - t0
-    assert all(r.reason == "max_iterations" and r.iterations == 2048 for r in batch)  # lock-step to the end
+    assert all(r.reason == "max_iterations" and r.iterations == 6144 for r in batch)  # lock-step to the end
     (alone,) = plan_instances(share_maps[:1], cfg, **kw)
     _same(alone, batch[0])
     # Batching does not speed up a CPU, so the same work costs about the same share (loose:
