@@ -58,7 +58,7 @@ from ldh_jax.planner import nn_index
 from ldh_jax.planner.lazy import only_if
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
 from ldh_jax.planner.nn_index import state_distance
-from ldh_jax.planner.tree import Tree, table_column, table_fields
+from ldh_jax.planner.tree import Tree, table_column, table_fields, table_rows
 from ldh_jax.problem import Problem
 from ldh_jax.types import SplitHead
 
@@ -147,6 +147,12 @@ def _psi_at(fn: SplitHead, cache: jax.Array, x: jax.Array, x_rand: jax.Array, co
     return fn.psi(cache, goal, x[..., 2:])
 
 
+def _points(tree: Tree) -> jax.Array:
+    """The node table's search rows, state and time: [4N + 1, C]."""
+    rows = table_rows(tree.num_robots)
+    return tree.table[rows["states"].start: rows["times"].stop]
+
+
 def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k: Optional[int], *, prefix: int):
     """Alg. 1 (2), the metric part: the nearest live node and (k given) the k nearest.
 
@@ -155,8 +161,7 @@ def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k:
     tree (:mod:`ldh_jax.planner.nn_index`) the same nodes come from the index instead.
     """
     if tree.nn_index is not None:
-        points = tree.table[: 4 * tree.num_robots + 1] if tree.table is not None else nn_index.points_of(
-            tree.states, tree.times)
+        points = _points(tree) if tree.table is not None else nn_index.points_of(tree.states, tree.times)
         _, best = nn_index.query(tree.nn_index, points, tree.count, x_rand, t_rand, lambda_t,
                                  config.velocity_weight, 1 if k is None else k)
         return best[0], (None if k is None else best)
@@ -172,7 +177,7 @@ def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k:
         return nearest, cand
     # Coordinate-major [4N + 1, P]: bit-identical distances, then the same argmin and top_k
     # orderings from a cheaper selection (nn_index.smallest_k).
-    points = tree.table[: 4 * tree.num_robots + 1, :prefix]
+    points = _points(tree)[:, :prefix]
     d = jnp.where(live, nn_index.block_distance(points, x_rand, t_rand, lambda_t, config.velocity_weight), jnp.inf)
     _, cand = nn_index.smallest_k(d, 1 if k is None else k)
     return cand[0], (None if k is None else cand)
@@ -189,9 +194,8 @@ def node_fields(tree: Tree, idx, *names: str) -> tuple:
 def distance_pick(tree: Tree, problem: Problem, cand, x_rand, t_rand, lambda_t, config: PlannerConfig,
                   distance_fn: DistanceFn) -> jax.Array:
     """Alg. 1 (2), the learned part: the candidate (cand [K]) with the least summed H_d."""
-    cached = tree.distance_cache is not None
     x, t = node_fields(tree, cand, "states", "times")  # [K, N, 4], [K]
-    if cached:
+    if tree.distance_cache is not None:
         h = _psi_at(distance_fn, tree.distance_cache[cand], x, x_rand, config)  # [K, N]
     else:
         obs = jax.vmap(observe, in_axes=(0, None, None, None))(x, x_rand, problem, config.observation)
