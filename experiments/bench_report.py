@@ -16,7 +16,7 @@ def markdown_guided(path: str) -> str:
     """The guided-expansion table of one benchmark JSON, for the README (``<!-- bench:begin FILE -->``).
 
     Iterations/s are means over all timed calls (index rebuilds included); the nearest-search
-    component is shown for the brute-force scan (``new``) and the index.
+    component is shown for the brute-force scan (``new``), the search ahead and the index.
     """
 
     with open(path) as fh:
@@ -33,18 +33,18 @@ def markdown_guided(path: str) -> str:
     trees = "; ".join(f"{kind} for N = {', '.join(map(str, sorted(ns)))}" for kind, ns in sorted(kinds.items()))
     lines = [f"Machine: {result['machine']}, jax {result['jax']}, load average {result['load_average']:.1f} at the"
              f" start; trees: {trees}.", "",
-             "| N | live nodes | B | variant | old it/s | new it/s | index it/s | new / old | index / new"
-             " | nearest ms (new → index) | index build ms | scan bound it/s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| N | live nodes | B | variant | old it/s | new it/s | ahead it/s | index it/s | new / old | ahead / old"
+             " | index / new | nearest ms (new → ahead → index) | index build ms | scan bound it/s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for (n, live, b, variant), paths in sorted(by.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2],
                                                                            VARIANTS.index(kv[0][3]))):
         rate = {p: r["mean_iterations_per_s"] for p, r in paths.items()}
-        near = " → ".join(fmt(paths[p]["nearest_ms"], ".3f") for p in ("new", "index") if p in paths)
+        near = " → ".join(fmt(paths[p]["nearest_ms"], ".3f") for p in ("new", "ahead", "index") if p in paths)
         any_row = next(iter(paths.values()))
         lines.append(f"| {n} | {live:,} | {b} | {variant} | {fmt(rate.get('old'))} | {fmt(rate.get('new'))} |"
-                     f" {fmt(rate.get('index'))} | {ratio(rate.get('new'), rate.get('old'))} |"
-                     f" {ratio(rate.get('index'), rate.get('new'))} | {near} |"
-                     f" {fmt(paths.get('index', {}).get('index_build_ms'), '.1f')} |"
+                     f" {fmt(rate.get('ahead'))} | {fmt(rate.get('index'))} | {ratio(rate.get('new'), rate.get('old'))} |"
+                     f" {ratio(rate.get('ahead'), rate.get('old'))} | {ratio(rate.get('index'), rate.get('new'))} |"
+                     f" {near} | {fmt(paths.get('index', {}).get('index_build_ms'), '.1f')} |"
                      f" {fmt(any_row['scan_bound_iterations_per_s'])} |")
     if result.get("ompl"):
         lines += ["", "The OMPL peer on the first bench map of each N (one propagation and its collision check"
@@ -94,12 +94,12 @@ def guided_ratios(rows: list[dict]) -> dict:
     rate = lambda r: r["mean_iterations_per_s"]  # noqa: E731
     for b in sorted({r["B"] for r in rows}):
         old = pick(variant="BOTH", N=8, live=30000, B=b, path="old")
-        for path in ("new", "index"):
+        for path in ("new", "ahead", "index"):
             new = pick(variant="BOTH", N=8, live=30000, B=b, path=path)
             if old and new:
                 out[f"BOTH_N8_30k_B{b}_{path}_over_old"] = rate(new) / rate(old)
         for v in VARIANTS:
-            for path in ("new", "index"):
+            for path in ("new", "ahead", "index"):
                 small, big = pick(variant=v, N=4, live=1000, B=b, path=path), pick(variant=v, N=4, live=30000, B=b, path=path)
                 if small and big:
                     out[f"{v}_N4_B{b}_{path}_1k_over_30k"] = rate(small) / rate(big)

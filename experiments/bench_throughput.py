@@ -59,8 +59,8 @@ from ldh_jax.planner import nn_index
 from ldh_jax.planner.engine import _build_indexes, attach_caches, estimate_memory, padded_obstacles
 from ldh_jax.planner.config import EngineConfig
 from ldh_jax.planner.rrt import (
-    approx_steer, distance_pick, encode_node, insert, learned_steer, node_encodings, node_fields, sample_target,
-    scan_nearest,
+    approx_steer, distance_pick, encode_node, insert, learned_steer, look_ahead, node_encodings, node_fields,
+    sample_target, scan_nearest,
 )
 from ldh_jax.planner.tree import node_table, prefix_for, tree_nbytes
 from ldh_jax.problem import stack_problems
@@ -288,8 +288,13 @@ def synthetic_trees(maps, live: int, config, fns, cache, seed=0, grown: str | No
     return trees, problems, keys, jnp.full((len(maps),), 2**31 - 1, jnp.int32)
 
 
-def _components(config, steer_fn, distance_fn, prefix):
-    """Jitted kernels [B] of the step's parts, each repeated COMPONENT_REPS times: name -> fn."""
+def _components(config, steer_fn, distance_fn, prefix, ahead: int = 0):
+    """Jitted kernels [B] of the step's parts, each repeated COMPONENT_REPS times: name -> fn.
+
+    ``ahead`` > 1: the nearest part is one :func:`look_ahead` of that many steps per
+    repetition plus one step's scan of the nodes added since, so dividing by COMPONENT_REPS
+    gives ``ahead`` steps' search: :func:`guided` divides it by ``ahead`` as well.
+    """
     def inputs(tree, problem, key, i):
         k_t, k_s = jax.random.split(jax.random.fold_in(key, i))
         x_rand, t_rand, _ = sample_target(k_t, problem, config)
@@ -298,6 +303,12 @@ def _components(config, steer_fn, distance_fn, prefix):
     def nearest(tree, problem, key, i):
         x_rand, t_rand, _, _ = inputs(tree, problem, key, i)
         k = None if distance_fn is None else config.k_nearest
+        if ahead > 1:
+            found = look_ahead(tree.replace(iterations=tree.iterations + i * ahead), problem, key, config, k,
+                               prefix=prefix, steps=ahead)
+            near, cand = scan_nearest(tree, found.x_rand[0], found.t_rand[0], config.lambda_t, config, k,
+                                      prefix=prefix, ahead=(found, 0))
+            return near + jnp.sum(found.slots) + (0 if cand is None else jnp.sum(cand))
         near, cand = scan_nearest(tree, x_rand, t_rand, config.lambda_t, config, k, prefix=prefix)
         return near + (0 if cand is None else jnp.sum(cand))
 
@@ -390,10 +401,15 @@ def guided(variant: str, n: int, live: int, batch: int, paths: list[str], steer,
     for path in paths:
         cache = tuple(path != "old" and fn is not None for fn in fns)
         trees, problems, keys, budgets = synthetic_trees(maps, live, config, fns, cache, grown=grown)
+        # No goal set: a solved tree stops iterating, and the learned heads solve some of
+        # these maps within the timed calls (the goal check itself still runs every step).
+        problems = problems.replace(goal_threshold=jnp.full_like(problems.goal_threshold, -1.0))
         if path == "old":  # the code path before this work: row-major scan, heads on full observations
             trees = trees.replace(table=None)
         run = functools.partial(run_chunk, problems=problems, keys=keys, budgets=budgets, config=config,
                                 steer_fn=fns[0], distance_fn=fns[1], prefix=prefix, num_steps=steps)
+        if path == "ahead":
+            run = functools.partial(run, ahead=steps)
         if path == "index":
             run = _index_runner(run, config, prefix, steps)
         t0 = time.perf_counter()
@@ -421,8 +437,10 @@ def guided(variant: str, n: int, live: int, batch: int, paths: list[str], steer,
         (it0, n0), it1, n1 = r["start"], int(trees.iterations.sum()), int(trees.count.sum())
         dt, median = float(np.sum(per_call)), float(np.median(per_call))
         split = {}
-        for name, fn in _components(config, *fns, prefix).items():
-            split[name + "_ms"] = 1e3 * _time(fn, trees, r["problems"], r["keys"], repeats=3) / COMPONENT_REPS
+        ahead = steps if path == "ahead" else 0
+        for name, fn in _components(config, *fns, prefix, ahead).items():
+            per = COMPONENT_REPS * (ahead if name == "nearest" and ahead else 1)
+            split[name + "_ms"] = 1e3 * _time(fn, trees, r["problems"], r["keys"], repeats=3) / per
         if path == "index":  # the components above read the index as the calls left it
             shape = nn_index.layout(n, prefix, steps)
             del shape["size"]
@@ -520,9 +538,10 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", default=None, help="guided: comma list (default all four; quick NONE,BOTH)")
     ap.add_argument("--batches", type=_ints, default=None, help="guided: B values (default 1 and the plain table's best B)")
     ap.add_argument("--max-batch", type=int, default=16, help="guided: cap on the best B (memory)")
-    ap.add_argument("--paths", default="old,new,index",
+    ap.add_argument("--paths", default="old,new,ahead,index",
                     help="guided: comma list of old (no encoding cache, row-major brute-force scan), new (cache, "
-                         "coordinate-major brute-force scan), index (cache + index)")
+                         "coordinate-major brute-force scan), ahead (new, searching a call's steps ahead in one "
+                         "pass), index (cache + index)")
     ap.add_argument("--trees", default="grown", choices=("grown", "synthetic"),
                     help="guided: real RRT trees grown by the planner (cached in --tree-cache), or uniform valid states")
     ap.add_argument("--ompl-seconds", type=float, default=10.0,

@@ -144,3 +144,60 @@ def test_blocked_selection_matches_argmin_and_top_k_ties_included(m):
         assert int(near) == int(want_near)
         np.testing.assert_array_equal(np.asarray(pos), np.asarray(want_pos))
         np.testing.assert_array_equal(np.asarray(vals), -np.asarray(neg))
+
+
+@functools.partial(jax.jit, static_argnames=("k", "extra"))
+def _ahead(points, count, x, t, lt, k, extra):
+    from ldh_jax.planner.nn_index import nearest_ahead
+
+    return nearest_ahead(points, count, x, t, lt, W, k, extra)
+
+
+@pytest.mark.parametrize("n, capacity, count", [(2, 1024, 1000), (4, 3000, 2999), (3, 512, 7)])
+def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capacity, count):
+    # nearest_ahead finds T targets' k nearest from one matrix product and exact distances
+    # of the candidates; where it says exact, it must give the scan's nodes and distances
+    # (bit for bit, ties to the lower slot). Lattice trees with duplicates, lattice and
+    # jittered targets, targets on nodes, lambda_t 0 and not; 7 live nodes: fewer than k.
+    rng = np.random.default_rng(capacity)
+    states, times = lattice_tree(rng, capacity, count, n)
+    qs = queries(rng, n, 24, states, count)
+    x = jnp.stack([q[0] for q in qs])
+    t = jnp.asarray([q[1] for q in qs], jnp.float32)
+    lt = jnp.asarray([q[2] for q in qs], jnp.float32)
+    points = points_of(states, times)
+    for k in (1, 10):
+        d, s, exact = _ahead(points, count, x, t, lt, k=k, extra=16)
+        assert np.mean(np.asarray(exact)) >= 0.5, "the bound should certify most targets"
+        for j, (xq, tq, lq) in enumerate(qs):
+            _, want_s, want_d = brute(states, times, count, xq, tq, lq, k)
+            if exact[j]:
+                np.testing.assert_array_equal(np.asarray(d[j]), np.asarray(want_d))
+                live = np.isfinite(np.asarray(want_d))
+                np.testing.assert_array_equal(np.asarray(s[j])[live], np.asarray(want_s)[live])
+        if count < k:
+            assert not np.isfinite(np.asarray(d)[:, count:]).any()
+
+
+@pytest.mark.parametrize("variant, bound", [("BOTH", "tight"), ("NONE", "tight"), ("BOTH", "useless")])
+def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, bound, monkeypatch):
+    # nn="ahead": one pass finds the nearest nodes of 16 steps; each step adds the nodes
+    # inserted since, and scans the whole tree where the list is not certified. A useless
+    # bound (a rounding slack so large that every bound is the time term alone) picks
+    # wrong candidates and certifies none of them: only the fallback scan keeps the trees.
+    # 40 steps per call: two blocks of 16 and 8 steps one at a time; small tiers change
+    # the prefix during the run. BOTH with beta_d = 0.5: the 1-NN and the K-NN pre-filter.
+    from ldh_jax.planner import nn_index
+
+    if bound == "useless":
+        monkeypatch.setattr(nn_index, "ahead_slack", lambda n: 1e6)
+    jax.clear_caches()  # a kernel compiled with the other bound must not be reused
+    b = bind_variant(variant, PlannerConfig(capacity=1024, tier_base=256), *analytic_heuristics())
+    config = b.config.replace(beta_d=0.5) if variant == "BOTH" else b.config
+    maps = generate_maps(4, 0.1, 2, 0)
+    kw = dict(steer_fn=b.steer_fn, distance_fn=b.distance_fn, seed=5, max_iterations=1200, progress=False)
+    plain = plan_instances(maps, config, engine=EngineConfig(nn="brute", steps_per_call=40), **kw)
+    ahead = plan_instances(maps, config, engine=EngineConfig(nn="ahead", ahead_steps=16, steps_per_call=40), **kw)
+    jax.clear_caches()
+    assert max(r.nodes for r in plain) > 256, "the trees should pass a tier change"
+    _same_plans(plain, ahead)

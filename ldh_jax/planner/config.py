@@ -63,7 +63,7 @@ BACKEND_DEFAULTS: dict[str, dict] = {
     "gpu": {"chunk_seconds": 1.0, "steps_per_call": 128, "nn": "brute"},
     "tpu": {"chunk_seconds": 1.0, "steps_per_call": 128, "nn": "brute"},
 }
-NN_SEARCHES = ("brute", "index")
+NN_SEARCHES = ("brute", "ahead", "index")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,7 +76,8 @@ class EngineConfig:
     obstacle_bucket: int = 8  # obstacle slots are padded to a multiple of this (fewer compiled shapes)
     devices: Optional[int] = None  # local devices the map axis is sharded over; None: all of them
     node_cache: bool = True  # cache learned heads' set encodings per tree node (same plans, faster); off where memory is short
-    nn: Optional[str] = None  # nearest search, "brute" or "index" (same plans); None: per backend
+    nn: Optional[str] = None  # nearest search, "brute", "ahead" or "index" (same plans); None: per backend
+    ahead_steps: int = 32  # with nn="ahead", the steps whose nearest nodes one pass finds (see rrt.look_ahead)
     index_min_prefix: int = 4096  # with nn="index", trees whose search prefix is below this scan by brute force
 
     def __post_init__(self):

@@ -427,7 +427,8 @@ def _index(batch: Batch, config: PlannerConfig, engine: EngineConfig, prefix: in
     return batch, max(1, min(calls, (tail - batch.index_age) // steps))
 
 
-def _run(batch: Batch, config: PlannerConfig, fns: tuple, prefix: int, calls: int, steps: int, mesh) -> tuple[Batch, float]:
+def _run(batch: Batch, config: PlannerConfig, fns: tuple, prefix: int, calls: int, steps: int, mesh,
+         ahead: int = 0) -> tuple[Batch, float]:
     """``calls`` calls of ``steps`` expansions, dispatched without waiting; one sync at the end.
 
     Returns the new batch and the chunk's wall time without compilation [s].
@@ -436,7 +437,7 @@ def _run(batch: Batch, config: PlannerConfig, fns: tuple, prefix: int, calls: in
     trees = batch.trees
     for _ in range(calls):
         trees = run_chunk(trees, batch.problems, batch.keys, batch.budgets, config, *fns, batch.moving,
-                          prefix=prefix, num_steps=steps, mesh=mesh)
+                          prefix=prefix, num_steps=steps, mesh=mesh, ahead=ahead)
     trees.count.block_until_ready()
     wall = time.perf_counter() - t0
     age = batch.index_age + calls * steps if trees.nn_index is not None else 0
@@ -486,7 +487,8 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
         prefix, calls = _schedule(batch, ledger, step_time, clock, options, config, engine, shards)
         if engine.nn == "index":
             batch, calls = _index(batch, config, engine, prefix, calls)
-        batch, work = _run(batch, config, fns, prefix, calls, engine.steps_per_call, mesh)
+        ahead = engine.ahead_steps if engine.nn == "ahead" else 0
+        batch, work = _run(batch, config, fns, prefix, calls, engine.steps_per_call, mesh, ahead)
         ledger.charge(batch, work, shards)
         step_time[(len(batch.slots), prefix)] = work / (calls * engine.steps_per_call)
         bar.set_postfix(nodes=int(batch.count[batch.live].sum()), B=len(batch.slots), P=prefix, refresh=False)

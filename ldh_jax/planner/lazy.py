@@ -15,5 +15,12 @@ def only_if(pred, fn, *operands):
     where ``pred`` holds, such as the encodings of a node whose write is dropped.
     """
     zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *operands))
-    _, out = jax.lax.while_loop(lambda c: c[0], lambda c: (jnp.zeros_like(c[0]), fn(*operands)), (pred, zeros))
+
+    def body(c):
+        # Tied to the loop's predicate, the work is not loop-invariant: XLA would otherwise
+        # hoist it out of the loop (while-loop invariant code motion) and always run it.
+        go, ops = jax.lax.optimization_barrier((c[0], operands))
+        return jnp.zeros_like(go), fn(*ops)
+
+    _, out = jax.lax.while_loop(lambda c: c[0], body, (pred, zeros))
     return out

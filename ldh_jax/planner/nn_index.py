@@ -316,3 +316,69 @@ def query(index: NNIndex, points: jax.Array, count: jax.Array, x_rand: jax.Array
 
     _, best_d, best_s = jax.lax.while_loop(more, scan, (lb, best_d, best_s))
     return best_d, best_s
+
+
+# --- The search of several iterations at once ------------------------------------------
+#
+# A step's target depends only on the map's key and the iteration number, so the targets
+# of the next T iterations are known before any of them runs. ``nearest_ahead`` finds the
+# k nearest of all T among the nodes already in the tree in one pass: the cross terms of
+# the squared distances are one [T, 4N] x [4N, P] matrix product (a GEMM reads each node
+# once for all T targets, where the scan reads it once per target), which gives a lower
+# bound of every node's distance; the nodes of least bound then get their exact distances
+# from :func:`block_distance`. Nodes inserted during the T steps are scanned by each step
+# itself (at most T - 1), and a step whose bound could not certify its k nearest scans
+# the whole tree as before (``exact`` False), so every step gets what the scan gives.
+
+AHEAD_EXTRA = 16  # candidates beyond k whose exact distance a target gets
+_U = 2.0**-24  # float32 unit roundoff
+AHEAD_REL = 1e-5  # relative shrink of a bound: covers the rounding of the exact expression (~(4N + 5) u)
+
+
+def ahead_slack(num_robots: int) -> float:
+    """E / (sqrt(|x|^2) + sqrt(|s|^2))^2: a bound on the rounding of the expanded squared distance.
+
+    ``|x|^2 - 2 x.s + |s|^2`` in float32, each term a sum of 4N products, is within
+    ``gamma_(4N+1) (|x|^2 + 2|x.s| + |s|^2) + 2u (...)`` of the true value (a dot product's
+    standard bound, whatever the summation order a GEMM uses), and ``|x.s| <= |x||s|``.
+    Doubled for the rounding of the norms themselves.
+    """
+    return 2.0 * (4 * num_robots + 4) * _U * (1.0 + 1e-3)
+
+
+def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand: jax.Array, lambda_t: jax.Array,
+                  velocity_weight, k: int, extra: int = AHEAD_EXTRA):
+    """The k nearest of slots [0, count) to each of T targets, certified: (dist [T, k], slots [T, k], exact [T]).
+
+    ``points`` [4N + 1, P] (the node table's search rows over the scanned prefix),
+    x_rand [T, N, 4], t_rand [T], lambda_t [T]. Ordered by (distance, slot), as the scan
+    orders them; distances are :func:`block_distance`'s, bit for bit. Entries past the
+    live nodes are +inf. ``exact[t]`` is False where a node outside the ``k + extra`` of
+    least bound might still be nearer than the k-th found: that target must be scanned.
+    """
+    t_n, n = x_rand.shape[:2]
+    prefix = points.shape[-1]
+    m = min(k + extra, prefix)
+    w2 = jnp.tile(jnp.stack([1.0, 1.0, velocity_weight**2, velocity_weight**2]).astype(points.dtype), n)  # [4N]
+    s = x_rand.reshape(t_n, 4 * n)
+    x = points[: 4 * n]
+    cross = jnp.matmul(s * w2, x, precision=jax.lax.Precision.HIGHEST)  # [T, P]
+    # A product too: as a reduction over the major axis XLA:CPU is ~30x slower, and as an
+    # elementwise sum of rows it is fused into (recomputed by) the [T, P] bound below.
+    nx = jnp.matmul(w2[None], x * x, precision=jax.lax.Precision.HIGHEST)[0]  # [P]
+    ns = jnp.sum(w2 * s * s, axis=1)  # [T]
+    sq = nx[None, :] - 2.0 * cross + ns[:, None]
+    err = ahead_slack(n) * (jnp.sqrt(nx)[None, :] + jnp.sqrt(ns)[:, None]) ** 2
+    lb = jnp.sqrt(jnp.maximum(sq - err, 0.0)) + lambda_t[:, None] * jnp.abs(points[-1][None, :] - t_rand[:, None])
+    live = jnp.arange(prefix) < count
+    lb = jnp.where(live[None, :], lb * (1.0 - AHEAD_REL), jnp.inf)
+    lb_m, cand = jax.vmap(smallest_k, in_axes=(0, None))(lb, m)  # [T, m]: bounds ascending
+    cand = jnp.sort(cand, axis=-1)  # by slot, so top_k's ties below go to the lower slot
+    cols = jnp.moveaxis(points[:, cand], 1, 0)  # [T, 4N + 1, m]
+    d = jax.vmap(block_distance, in_axes=(0, 0, 0, 0, None))(cols, x_rand, t_rand, lambda_t, velocity_weight)
+    d = jnp.where(cand < count, d, jnp.inf)
+    neg, pos = jax.lax.top_k(-d, k)  # [T, k] by (distance, slot)
+    d, slots = -neg, jnp.take_along_axis(cand, pos, axis=-1)
+    # A node outside the candidates has distance >= its bound >= the largest candidate bound.
+    exact = (jnp.max(lb_m, axis=-1) > d[:, -1]) | jnp.isinf(jnp.max(lb_m, axis=-1)) | (m >= prefix)
+    return d, slots, exact

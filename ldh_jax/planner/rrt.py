@@ -29,6 +29,14 @@ numbers were not at hand when these comments were written: check them against th
   (6) add x_new to the tree with its parent, control, duration and cost .. :func:`expand`
   (7) goal check: x_new in the joint goal set ends the search ......... :func:`expand`
 
+Searching ahead (``run_chunk(..., ahead=T)``): the targets of a map's next T iterations
+depend only on its key and iteration count, so :func:`look_ahead` draws them before the
+T steps and finds each one's nearest nodes among those already in the tree in one pass
+(:func:`ldh_jax.planner.nn_index.nearest_ahead`: one matrix product for all T, then exact
+distances for the candidates). Each step then scans only the nodes added since, and a
+step whose candidates the bound could not certify scans the whole tree. The steps get the
+same targets and the same nearest nodes as without it, so the trees are the same (tested).
+
 Cached encodings: a learned head that is a :class:`ldh_jax.types.SplitHead` reads the
 obstacle and neighbour sets only through its encoder, and those sets (like the velocity
 part) depend only on the node, not on x_rand. :func:`with_caches` gives the tree a
@@ -47,6 +55,7 @@ from typing import Optional
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 from jax.sharding import Mesh
 
 from ldh_jax.distributed import over_maps
@@ -153,13 +162,91 @@ def _points(tree: Tree) -> jax.Array:
     return tree.table[rows["states"].start: rows["times"].stop]
 
 
-def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k: Optional[int], *, prefix: int):
+@struct.dataclass
+class Ahead:
+    """The targets of one map's next T iterations and their nearest nodes then in the tree (:func:`look_ahead`)."""
+
+    x_rand: jax.Array  # [T, N, 4]
+    t_rand: jax.Array  # [T]
+    is_goal: jax.Array  # [T] bool
+    dist: jax.Array  # [T, k] the k smallest distances among slots [0, count), by (distance, slot); +inf past them
+    slots: jax.Array  # [T, k] int32 their slots
+    exact: jax.Array  # [T] bool: False where the step must scan the whole tree instead
+    count: jax.Array  # [] int32 the tree's count when these were found
+
+
+def iteration_keys(key: jax.Array, iteration) -> jax.Array:
+    """The five keys of one iteration: target, pick, dt, steer, mix ([5] keys)."""
+    return jax.random.split(jax.random.fold_in(key, iteration), 5)
+
+
+def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConfig, k: Optional[int], *,
+               prefix: int, steps: int) -> Ahead:
+    """Alg. 1 (1) and the metric part of (2) for the next ``steps`` iterations of one map, in one pass.
+
+    The targets are those :func:`expand` would draw at iterations ``tree.iterations + j``
+    (the iteration count of a map that is still active); the nearest nodes are over the
+    live slots of ``[0, prefix)`` as the tree is now.
+    """
+    its = tree.iterations + jnp.arange(steps, dtype=jnp.int32)
+    keys = jax.vmap(lambda i: iteration_keys(key, i)[0])(its)
+    x_rand, t_rand, is_goal = jax.vmap(sample_target, in_axes=(0, None, None))(keys, problem, config)
+    lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)
+    points, k = _points(tree)[:, :prefix], 1 if k is None else k
+    dist, slots, exact = nn_index.nearest_ahead(points, tree.count, x_rand, t_rand, lambda_t,
+                                                config.velocity_weight, k, extra=nn_index.AHEAD_EXTRA)
+    # A goal target ignores time, and a tree holds many nodes at nearly the same state, so
+    # the bound rarely certifies it; but it is the same target every time: one exact scan
+    # serves all of them (lambda_t = 0 makes the time term 0, whatever t_rand is).
+    goal_d, goal_s = only_if(jnp.any(is_goal), functools.partial(_goal_nearest, k=k), points, tree.count,
+                             problem.goal, config.velocity_weight)
+    dist = jnp.where(is_goal[:, None], goal_d[None], dist)
+    slots = jnp.where(is_goal[:, None], goal_s[None], slots)
+    exact = exact | is_goal
+    return Ahead(x_rand=x_rand, t_rand=t_rand, is_goal=is_goal, dist=dist, slots=slots, exact=exact,
+                 count=tree.count)
+
+
+def _goal_nearest(points, count, goal, velocity_weight, k: int):
+    """The k nearest live slots to the goal under the metric with lambda_t = 0, as the scan finds them."""
+    d = nn_index.block_distance(points, goal, 0.0, 0.0, velocity_weight)
+    return nn_index.smallest_k(jnp.where(jnp.arange(points.shape[-1]) < count, d, jnp.inf), k)
+
+
+def _nearest_since(tree: Tree, ahead: Ahead, j, x_rand, t_rand, lambda_t, config: PlannerConfig, k: int):
+    """The k nearest from step j's look-ahead list and the nodes added since it was made."""
+    steps = ahead.t_rand.shape[0]
+    start = jnp.minimum(ahead.count, tree.capacity - steps)  # a static-size slice that stays in the buffer
+    fresh = start + jnp.arange(steps, dtype=jnp.int32)
+    block = jax.lax.dynamic_slice_in_dim(_points(tree), start, steps, axis=1)
+    d = nn_index.block_distance(block, x_rand, t_rand, lambda_t, config.velocity_weight)
+    d = jnp.where((fresh >= ahead.count) & (fresh < tree.count), d, jnp.inf)
+    # Older nodes first, each part in (distance, slot) order: top_k's ties go to the lower slot.
+    dd, ss = jnp.concatenate([ahead.dist[j], d]), jnp.concatenate([ahead.slots[j], fresh])
+    neg, pos = jax.lax.top_k(-dd, k)
+    # Past the live nodes the scan gives slots that are not nodes (>= count): so does this.
+    cand = jnp.where(jnp.isfinite(neg), ss[pos], jnp.minimum(tree.count, tree.capacity - 1))
+    return cand[0], cand
+
+
+def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k: Optional[int], *, prefix: int,
+                 ahead: Optional[tuple[Ahead, jax.Array]] = None):
     """Alg. 1 (2), the metric part: the nearest live node and (k given) the k nearest.
 
     Scans slots [0, prefix) under ``state_distance + lambda_t |t - t_rand|``; ties go to
     the lowest slot. Returns (nearest [] int, cand [k] int or None). With an index on the
-    tree (:mod:`ldh_jax.planner.nn_index`) the same nodes come from the index instead.
+    tree (:mod:`ldh_jax.planner.nn_index`) the same nodes come from the index instead;
+    with ``ahead`` (this step's :class:`Ahead` and its index j in it), from the list found
+    ahead and the nodes added since, or from the scan where the list is not certified.
     """
+    if ahead is not None:
+        look, j = ahead
+        nearest, cand = _nearest_since(tree, look, j, x_rand, t_rand, lambda_t, config, 1 if k is None else k)
+        exact = look.exact[j]
+        scan = functools.partial(scan_nearest, config=config, k=1 if k is None else k, prefix=prefix)
+        full = only_if(~exact, scan, tree, x_rand, t_rand, lambda_t)
+        nearest = jnp.where(exact, nearest, full[0])
+        return nearest, (None if k is None else jnp.where(exact, cand, full[1]))
     if tree.nn_index is not None:
         points = _points(tree) if tree.table is not None else nn_index.points_of(tree.states, tree.times)
         _, best = nn_index.query(tree.nn_index, points, tree.count, x_rand, t_rand, lambda_t,
@@ -255,12 +342,14 @@ def expand(
     steer_fn: Optional[SteerFn],
     distance_fn: Optional[DistanceFn],
     moving: Optional[MovingObstacles] = None,
+    ahead: Optional[tuple[Ahead, jax.Array]] = None,
     *,
     prefix: int,
 ) -> Tree:
     """One RRT iteration on one map (unbatched); nearest search reads slots [0, prefix).
 
     Requires prefix >= tree.count. ``budget`` [] is the iteration limit of this map.
+    ``ahead``: this step's :class:`Ahead` and its index in it (see :func:`run_chunk`).
     A head runs from the tree's encoding cache when the tree has one for it (see
     :func:`with_caches`), otherwise on full observations. ``moving``: other robots'
     planned trajectories, checked exactly in time along the edge (the sequential
@@ -268,15 +357,18 @@ def expand(
     """
     capacity = tree.capacity
     active = (~tree.solved) & (tree.iterations < budget) & (tree.count < capacity)
-    k_target, k_pick, k_dt, k_steer, k_mix = jax.random.split(jax.random.fold_in(key, tree.iterations), 5)
-    # Alg. 1 (1): x_rand with goal bias mu.
-    x_rand, t_rand, is_goal = sample_target(k_target, problem, config)
+    k_target, k_pick, k_dt, k_steer, k_mix = iteration_keys(key, tree.iterations)
+    # Alg. 1 (1): x_rand with goal bias mu (drawn ahead, from the same key, when searching ahead).
+    if ahead is None:
+        x_rand, t_rand, is_goal = sample_target(k_target, problem, config)
+    else:
+        x_rand, t_rand, is_goal = ahead[0].x_rand[ahead[1]], ahead[0].t_rand[ahead[1]], ahead[0].is_goal[ahead[1]]
     lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)  # the goal set has no time
 
     # Alg. 1 (2): nearest node over the live prefix only, or, with probability beta_d, the
     # best of the K nearest under H_d.
     k = None if distance_fn is None else config.k_nearest
-    nearest, cand = scan_nearest(tree, x_rand, t_rand, lambda_t, config, k, prefix=prefix)
+    nearest, cand = scan_nearest(tree, x_rand, t_rand, lambda_t, config, k, prefix=prefix, ahead=ahead)
     if distance_fn is not None:
         guided = distance_pick(tree, problem, cand, x_rand, t_rand, lambda_t, config, distance_fn)
         nearest = jnp.where(jax.random.uniform(k_pick) < config.beta_d, guided, nearest)
@@ -320,7 +412,13 @@ def expand(
     )
 
 
-@functools.partial(jax.jit, static_argnames=("prefix", "num_steps", "mesh"), donate_argnames=("trees",))
+def ahead_steps(trees: Tree, requested: int) -> int:
+    """The look-ahead a batch of trees can use: ``requested``, or 0 where the step cannot search ahead."""
+    usable = trees.table is not None and trees.nn_index is None and trees.capacity >= requested
+    return requested if requested > 1 and usable else 0
+
+
+@functools.partial(jax.jit, static_argnames=("prefix", "num_steps", "mesh", "ahead"), donate_argnames=("trees",))
 def run_chunk(
     trees: Tree,
     problems: Problem,
@@ -334,6 +432,7 @@ def run_chunk(
     prefix: int,
     num_steps: int,
     mesh: Optional[Mesh] = None,
+    ahead: int = 0,
 ) -> Tree:
     """``num_steps`` expansions of B maps in lock-step.
 
@@ -354,15 +453,31 @@ def run_chunk(
       mesh: static; None runs on one device. Otherwise the batched arguments are laid out
         over the mesh's map axis (B a multiple of its size) and each device steps its own
         maps (``shard_map``, no communication); config and heuristics are replicated.
+      ahead: static; T > 1 searches the nearest nodes of T steps at a time (:func:`look_ahead`;
+        the same trees, fewer passes over the nodes); 0 or 1, or a tree without a node table
+        or with an index, searches step by step.
     """
-    step = jax.vmap(
-        functools.partial(expand, prefix=prefix), in_axes=(0, 0, 0, 0, None, None, None, 0)
-    )
+    axes = (0, 0, 0, 0, None, None, None, 0)
+    step = jax.vmap(functools.partial(expand, prefix=prefix), in_axes=axes)
+    step_ahead = jax.vmap(functools.partial(expand, prefix=prefix), in_axes=axes + ((0, None),))
+    ahead = ahead_steps(trees, ahead)
+    k = None if distance_fn is None else config.k_nearest
+    look = jax.vmap(functools.partial(look_ahead, k=k, prefix=prefix, steps=ahead), in_axes=(0, 0, 0, None))
 
     def chunk(trees, problems, keys, budgets, config, steer_fn, distance_fn, moving):
-        return jax.lax.fori_loop(
-            0, num_steps, lambda _, t: step(t, problems, keys, budgets, config, steer_fn, distance_fn, moving), trees
-        )
+        def one(t, found=None):
+            args = (t, problems, keys, budgets, config, steer_fn, distance_fn, moving)
+            return step(*args) if found is None else step_ahead(*args, found)
+
+        blocks, rest = (num_steps // ahead, num_steps % ahead) if ahead else (0, num_steps)
+
+        def block(_, t):
+            found = look(t, problems, keys, config)
+            return jax.lax.fori_loop(0, ahead, lambda j, t: one(t, (found, j)), t)
+
+        if blocks:
+            trees = jax.lax.fori_loop(0, blocks, block, trees)
+        return jax.lax.fori_loop(0, rest, lambda _, t: one(t), trees) if rest else trees
 
     if mesh is not None:
         chunk = over_maps(chunk, mesh, replicated=(4, 5, 6))
