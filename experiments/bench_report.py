@@ -16,7 +16,8 @@ def markdown_guided(path: str) -> str:
     """The guided-expansion table of one benchmark JSON, for the README (``<!-- bench:begin FILE -->``).
 
     Iterations/s are means over all timed calls (index rebuilds included); the nearest-search
-    component is shown for the brute-force scan (``new``), the search ahead and the index.
+    component is shown for the brute-force scan (``new``), the search ahead and the index, and the
+    rest of the step's parts (each timed as its own kernel) for the search ahead.
     """
 
     with open(path) as fh:
@@ -27,6 +28,8 @@ def markdown_guided(path: str) -> str:
         by.setdefault((r["N"], r["live"], r["B"], r["variant"]), {})[r["path"]] = r
     fmt = lambda v, spec=",.0f": "" if v is None else format(v, spec)  # noqa: E731
     ratio = lambda a, b: f"{a / b:.2f}×" if a is not None and b else ""  # noqa: E731
+    parts = ("heads_ms", "edge_ms", "insert_ms")
+    split = lambda r: " / ".join(f"{r[p]:.3f}" for p in parts) if r and all(p in r for p in parts) else ""  # noqa: E731
     kinds = {}
     for r in rows:
         kinds.setdefault(r.get("trees", "synthetic"), set()).add(r["N"])
@@ -34,8 +37,9 @@ def markdown_guided(path: str) -> str:
     lines = [f"Machine: {result['machine']}, jax {result['jax']}, load average {result['load_average']:.1f} at the"
              f" start; trees: {trees}.", "",
              "| N | live nodes | B | variant | old it/s | new it/s | ahead it/s | index it/s | new / old | ahead / old"
-             " | index / new | nearest ms (new → ahead → index) | index build ms | scan bound it/s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             " | index / new | nearest ms (new → ahead → index) | ahead split ms (heads / edge / insert) | index build ms"
+             " | scan bound it/s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for (n, live, b, variant), paths in sorted(by.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2],
                                                                            VARIANTS.index(kv[0][3]))):
         rate = {p: r["mean_iterations_per_s"] for p, r in paths.items()}
@@ -44,7 +48,7 @@ def markdown_guided(path: str) -> str:
         lines.append(f"| {n} | {live:,} | {b} | {variant} | {fmt(rate.get('old'))} | {fmt(rate.get('new'))} |"
                      f" {fmt(rate.get('ahead'))} | {fmt(rate.get('index'))} | {ratio(rate.get('new'), rate.get('old'))} |"
                      f" {ratio(rate.get('ahead'), rate.get('old'))} | {ratio(rate.get('index'), rate.get('new'))} |"
-                     f" {near} | {fmt(paths.get('index', {}).get('index_build_ms'), '.1f')} |"
+                     f" {near} | {split(paths.get('ahead'))} | {fmt(paths.get('index', {}).get('index_build_ms'), '.1f')} |"
                      f" {fmt(any_row['scan_bound_iterations_per_s'])} |")
     if result.get("ompl"):
         lines += ["", "The OMPL peer on the first bench map of each N (one propagation and its collision check"

@@ -27,10 +27,14 @@ Prints and writes:
   (bandwidth / bytes the scan reads per step). Paths, in the same run, on the same trees,
   their calls alternating: ``old`` runs the heads on full observations
   (``EngineConfig(node_cache=False)``) with the brute-force nearest scan (the code before
-  issue #13), ``new`` from the per-node encoding caches, ``index`` from the caches with the
+  issue #13), ``new`` from the per-node encoding caches, ``ahead`` as ``new`` searching a
+  call's steps ahead in one pass (``run_chunk(..., ahead=steps)``, :func:`ldh_jax.planner.rrt.look_ahead`),
+  ``index`` from the caches with the
   exact nearest-node index (:mod:`ldh_jax.planner.nn_index`), rebuilt inside the timed calls
   whenever its tail would overflow, as the engine does. The ratios use the mean over all
-  calls, so the index's rebuilds are paid for.
+  calls, so the index's rebuilds are paid for. The guided problems have no goal set: a
+  solved tree would stop iterating, and the shipped heads solve some of these maps within
+  the timed calls.
 """
 
 from __future__ import annotations

@@ -71,7 +71,7 @@ class EvalConfig:
     distance: str | None = None
     workers: int = os.cpu_count() or 1  # OMPL worker processes
     devices: int | None = None  # local devices the planner shards maps over; None: all
-    nn: str | None = None  # nearest-node search, "brute" or "index" (same plans); None: per backend
+    nn: str | None = None  # nearest-node search, "brute", "ahead" or "index" (same plans); None: per backend
 
 
 # Presets of --protocol; explicit flags override their fields.
@@ -336,7 +336,7 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
     ap.add_argument("--distance", default=None, help="distance checkpoint (default: the shipped head)")
     ap.add_argument("--workers", type=int, help="OMPL worker processes (default: one per core)")
     ap.add_argument("--devices", type=int, default=None, help="local devices to shard maps over (default: all)")
-    ap.add_argument("--nn", default=None, choices=("brute", "index"),
+    ap.add_argument("--nn", default=None, choices=("brute", "ahead", "index"),
                     help="nearest-node search (same plans; default: per backend)")
     ap.add_argument("--out", default="runs/eval")
     ap.add_argument("--no-progress", action="store_true")

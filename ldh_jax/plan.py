@@ -123,7 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--devices", type=int, default=None, help="local devices to shard maps over (default: all)")
     ap.add_argument("--nn", default=None, choices=NN_SEARCHES,
-                    help="nearest-node search: brute-force scan or the exact index; same plans (default: per backend)")
+                    help="nearest-node search: brute-force scan, the scan of several steps at once (ahead) or the exact "
+                         "index; same plans (default: per backend)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--no-progress", action="store_true")
     return ap

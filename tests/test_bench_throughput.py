@@ -32,7 +32,7 @@ def test_guided_markdown_and_ratios_from_a_json(tmp_path):
                 "scan_bound_iterations_per_s": 5000.0}
 
     rows = [row("BOTH", 8, 30000, "old", 400.0, 4.0), row("BOTH", 8, 30000, "new", 380.0, 4.1),
-            row("BOTH", 8, 30000, "ahead", 1000.0, 1.2),
+            dict(row("BOTH", 8, 30000, "ahead", 1000.0, 1.2), heads_ms=0.05, edge_ms=0.02, insert_ms=0.125),
             row("BOTH", 8, 30000, "index", 2000.0, 0.3), row("NONE", 4, 1000, "index", 9000.0, 0.1),
             row("NONE", 4, 30000, "index", 6000.0, 0.2)]
     ratios = guided_ratios(rows)
@@ -44,8 +44,8 @@ def test_guided_markdown_and_ratios_from_a_json(tmp_path):
                                 "ompl": [{"N": 4, "planner": "OMPL-RRT", "propagations_per_s": 4000.0}]}))
     text = markdown_guided(str(path))
     assert ("| 8 | 30,000 | 1 | BOTH | 400 | 380 | 1,000 | 2,000 | 0.95× | 2.50× | 5.26× | 4.100 → 1.200 → 0.300 |"
-            " 12.5 | 5,000 |") in text
-    assert "| 4 | 1,000 | 1 | NONE |  |  |  | 9,000 |  |  |  | 0.100 | 12.5 | 5,000 |" in text  # no old, no new: no ratios
+            " 0.050 / 0.020 / 0.125 | 12.5 | 5,000 |") in text
+    assert "| 4 | 1,000 | 1 | NONE |  |  |  | 9,000 |  |  |  | 0.100 |  | 12.5 | 5,000 |" in text  # no old, no new: no ratios
     assert "trees: grown for N = 4, 8." in text
     assert "OMPL-RRT N = 4: 4,000 propagations/s" in text and "`BOTH_N8_30k_B1_index_over_old` 5.00" in text
 

@@ -197,7 +197,8 @@ def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, b
     maps = generate_maps(4, 0.1, 2, 0)
     kw = dict(steer_fn=b.steer_fn, distance_fn=b.distance_fn, seed=5, max_iterations=1200, progress=False)
     plain = plan_instances(maps, config, engine=EngineConfig(nn="brute", steps_per_call=40), **kw)
-    ahead = plan_instances(maps, config, engine=EngineConfig(nn="ahead", ahead_steps=16, steps_per_call=40), **kw)
+    ahead = plan_instances(maps, config, engine=EngineConfig(nn="ahead", ahead_steps=16, ahead_min_prefix=0,
+                                                           steps_per_call=40), **kw)
     jax.clear_caches()
     assert max(r.nodes for r in plain) > 256, "the trees should pass a tier change"
     _same_plans(plain, ahead)

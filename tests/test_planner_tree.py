@@ -83,3 +83,11 @@ def test_encoding_cache_is_in_the_memory_estimate():
     plain = estimate_memory(5, 8, 16, cfg)
     cached = estimate_memory(5, 8, 16, cfg, cache_width=64)
     assert cached - plain >= 5 * 30_000 * 8 * 64 * 4
+
+
+def test_searching_ahead_is_in_the_memory_estimate():
+    # nn="ahead" holds [T, capacity] bounds per map: 5 maps x 30k slots x 32 steps x 4 B, at least twice.
+    cfg = PlannerConfig(capacity=30_000)
+    brute = estimate_memory(5, 8, 16, cfg, EngineConfig(nn="brute"))
+    ahead = estimate_memory(5, 8, 16, cfg, EngineConfig(nn="ahead", ahead_steps=32))
+    assert ahead - brute >= 2 * 5 * 30_000 * 32 * 4

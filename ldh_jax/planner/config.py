@@ -55,11 +55,12 @@ class PlannerConfig:
 # CPU: measured on 2 cores (bench_throughput). Accelerators: a step costs a few kernel
 # launches, so longer calls and chunks amortize dispatch and the per-chunk host sync;
 # these are first guesses until experiments/gpu_bench.sh has run on a card.
-# Nearest search: the brute-force scan everywhere. On this 2-core CPU the exact index
-# (ldh_jax.planner.nn_index, --nn index) is faster at 4 robots and 30k nodes but slower at
-# 8 robots (docs/results/bench/guided_quick.json); accelerators are unmeasured.
+# Nearest search: see the guided table in docs/results/bench/guided.json (README, "Guided
+# expansions at real tree sizes"): on this 2-core CPU searching ahead (--nn ahead, 64 steps
+# per pass, so 64 steps per call) is the fastest from 4k-node prefixes on, and the exact
+# index (nn_index, --nn index) is slower than the scan everywhere; accelerators are unmeasured.
 BACKEND_DEFAULTS: dict[str, dict] = {
-    "cpu": {"chunk_seconds": 0.5, "steps_per_call": 32, "nn": "brute"},
+    "cpu": {"chunk_seconds": 0.5, "steps_per_call": 64, "nn": "ahead"},
     "gpu": {"chunk_seconds": 1.0, "steps_per_call": 128, "nn": "brute"},
     "tpu": {"chunk_seconds": 1.0, "steps_per_call": 128, "nn": "brute"},
 }
@@ -77,7 +78,8 @@ class EngineConfig:
     devices: Optional[int] = None  # local devices the map axis is sharded over; None: all of them
     node_cache: bool = True  # cache learned heads' set encodings per tree node (same plans, faster); off where memory is short
     nn: Optional[str] = None  # nearest search, "brute", "ahead" or "index" (same plans); None: per backend
-    ahead_steps: int = 32  # with nn="ahead", the steps whose nearest nodes one pass finds (see rrt.look_ahead)
+    ahead_steps: int = 64  # with nn="ahead", the steps whose nearest nodes one pass finds (see rrt.look_ahead)
+    ahead_min_prefix: int = 4096  # with nn="ahead", trees whose search prefix is below this search step by step
     index_min_prefix: int = 4096  # with nn="index", trees whose search prefix is below this scan by brute force
 
     def __post_init__(self):

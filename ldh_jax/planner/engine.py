@@ -20,7 +20,9 @@ Nearest search: with ``EngineConfig.nn`` = "index" and a search prefix of at lea
 (:mod:`ldh_jax.planner.nn_index`) before a chunk when the tier changed or the nodes
 added since the last build could overflow the index's brute-force tail, and shortens the
 chunk so that they cannot. The index returns the nodes the brute-force scan would, ties
-included, so the plans are the same either way.
+included, so the plans are the same either way. With ``nn`` = "ahead" and a search prefix
+of at least ``ahead_min_prefix``, ``_run`` asks :func:`ldh_jax.planner.rrt.run_chunk` to
+search ``ahead_steps`` steps at a time (the same nodes again).
 
 Encoding caches: when a heuristic is a split learned head (:class:`ldh_jax.types.SplitHead`)
 and ``EngineConfig.node_cache`` is on, ``_open`` gives the trees a per-node cache of its set
@@ -126,14 +128,19 @@ def bucket_sizes(batch: int, ratio: int, multiple: int = 1) -> list[int]:
     return sizes
 
 
+AHEAD_ARRAYS = 3  # [T, capacity] float arrays the search ahead may hold at once (cross terms, bounds, a temporary)
+
+
 def estimate_memory(batch: int, num_robots: int, num_obstacles: int, config: PlannerConfig,
                     engine: EngineConfig = EngineConfig(), cache_width: int = 0) -> int:
     """Bytes a batch may need at its peak.
 
     The trees are updated in place (donated), but a re-pack holds the old batch and the
     next bucket at once; the nearest search may materialize its prefix (at most the full
-    capacity) per map; the problems are small. ``cache_width``: the summed encoding widths
-    of the heads whose encodings the trees cache (0: none), part of each tree.
+    capacity) per map, and searching ahead holds a few [T, capacity] float arrays per map
+    (the bound of every node for each of T targets); the problems are small.
+    ``cache_width``: the summed encoding widths of the heads whose encodings the trees
+    cache (0: none), part of each tree.
     """
     per_tree = tree_nbytes(num_robots, config.capacity) + cache_nbytes(num_robots, config.capacity, cache_width)
     if engine.nn == "index" or (engine.nn is None and engine.resolved().nn == "index"):
@@ -141,6 +148,8 @@ def estimate_memory(batch: int, num_robots: int, num_obstacles: int, config: Pla
     trees = batch * per_tree
     repack = trees / max(engine.bucket_ratio, 1)
     prefix = batch * config.capacity * (num_robots * 4 + 2) * 4
+    if (engine.nn or engine.resolved().nn) == "ahead":
+        prefix += batch * config.capacity * engine.ahead_steps * 4 * AHEAD_ARRAYS
     problems = batch * (num_obstacles * 5 + num_robots * 12 + 8) * 4
     return int(trees + repack + prefix + problems)
 
@@ -487,7 +496,7 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
         prefix, calls = _schedule(batch, ledger, step_time, clock, options, config, engine, shards)
         if engine.nn == "index":
             batch, calls = _index(batch, config, engine, prefix, calls)
-        ahead = engine.ahead_steps if engine.nn == "ahead" else 0
+        ahead = engine.ahead_steps if engine.nn == "ahead" and prefix >= engine.ahead_min_prefix else 0
         batch, work = _run(batch, config, fns, prefix, calls, engine.steps_per_call, mesh, ahead)
         ledger.charge(batch, work, shards)
         step_time[(len(batch.slots), prefix)] = work / (calls * engine.steps_per_call)

@@ -21,6 +21,9 @@ Layout, for one map (the engine vmaps it; every shape is static):
   bound, ``group`` leaves at a time, until the next bound exceeds the k-th best
   distance found.
 
+A second search, :func:`nearest_ahead`, serves ``--nn ahead`` (see its section at the end):
+the k nearest of T targets at once, bounded by one matrix product and certified.
+
 Exactness: results are ordered by (distance, slot), so the 1-NN is the lowest slot among
 equal distances and the K-NN list is what ``lax.top_k`` of the negated distances gives
 on the brute-force scan (ties to the lower index). Distances come from the same
