@@ -133,6 +133,13 @@ def block_distance(block: jax.Array, x_rand: jax.Array, t_rand, lambda_t, veloci
     return jnp.sqrt(sq) + lambda_t * jnp.abs(block[..., -1, :] - t_rand)
 
 
+def scan_smallest(points: jax.Array, count, x_rand: jax.Array, t_rand, lambda_t, velocity_weight,
+                  k: int) -> tuple[jax.Array, jax.Array]:
+    """The brute-force scan: the k nearest live slots of points [4N + 1, P] (slots < count) by (distance, slot)."""
+    d = block_distance(points, x_rand, t_rand, lambda_t, velocity_weight)
+    return smallest_k(jnp.where(jnp.arange(points.shape[-1]) < count, d, jnp.inf), k)
+
+
 def _coords(states: jax.Array, times: jax.Array) -> jax.Array:
     """Box coordinates [..., 4N + 1]: the raw state followed by time."""
     return jnp.concatenate([states.reshape(*states.shape[:-2], -1), times[..., None]], axis=-1)
@@ -362,7 +369,7 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
     t_n, n = x_rand.shape[:2]
     prefix = points.shape[-1]
     m = min(k + extra, prefix)
-    w2 = jnp.tile(jnp.stack([1.0, 1.0, velocity_weight**2, velocity_weight**2]).astype(points.dtype), n)  # [4N]
+    w2 = _metric_weights(n, velocity_weight, 1.0)[:-1].astype(points.dtype) ** 2  # [4N]
     s = x_rand.reshape(t_n, 4 * n)
     x = points[: 4 * n]
     cross = jnp.matmul(s * w2, x, precision=jax.lax.Precision.HIGHEST)  # [T, P]
@@ -383,5 +390,5 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
     neg, pos = jax.lax.top_k(-d, k)  # [T, k] by (distance, slot)
     d, slots = -neg, jnp.take_along_axis(cand, pos, axis=-1)
     # A node outside the candidates has distance >= its bound >= the largest candidate bound.
-    exact = (jnp.max(lb_m, axis=-1) > d[:, -1]) | jnp.isinf(jnp.max(lb_m, axis=-1)) | (m >= prefix)
+    exact = (lb_m[:, -1] > d[:, -1]) | jnp.isinf(lb_m[:, -1]) | (m >= prefix)
     return d, slots, exact

@@ -198,19 +198,14 @@ def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConf
     # A goal target ignores time, and a tree holds many nodes at nearly the same state, so
     # the bound rarely certifies it; but it is the same target every time: one exact scan
     # serves all of them (lambda_t = 0 makes the time term 0, whatever t_rand is).
-    goal_d, goal_s = only_if(jnp.any(is_goal), functools.partial(_goal_nearest, k=k), points, tree.count,
-                             problem.goal, config.velocity_weight)
+    goal_scan = functools.partial(nn_index.scan_smallest, t_rand=0.0, lambda_t=0.0,
+                                  velocity_weight=config.velocity_weight, k=k)
+    goal_d, goal_s = only_if(jnp.any(is_goal), goal_scan, points, tree.count, problem.goal)
     dist = jnp.where(is_goal[:, None], goal_d[None], dist)
     slots = jnp.where(is_goal[:, None], goal_s[None], slots)
     exact = exact | is_goal
     return Ahead(x_rand=x_rand, t_rand=t_rand, is_goal=is_goal, dist=dist, slots=slots, exact=exact,
                  count=tree.count)
-
-
-def _goal_nearest(points, count, goal, velocity_weight, k: int):
-    """The k nearest live slots to the goal under the metric with lambda_t = 0, as the scan finds them."""
-    d = nn_index.block_distance(points, goal, 0.0, 0.0, velocity_weight)
-    return nn_index.smallest_k(jnp.where(jnp.arange(points.shape[-1]) < count, d, jnp.inf), k)
 
 
 def _nearest_since(tree: Tree, ahead: Ahead, j, x_rand, t_rand, lambda_t, config: PlannerConfig, k: int):
@@ -241,9 +236,10 @@ def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k:
     """
     if ahead is not None:
         look, j = ahead
-        nearest, cand = _nearest_since(tree, look, j, x_rand, t_rand, lambda_t, config, 1 if k is None else k)
+        kk = 1 if k is None else k
+        nearest, cand = _nearest_since(tree, look, j, x_rand, t_rand, lambda_t, config, kk)
         exact = look.exact[j]
-        scan = functools.partial(scan_nearest, config=config, k=1 if k is None else k, prefix=prefix)
+        scan = functools.partial(scan_nearest, config=config, k=kk, prefix=prefix)
         full = only_if(~exact, scan, tree, x_rand, t_rand, lambda_t)
         nearest = jnp.where(exact, nearest, full[0])
         return nearest, (None if k is None else jnp.where(exact, cand, full[1]))
@@ -252,11 +248,10 @@ def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k:
         _, best = nn_index.query(tree.nn_index, points, tree.count, x_rand, t_rand, lambda_t,
                                  config.velocity_weight, 1 if k is None else k)
         return best[0], (None if k is None else best)
-    live = jnp.arange(prefix) < tree.count
     if tree.table is None:  # row by row over [P, N, 4]: the code path before the node table
         states, times = tree.states[:prefix], tree.times[:prefix]
         d = nn_index.node_distance(states, times, x_rand, t_rand, lambda_t, config.velocity_weight)
-        d = jnp.where(live, d, jnp.inf)
+        d = jnp.where(jnp.arange(prefix) < tree.count, d, jnp.inf)
         nearest = jnp.argmin(d)
         if k is None:
             return nearest, None
@@ -264,9 +259,8 @@ def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k:
         return nearest, cand
     # Coordinate-major [4N + 1, P]: bit-identical distances, then the same argmin and top_k
     # orderings from a cheaper selection (nn_index.smallest_k).
-    points = _points(tree)[:, :prefix]
-    d = jnp.where(live, nn_index.block_distance(points, x_rand, t_rand, lambda_t, config.velocity_weight), jnp.inf)
-    _, cand = nn_index.smallest_k(d, 1 if k is None else k)
+    _, cand = nn_index.scan_smallest(_points(tree)[:, :prefix], tree.count, x_rand, t_rand, lambda_t,
+                                     config.velocity_weight, 1 if k is None else k)
     return cand[0], (None if k is None else cand)
 
 
@@ -362,7 +356,8 @@ def expand(
     if ahead is None:
         x_rand, t_rand, is_goal = sample_target(k_target, problem, config)
     else:
-        x_rand, t_rand, is_goal = ahead[0].x_rand[ahead[1]], ahead[0].t_rand[ahead[1]], ahead[0].is_goal[ahead[1]]
+        look, j = ahead
+        x_rand, t_rand, is_goal = look.x_rand[j], look.t_rand[j], look.is_goal[j]
     lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)  # the goal set has no time
 
     # Alg. 1 (2): nearest node over the live prefix only, or, with probability beta_d, the
