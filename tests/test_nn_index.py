@@ -146,19 +146,28 @@ def test_blocked_selection_matches_argmin_and_top_k_ties_included(m):
         np.testing.assert_array_equal(np.asarray(vals), -np.asarray(neg))
 
 
-@functools.partial(jax.jit, static_argnames=("k", "extra"))
-def _ahead(points, count, x, t, lt, k, extra):
+@functools.partial(jax.jit, static_argnames=("k", "block"))
+def _ahead(points, count, x, t, lt, k, block):
     from ldh_jax.planner.nn_index import nearest_ahead
 
-    return nearest_ahead(points, count, x, t, lt, W, k, extra)
+    return nearest_ahead(points, count, x, t, lt, W, k, block=block)
 
 
+@pytest.mark.parametrize("bound", ["tight", "useless"])
+@pytest.mark.parametrize("block", [16, 64])
 @pytest.mark.parametrize("n, capacity, count", [(2, 1024, 1000), (4, 3000, 2999), (3, 512, 7)])
-def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capacity, count):
+def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capacity, count, block, bound, monkeypatch):
     # nearest_ahead finds T targets' k nearest from one matrix product and exact distances
-    # of the candidates; where it says exact, it must give the scan's nodes and distances
-    # (bit for bit, ties to the lower slot). Lattice trees with duplicates, lattice and
-    # jittered targets, targets on nodes, lambda_t 0 and not; 7 live nodes: fewer than k.
+    # of the nodes of least bound (k = 1: of the two blocks of least bound); where it says exact, it must give the
+    # scan's nodes and distances (bit for bit, ties to the lower slot). Lattice trees with
+    # duplicates, lattice and jittered targets, targets on nodes, lambda_t 0 and not; 7 live
+    # nodes: fewer than k; capacities that are not a multiple of the block. A useless bound
+    # (the time term alone) picks wrong candidates: whatever it still certifies must be right.
+    from ldh_jax.planner import nn_index
+
+    if bound == "useless":
+        monkeypatch.setattr(nn_index, "ahead_slack", lambda n: 1e6)
+    _ahead.clear_cache()
     rng = np.random.default_rng(capacity)
     states, times = lattice_tree(rng, capacity, count, n)
     qs = queries(rng, n, 24, states, count)
@@ -167,8 +176,9 @@ def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capaci
     lt = jnp.asarray([q[2] for q in qs], jnp.float32)
     points = points_of(states, times)
     for k in (1, 10):
-        d, s, exact = _ahead(points, count, x, t, lt, k=k, extra=16)
-        assert np.mean(np.asarray(exact)) >= 0.5, "the bound should certify most targets"
+        d, s, exact = _ahead(points, count, x, t, lt, k=k, block=block)
+        if bound == "tight":
+            assert np.mean(np.asarray(exact)) >= 0.5, "the bound should certify most targets"
         for j, (xq, tq, lq) in enumerate(qs):
             _, want_s, want_d = brute(states, times, count, xq, tq, lq, k)
             if exact[j]:

@@ -36,6 +36,7 @@ bound are opened too.
 from __future__ import annotations
 
 import math
+from typing import Optional
 
 import jax
 import jax.numpy as jnp
@@ -340,7 +341,9 @@ def query(index: NNIndex, points: jax.Array, count: jax.Array, x_rand: jax.Array
 # itself (at most T - 1), and a step whose bound could not certify its k nearest scans
 # the whole tree as before (``exact`` False), so every step gets what the scan gives.
 
-AHEAD_EXTRA = 16  # candidates beyond k whose exact distance a target gets
+AHEAD_EXTRA = 16  # k > 1: candidates beyond k whose exact distance a target gets
+AHEAD_BLOCK = 64  # k = 1: consecutive slots per block of the pass's selection
+AHEAD_EXTRA_BLOCKS = 1  # k = 1: blocks beyond the first whose nodes get exact distances
 _U = 2.0**-24  # float32 unit roundoff
 AHEAD_REL = 1e-5  # relative shrink of a bound: covers the rounding of the exact expression (~(4N + 5) u)
 
@@ -356,19 +359,65 @@ def ahead_slack(num_robots: int) -> float:
     return 2.0 * (4 * num_robots + 4) * _U * (1.0 + 1e-3)
 
 
+def fewest(v: jax.Array, b: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The b smallest entries of each row of v [T, M] by (value, position): (positions [T, b], values [T, b], rest [T]).
+
+    ``rest`` is the smallest value left out (+inf if none). One argmin per pick: on XLA:CPU
+    this is several times faster than ``lax.top_k`` over a few hundred entries per row. Past
+    the finite entries a row repeats positions, with value +inf.
+    """
+    cols = jnp.arange(v.shape[1])
+
+    def pick(i, c):
+        v, pos, val = c
+        j = jnp.argmin(v, axis=1)
+        val = val.at[:, i].set(jnp.take_along_axis(v, j[:, None], axis=1)[:, 0])
+        return jnp.where(cols[None, :] == j[:, None], jnp.inf, v), pos.at[:, i].set(j.astype(jnp.int32)), val
+
+    t = v.shape[0]
+    v, pos, val = jax.lax.fori_loop(0, b, pick, (v, jnp.zeros((t, b), jnp.int32), jnp.zeros((t, b), v.dtype)))
+    return pos, val, jnp.min(v, axis=1)
+
+
+def _candidates_by_blocks(lb: jax.Array, k: int, extra: int, block: int):
+    """The nodes of the ``k + extra`` blocks of least bound: (slots [T, b * block] ascending, bound of the rest [T])."""
+    t_n, prefix = lb.shape
+    nb = -(-prefix // block)
+    if nb * block > prefix:
+        lb = jnp.concatenate([lb, jnp.full((t_n, nb * block - prefix), jnp.inf, lb.dtype)], axis=1)
+    chosen, low, rest = fewest(jnp.min(lb.reshape(t_n, nb, block), axis=2), min(k + extra, nb))
+    chosen = jnp.sort(jnp.where(jnp.isfinite(low), chosen, nb), axis=1)  # blocks with no live node: past the end
+    cand = (chosen[:, :, None] * block + jnp.arange(block, dtype=jnp.int32)).reshape(t_n, -1)
+    return cand, rest  # a node outside: its bound >= its block's least >= rest
+
+
+def _candidates_by_nodes(lb: jax.Array, k: int, extra: int):
+    """The ``k + extra`` nodes of least bound: (slots [T, m] ascending, bound of the rest [T])."""
+    m = min(k + extra, lb.shape[1])
+    lb_m, cand = jax.vmap(smallest_k, in_axes=(0, None))(lb, m)  # [T, m]: bounds ascending
+    rest = lb_m[:, -1] if m < lb.shape[1] else jnp.full(lb.shape[:1], jnp.inf, lb.dtype)
+    return jnp.sort(cand, axis=-1), rest  # a node outside: its bound >= the m-th least
+
+
 def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand: jax.Array, lambda_t: jax.Array,
-                  velocity_weight, k: int, extra: int = AHEAD_EXTRA):
+                  velocity_weight, k: int, extra: Optional[int] = None, block: int = AHEAD_BLOCK):
     """The k nearest of slots [0, count) to each of T targets, certified: (dist [T, k], slots [T, k], exact [T]).
 
     ``points`` [4N + 1, P] (the node table's search rows over the scanned prefix),
     x_rand [T, N, 4], t_rand [T], lambda_t [T]. Ordered by (distance, slot), as the scan
     orders them; distances are :func:`block_distance`'s, bit for bit. Entries past the
-    live nodes are +inf. ``exact[t]`` is False where a node outside the ``k + extra`` of
-    least bound might still be nearer than the k-th found: that target must be scanned.
+    live nodes are +inf. ``exact[t]`` is False where a node without an exact distance
+    might still be nearer than the k-th found: that target must be scanned.
+
+    Which nodes get exact distances: for k = 1, all nodes of the ``1 + extra`` blocks of
+    ``block`` slots with the least bounds (default :data:`AHEAD_EXTRA_BLOCKS`); for k > 1,
+    the ``k + extra`` nodes of least bound (default :data:`AHEAD_EXTRA`). Each was the
+    faster of the two at its k in the planner's step on this project's CPU (4 robots,
+    30k nodes): a few argmins over block minima beat ``lax.top_k`` for the 1-NN, while
+    for k = 10 the k + 1 blocks' exact distances cost more than the two top_k.
     """
     t_n, n = x_rand.shape[:2]
     prefix = points.shape[-1]
-    m = min(k + extra, prefix)
     w2 = _metric_weights(n, velocity_weight, 1.0)[:-1].astype(points.dtype) ** 2  # [4N]
     s = x_rand.reshape(t_n, 4 * n)
     x = points[: 4 * n]
@@ -382,13 +431,15 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
     lb = jnp.sqrt(jnp.maximum(sq - err, 0.0)) + lambda_t[:, None] * jnp.abs(points[-1][None, :] - t_rand[:, None])
     live = jnp.arange(prefix) < count
     lb = jnp.where(live[None, :], lb * (1.0 - AHEAD_REL), jnp.inf)
-    lb_m, cand = jax.vmap(smallest_k, in_axes=(0, None))(lb, m)  # [T, m]: bounds ascending
-    cand = jnp.sort(cand, axis=-1)  # by slot, so top_k's ties below go to the lower slot
-    cols = jnp.moveaxis(points[:, cand], 1, 0)  # [T, 4N + 1, m]
+    if k == 1:
+        cand, rest = _candidates_by_blocks(lb, k, AHEAD_EXTRA_BLOCKS if extra is None else extra, block)
+    else:
+        cand, rest = _candidates_by_nodes(lb, k, AHEAD_EXTRA if extra is None else extra)
+    cols = jnp.moveaxis(points[:, jnp.minimum(cand, prefix - 1)], 1, 0)  # [T, 4N + 1, candidates]
     d = jax.vmap(block_distance, in_axes=(0, 0, 0, 0, None))(cols, x_rand, t_rand, lambda_t, velocity_weight)
     d = jnp.where(cand < count, d, jnp.inf)
-    neg, pos = jax.lax.top_k(-d, k)  # [T, k] by (distance, slot)
+    neg, pos = jax.lax.top_k(-d, k)  # [T, k] by (distance, slot): candidates are in slot order
     d, slots = -neg, jnp.take_along_axis(cand, pos, axis=-1)
-    # A node outside the candidates has distance >= its bound >= the largest candidate bound.
-    exact = (lb_m[:, -1] > d[:, -1]) | jnp.isinf(lb_m[:, -1]) | (m >= prefix)
+    # A node without an exact distance has distance >= its bound >= rest.
+    exact = (rest > d[:, -1]) | jnp.isinf(rest)
     return d, slots, exact

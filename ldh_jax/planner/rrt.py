@@ -194,13 +194,16 @@ def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConf
     lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)
     points, k = _points(tree)[:, :prefix], 1 if k is None else k
     dist, slots, exact = nn_index.nearest_ahead(points, tree.count, x_rand, t_rand, lambda_t,
-                                                config.velocity_weight, k, extra=nn_index.AHEAD_EXTRA)
+                                                config.velocity_weight, k)
     # A goal target ignores time, and a tree holds many nodes at nearly the same state, so
     # the bound rarely certifies it; but it is the same target every time: one exact scan
     # serves all of them (lambda_t = 0 makes the time term 0, whatever t_rand is).
-    goal_scan = functools.partial(nn_index.scan_smallest, t_rand=0.0, lambda_t=0.0,
-                                  velocity_weight=config.velocity_weight, k=k)
-    goal_d, goal_s = only_if(jnp.any(is_goal), goal_scan, points, tree.count, problem.goal)
+    # The scan reads the table itself: a slice passed to only_if would be copied every pass.
+    def goal_scan(table, count, goal):
+        return nn_index.scan_smallest(table[: points.shape[0], :prefix], count, goal, 0.0, 0.0,
+                                      config.velocity_weight, k)
+
+    goal_d, goal_s = only_if(jnp.any(is_goal), goal_scan, tree.table, tree.count, problem.goal)
     dist = jnp.where(is_goal[:, None], goal_d[None], dist)
     slots = jnp.where(is_goal[:, None], goal_s[None], slots)
     exact = exact | is_goal
