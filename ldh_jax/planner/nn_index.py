@@ -336,8 +336,8 @@ def query(index: NNIndex, points: jax.Array, count: jax.Array, x_rand: jax.Array
 # k nearest of all T among the nodes already in the tree in one pass: the cross terms of
 # the squared distances are one [T, 4N] x [4N, P] matrix product (a GEMM reads each node
 # once for all T targets, where the scan reads it once per target), which gives a lower
-# bound of every node's distance; the nodes of least bound then get their exact distances
-# from :func:`block_distance`. Nodes inserted during the T steps are scanned by each step
+# bound of every node's distance; the nodes of least bound (for the 1-NN, the nodes of the
+# blocks of least bound) then get their exact distances from :func:`block_distance`. Nodes inserted during the T steps are scanned by each step
 # itself (at most T - 1), and a step whose bound could not certify its k nearest scans
 # the whole tree as before (``exact`` False), so every step gets what the scan gives.
 
