@@ -1,13 +1,15 @@
 """The guided benchmark's JSON as README text, and the issue's ratios from its rows.
 
 :func:`markdown_guided` fills a ``<!-- bench:begin FILE -->`` section (``experiments.claims
---readme``); :func:`guided_ratios` is what ``experiments.bench_throughput`` stores under
+--readme``), :func:`markdown_ratios` a ``<!-- ratios:begin FOLDER -->`` one (repeated runs side by
+side); :func:`guided_ratios` is what ``experiments.bench_throughput`` stores under
 ``guided_ratios``. Both read the rows only.
 """
 
 from __future__ import annotations
 
 import json
+import os
 
 from ldh_jax.planner.heuristics import VARIANTS
 
@@ -83,6 +85,20 @@ def markdown_plain(path: str) -> str:
               f" is refused with a one-line error); the benchmark's peak RSS"
               + (" after allocating and running it" if not result.get("quick") else " (quick run: not allocated)")
               + f" was {mem['rss_peak_mb'] / 1024:.1f} GB."]
+    return "\n".join(lines) + "\n"
+
+
+def markdown_ratios(folder: str) -> str:
+    """The ``guided_ratios`` of every benchmark JSON in ``folder``, a row per file (by name), a column per ratio."""
+    names = sorted(f for f in os.listdir(folder) if f.endswith(".json"))
+    runs = []
+    for name in names:
+        with open(os.path.join(folder, name)) as fh:
+            runs.append((name, json.load(fh).get("guided_ratios", {})))
+    keys = list(dict.fromkeys(k for _, ratios in runs for k in ratios))  # first appearance
+    lines = ["| file | " + " | ".join(f"`{k}`" for k in keys) + " |", "|---|" + "---|" * len(keys)]
+    for name, ratios in runs:
+        lines.append(f"| {name} | " + " | ".join(f"{ratios[k]:.2f}" if k in ratios else "" for k in keys) + " |")
     return "\n".join(lines) + "\n"
 
 

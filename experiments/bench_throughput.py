@@ -192,7 +192,7 @@ def plain_table(args) -> tuple[list[dict], dict]:
 
 # --- Guided expansions at live tree sizes (issue 13) ----------------------------------------
 
-GUIDED_SECONDS = 3.0  # measured wall time per configuration (after two warm-up calls and a round), at least 3 calls
+GUIDED_SECONDS = 3.0  # timed wall time per configuration, all paths (after two warm-up calls and a round), >= 3 calls
 COMPONENT_REPS = 256  # repetitions of each component kernel in one timed call (best of 3 calls)
 
 
@@ -426,12 +426,16 @@ def guided(variant: str, n: int, live: int, batch: int, paths: list[str], steer,
         runs[path] = {"trees": trees, "run": run, "cache": cache, "compile_s": compile_s, "calls": [],
                       "warm_s": time.perf_counter() - t0, "start": (int(trees.iterations.sum()), int(trees.count.sum())),
                       "problems": problems, "keys": keys}
+    round_s = 0.0
     for r in runs.values():  # one untimed round in turn: the first call after the other paths' warm-up can be ~2x slower
+        t0 = time.perf_counter()
         r["trees"] = r["run"](r["trees"])
         r["trees"].count.block_until_ready()
+        round_s += time.perf_counter() - t0
         r["start"] = (int(r["trees"].iterations.sum()), int(r["trees"].count.sum()))
     room = (prefix - max(int(r["trees"].count.max()) for r in runs.values())) // steps - 1  # calls within the prefix
-    calls = int(max(3, min(room, GUIDED_SECONDS / max(max(r["warm_s"] for r in runs.values()), 1e-9))))
+    # From the round, not the warm-up calls: the index's second call compiles its first rebuild.
+    calls = int(max(3, min(room, GUIDED_SECONDS / max(round_s, 1e-9))))
     for _ in range(calls):
         for r in runs.values():
             t0 = time.perf_counter()

@@ -64,7 +64,7 @@ PAPER = {
     ("sequential BOTH vs NONE", "nodes"): 88.0, ("sequential BOTH vs NONE", "failure rate"): 93.0,
 }
 
-SECTION = re.compile(r"(<!-- (results|claims|sweep|bench|plain):begin (\S+) -->\n)(.*?)(<!-- \2:end -->)", re.S)
+SECTION = re.compile(r"(<!-- (results|claims|sweep|bench|plain|ratios):begin (\S+) -->\n)(.*?)(<!-- \2:end -->)", re.S)
 
 
 def load_rows(paths: Sequence[str]) -> list[dict]:
@@ -297,6 +297,10 @@ def render_readme(text: str, root: str) -> str:
             from experiments.bench_report import markdown_guided
 
             return m.group(1) + markdown_guided(os.path.join(root, directory)) + m.group(5)
+        if m.group(2) == "ratios":  # a folder of guided benchmark JSONs: repeated runs' ratios
+            from experiments.bench_report import markdown_ratios
+
+            return m.group(1) + markdown_ratios(os.path.join(root, directory)) + m.group(5)
         if m.group(2) == "plain":  # a benchmark JSON (experiments.bench_throughput --sections plain)
             from experiments.bench_report import markdown_plain
 

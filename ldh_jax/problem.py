@@ -120,7 +120,8 @@ def instance_from_dict(data: Any, source: str = "<dict>", name: str | None = Non
         lo.append(c - s / 2)
         hi.append(c + s / 2)
 
-    params = data.get("parameters") or {}
+    params = data.get("parameters")
+    params = {} if params is None else params  # an empty list, 0 or "" is malformed, not "none given"
     if not isinstance(params, dict):
         raise InputError(source, "parameters", "expected a mapping")
     for key in params:

@@ -50,6 +50,19 @@ def test_guided_markdown_and_ratios_from_a_json(tmp_path):
     assert "OMPL-RRT N = 4: 4,000 propagations/s" in text and "`BOTH_N8_30k_B1_index_over_old` 5.00" in text
 
 
+def test_repeated_runs_ratios_side_by_side(tmp_path):
+    import json
+
+    from experiments.bench_report import markdown_ratios
+
+    (tmp_path / "b_run2.json").write_text(json.dumps({"guided_ratios": {"A_over_old": 5.014, "B_1k_over_30k": 1.8}}))
+    (tmp_path / "a_run1.json").write_text(json.dumps({"guided_ratios": {"B_1k_over_30k": 2.391}}))
+    (tmp_path / "notes.txt").write_text("not a run")
+    assert markdown_ratios(str(tmp_path)).splitlines() == [
+        "| file | `B_1k_over_30k` | `A_over_old` |", "|---|---|---|",
+        "| a_run1.json | 2.39 |  |", "| b_run2.json | 1.80 | 5.01 |"]
+
+
 def test_plain_markdown_from_a_json(tmp_path):
     import json
 

@@ -78,8 +78,12 @@ def test_the_readmes_generated_sections_agree_with_the_committed_results():
     with open(os.path.join(ROOT, "README.md")) as fh:
         text = fh.read()
     marked = claims.SECTION.findall(text)
-    assert {m[1] for m in marked} == {"results", "claims", "sweep", "bench", "plain"}, "README lost its generated sections"
-    for _, kind, directory, _, _ in marked:  # a bench or plain marker names its JSON file, the others a run folder
+    kinds = {"results", "claims", "sweep", "bench", "plain", "ratios"}
+    assert {m[1] for m in marked} == kinds, "README lost its generated sections"
+    for _, kind, directory, _, _ in marked:  # a bench or plain marker names its JSON file, ratios a folder of them
+        if kind == "ratios":
+            assert any(f.endswith(".json") for f in os.listdir(os.path.join(ROOT, directory))), directory
+            continue
         path = os.path.join(ROOT, directory) if kind in ("bench", "plain") else os.path.join(
             ROOT, directory, "sweep.csv" if kind == "sweep" else "results.csv")
         assert os.path.isfile(path), directory
