@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.bench_throughput import synthetic_trees, write_json
+from experiments.bench_throughput import ints, machine_description, synthetic_trees, write_json
 from ldh_jax.generate import generate_maps
 from ldh_jax.heads import load_distance, load_steer
 from ldh_jax.planner import PlannerConfig, bind_variant
@@ -50,14 +50,13 @@ def certified_share(n: int, live: int, variant: str, passes: int, steps: int, ca
         exact.append(np.asarray(found.exact)[0])
         goal.append(np.asarray(found.is_goal)[0])
     exact, goal = np.concatenate(exact), np.concatenate(goal)
-    return {"N": n, "live": live, "prefix": prefix, "variant": variant, "trees": "grown" if cache_dir else "synthetic", "k": 1 if k is None else int(k),
-            "targets": int(exact.size), "goal_targets": int(goal.sum()),
+    return {"N": n, "live": live, "prefix": prefix, "variant": variant, "trees": "grown" if cache_dir else "synthetic",
+            "k": 1 if k is None else int(k), "targets": int(exact.size), "goal_targets": int(goal.sum()),
             "certified_non_goal": float(exact[~goal].mean()) if (~goal).any() else None}
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ints = lambda text: [int(v) for v in text.split(",")]  # noqa: E731
     ap.add_argument("--robots", type=ints, default=[4, 8])
     ap.add_argument("--live", type=ints, default=[10000, 30000])
     ap.add_argument("--passes", type=int, default=40)
@@ -69,15 +68,15 @@ def main(argv=None) -> None:
     heads = (load_steer(None), load_distance(None))
     rows = []
     print(f"{'N':>3} {'live':>6} {'variant':>9} {'k':>3} {'targets':>8} {'goal':>6} {'certified (non-goal)':>21}")
+    cache = args.tree_cache if args.trees == "grown" else None
     for n in args.robots:
         for live in args.live:
             for variant in ("NONE", "DISTANCE"):  # k = 1 and k = K
-                cache = args.tree_cache if args.trees == "grown" else None
                 r = certified_share(n, live, variant, args.passes, args.steps, cache, heads)
                 rows.append(r)
                 print(f"{n:>3} {live:>6} {variant:>9} {r['k']:>3} {r['targets']:>8} {r['goal_targets']:>6} "
                       f"{r['certified_non_goal']:>21.4f}", flush=True)
-    write_json(args.out, {"machine": jax.devices()[0].device_kind, "jax": jax.__version__, "steps": args.steps,
+    write_json(args.out, {"machine": machine_description(), "jax": jax.__version__, "steps": args.steps,
                           "passes": args.passes, "rows": rows})
 
 

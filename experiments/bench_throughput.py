@@ -139,6 +139,12 @@ def peak_memory():
     return out
 
 
+def machine_description() -> str:
+    """The device, CPU count and processor, as the benchmark JSONs record them."""
+    dev = jax.devices()[0]
+    return f"{dev.platform}:{dev.device_kind}, {os.cpu_count()} CPU cores, {platform.processor() or platform.machine()}"
+
+
 def write_json(path: str, result: dict) -> None:
     atomic_write_json(path, result)
     print(f"wrote {path}")
@@ -420,11 +426,9 @@ def guided(variant: str, n: int, live: int, batch: int, paths: list[str], steer,
         trees = run(trees)
         trees.count.block_until_ready()
         compile_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
         trees = run(trees)  # a second warm-up call: the first after compiling can be far slower
         trees.count.block_until_ready()
         runs[path] = {"trees": trees, "run": run, "cache": cache, "compile_s": compile_s, "calls": [],
-                      "warm_s": time.perf_counter() - t0, "start": (int(trees.iterations.sum()), int(trees.count.sum())),
                       "problems": problems, "keys": keys}
     round_s = 0.0
     for r in runs.values():  # one untimed round in turn: the first call after the other paths' warm-up can be ~2x slower
@@ -533,7 +537,7 @@ def guided_table(args, plain_rows) -> tuple[list[dict], dict]:
     return rows, {"memory_bandwidth_bytes_per_s": bandwidth}
 
 
-def _ints(text: str) -> list[int]:
+def ints(text: str) -> list[int]:
     return [int(v) for v in text.split(",")]
 
 
@@ -545,10 +549,10 @@ def main(argv=None) -> int:
     ap.add_argument("--steps-per-call", type=int, default=None,
                     help=f"static steps per jitted call (default: the engine's for this backend, {steps_per_call()})")
     ap.add_argument("--sections", default="plain,guided", help="comma list of: plain (NONE, small trees), guided")
-    ap.add_argument("--robots", type=_ints, default=None, help="guided: robot counts (default 4,8,16; quick 4,8)")
-    ap.add_argument("--live", type=_ints, default=None, help="guided: live nodes (default 1000,10000,30000; quick 1000,30000)")
+    ap.add_argument("--robots", type=ints, default=None, help="guided: robot counts (default 4,8,16; quick 4,8)")
+    ap.add_argument("--live", type=ints, default=None, help="guided: live nodes (default 1000,10000,30000; quick 1000,30000)")
     ap.add_argument("--variants", default=None, help="guided: comma list (default all four; quick NONE,BOTH)")
-    ap.add_argument("--batches", type=_ints, default=None, help="guided: B values (default 1 and the plain table's best B)")
+    ap.add_argument("--batches", type=ints, default=None, help="guided: B values (default 1 and the plain table's best B)")
     ap.add_argument("--max-batch", type=int, default=16, help="guided: cap on the best B (memory)")
     ap.add_argument("--paths", default="old,new,ahead,index",
                     help="guided: comma list of old (no encoding cache, row-major brute-force scan), new (cache, "
@@ -571,8 +575,7 @@ def main(argv=None) -> int:
     args.paths = args.paths.split(",")
     if args.quick and args.batches is None:
         args.batches = [1]
-    dev = jax.devices()[0]
-    machine = f"{dev.platform}:{dev.device_kind}, {os.cpu_count()} CPU cores, {platform.processor() or platform.machine()}"
+    machine = machine_description()
     print(f"# bench_throughput on {machine}; jax {jax.__version__}; load average {os.getloadavg()[0]:.1f}; "
           f"{steps_per_call()} steps per call")
     result = {"machine": machine, "jax": jax.__version__, "load_average": os.getloadavg()[0], "quick": args.quick,

@@ -337,9 +337,10 @@ def query(index: NNIndex, points: jax.Array, count: jax.Array, x_rand: jax.Array
 # the squared distances are one [T, 4N] x [4N, P] matrix product (a GEMM reads each node
 # once for all T targets, where the scan reads it once per target), which gives a lower
 # bound of every node's distance; the nodes of least bound (for the 1-NN, the nodes of the
-# blocks of least bound) then get their exact distances from :func:`block_distance`. Nodes inserted during the T steps are scanned by each step
-# itself (at most T - 1), and a step whose bound could not certify its k nearest scans
-# the whole tree as before (``exact`` False), so every step gets what the scan gives.
+# blocks of least bound) then get their exact distances from :func:`block_distance`. Nodes
+# inserted during the T steps are scanned by each step itself (at most T - 1), and a step
+# whose bound could not certify its k nearest scans the whole tree as before (``exact``
+# False), so every step gets what the scan gives.
 
 AHEAD_EXTRA = 16  # k > 1: candidates beyond k whose exact distance a target gets
 AHEAD_BLOCK = 64  # k = 1: consecutive slots per block of the pass's selection
@@ -382,10 +383,11 @@ def fewest(v: jax.Array, b: int) -> tuple[jax.Array, jax.Array, jax.Array]:
 def _candidates_by_blocks(lb: jax.Array, k: int, extra: int, block: int):
     """The nodes of the ``k + extra`` blocks of least bound: (slots [T, b * block] ascending, bound of the rest [T])."""
     t_n, prefix = lb.shape
-    nb = -(-prefix // block)
-    if nb * block > prefix:
-        lb = jnp.concatenate([lb, jnp.full((t_n, nb * block - prefix), jnp.inf, lb.dtype)], axis=1)
-    chosen, low, rest = fewest(jnp.min(lb.reshape(t_n, nb, block), axis=2), min(k + extra, nb))
+    full, nb = prefix // block, -(-prefix // block)
+    minima = jnp.min(lb[:, : full * block].reshape(t_n, full, block), axis=2)
+    if nb > full:  # a short last block, reduced on its own: padding lb would copy all of it
+        minima = jnp.concatenate([minima, jnp.min(lb[:, full * block:], axis=1, keepdims=True)], axis=1)
+    chosen, low, rest = fewest(minima, min(k + extra, nb))
     chosen = jnp.sort(jnp.where(jnp.isfinite(low), chosen, nb), axis=1)  # blocks with no live node: past the end
     cand = (chosen[:, :, None] * block + jnp.arange(block, dtype=jnp.int32)).reshape(t_n, -1)
     return cand, rest  # a node outside: its bound >= its block's least >= rest

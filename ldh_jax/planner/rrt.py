@@ -198,12 +198,11 @@ def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConf
     # A goal target ignores time, and a tree holds many nodes at nearly the same state, so
     # the bound rarely certifies it; but it is the same target every time: one exact scan
     # serves all of them (lambda_t = 0 makes the time term 0, whatever t_rand is).
-    # The scan reads the table itself: a slice passed to only_if would be copied every pass.
-    def goal_scan(table, count, goal):
-        return nn_index.scan_smallest(table[: points.shape[0], :prefix], count, goal, 0.0, 0.0,
-                                      config.velocity_weight, k)
+    # The scan slices the tree inside: a slice passed to only_if would be copied every pass.
+    def goal_scan(t, goal):
+        return nn_index.scan_smallest(_points(t)[:, :prefix], t.count, goal, 0.0, 0.0, config.velocity_weight, k)
 
-    goal_d, goal_s = only_if(jnp.any(is_goal), goal_scan, tree.table, tree.count, problem.goal)
+    goal_d, goal_s = only_if(jnp.any(is_goal), goal_scan, tree, problem.goal)
     dist = jnp.where(is_goal[:, None], goal_d[None], dist)
     slots = jnp.where(is_goal[:, None], goal_s[None], slots)
     exact = exact | is_goal
