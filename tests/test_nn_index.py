@@ -146,6 +146,25 @@ def test_blocked_selection_matches_argmin_and_top_k_ties_included(m):
         np.testing.assert_array_equal(np.asarray(vals), -np.asarray(neg))
 
 
+@pytest.mark.parametrize("b", [1, 2, 5])
+def test_fewest_picks_like_top_k_ties_and_empty_rows_included(b):
+    # fewest (the 1-NN's block choice) picks with first_min, a min and the first position
+    # holding it: the same (value, position) order as lax.top_k, rows of +inf included.
+    from ldh_jax.planner.nn_index import fewest
+
+    rng = np.random.default_rng(b)
+    v = (rng.integers(0, 6, (9, 37)) * 0.5).astype(np.float32)  # many ties
+    v[rng.random(v.shape) < 0.3] = np.inf
+    v[3] = np.inf  # a row with no finite entry
+    v[4, 2:] = np.inf  # fewer finite entries than picks
+    pos, val, rest = jax.jit(fewest, static_argnums=1)(jnp.asarray(v), b)
+    neg, want = jax.lax.top_k(-jnp.asarray(v), b + 1)
+    finite = np.isfinite(np.asarray(val))
+    np.testing.assert_array_equal(np.asarray(val), -np.asarray(neg)[:, :b])
+    np.testing.assert_array_equal(np.asarray(pos)[finite], np.asarray(want)[:, :b][finite])
+    np.testing.assert_array_equal(np.asarray(rest), -np.asarray(neg)[:, b])
+
+
 @functools.partial(jax.jit, static_argnames=("k", "block"))
 def _ahead(points, count, x, t, lt, k, block):
     from ldh_jax.planner.nn_index import nearest_ahead

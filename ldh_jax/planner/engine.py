@@ -138,7 +138,8 @@ def estimate_memory(batch: int, num_robots: int, num_obstacles: int, config: Pla
     The trees are updated in place (donated), but a re-pack holds the old batch and the
     next bucket at once; the nearest search may materialize its prefix (at most the full
     capacity) per map, and searching ahead holds a few [T, capacity] float arrays per map
-    (the bound of every node for each of T targets); the problems are small.
+    (the bound of every node for each of T targets) and the T steps' random numbers; the
+    problems are small.
     ``cache_width``: the summed encoding widths of the heads whose encodings the trees
     cache (0: none), part of each tree.
     """
@@ -150,6 +151,8 @@ def estimate_memory(batch: int, num_robots: int, num_obstacles: int, config: Pla
     prefix = batch * config.capacity * (num_robots * 4 + 2) * 4
     if (engine.nn or engine.resolved().nn) == "ahead":
         prefix += batch * config.capacity * engine.ahead_steps * 4 * AHEAD_ARRAYS
+        # and the T steps' targets and random numbers (rrt.step_draws: ApproxSteer's controls the most)
+        prefix += batch * engine.ahead_steps * (config.num_controls * num_robots * 2 + num_robots * 4 + 8) * 4
     problems = batch * (num_obstacles * 5 + num_robots * 12 + 8) * 4
     return int(trees + repack + prefix + problems)
 

@@ -90,6 +90,19 @@ def node_distance(states: jax.Array, times: jax.Array, x_rand: jax.Array, t_rand
     return state_distance(states, x_rand, velocity_weight) + lambda_t * jnp.abs(times - t_rand)
 
 
+def first_min(v: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The least entry of each row of v [..., M] and its first position: (values [...], positions [...] int32).
+
+    The same as ``argmin`` (ties to the lower position; a row of +inf gives position 0), from
+    two plain reductions: XLA:CPU vectorizes a min, while the (value, index) reduction of
+    ``argmin`` runs element by element, ~5x slower on rows of a few hundred.
+    """
+    m = jnp.min(v, axis=-1)
+    cols = jnp.arange(v.shape[-1], dtype=jnp.int32)
+    pos = jnp.min(jnp.where(v == m[..., None], cols, v.shape[-1]), axis=-1)
+    return m, jnp.minimum(pos, v.shape[-1] - 1)  # an all-NaN row matches nothing: position M - 1
+
+
 SELECT_BLOCK = 128  # the most positions per block of :func:`smallest_k`
 
 
@@ -103,8 +116,12 @@ def smallest_k(d: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
 
     Besides being faster for large M, this keeps XLA:CPU from turning a ``top_k`` whose
     first entry is also read on its own (the 1-NN) into a full stable sort of all M,
-    which it did for M = 2048 in the planner's step (0.3 ms instead of 5 us).
+    which it did for M = 2048 in the planner's step (0.3 ms instead of 5 us). For k = 1
+    it is :func:`first_min`.
     """
+    if k == 1:  # two plain reductions, no top_k at all
+        value, pos = first_min(d)
+        return value[None], pos[None]
     m = d.shape[0]
     block = min(SELECT_BLOCK, 2 ** int(math.floor(math.log2(max(1, m // (4 * k))))))
     if block < 8:
@@ -363,21 +380,19 @@ def ahead_slack(num_robots: int) -> float:
 def fewest(v: jax.Array, b: int) -> tuple[jax.Array, jax.Array, jax.Array]:
     """The b smallest entries of each row of v [T, M] by (value, position): (positions [T, b], values [T, b], rest [T]).
 
-    ``rest`` is the smallest value left out (+inf if none). One argmin per pick: on XLA:CPU
-    this is several times faster than ``lax.top_k`` over a few hundred entries per row. Past
-    the finite entries a row repeats positions, with value +inf.
+    ``rest`` is the smallest value left out (+inf if none). One :func:`first_min` per pick,
+    unrolled (b is small): on XLA:CPU this is several times faster than ``lax.top_k`` over a
+    few hundred entries per row, and than ``argmin`` in a loop. Past the finite entries a
+    row repeats positions, with value +inf.
     """
-    cols = jnp.arange(v.shape[1])
-
-    def pick(i, c):
-        v, pos, val = c
-        j = jnp.argmin(v, axis=1)
-        val = val.at[:, i].set(jnp.take_along_axis(v, j[:, None], axis=1)[:, 0])
-        return jnp.where(cols[None, :] == j[:, None], jnp.inf, v), pos.at[:, i].set(j.astype(jnp.int32)), val
-
-    t = v.shape[0]
-    v, pos, val = jax.lax.fori_loop(0, b, pick, (v, jnp.zeros((t, b), jnp.int32), jnp.zeros((t, b), v.dtype)))
-    return pos, val, jnp.min(v, axis=1)
+    cols = jnp.arange(v.shape[1], dtype=jnp.int32)
+    pos, val = [], []
+    for _ in range(b):
+        m, j = first_min(v)
+        pos.append(j)
+        val.append(m)
+        v = jnp.where(cols[None, :] == j[:, None], jnp.inf, v)
+    return jnp.stack(pos, axis=1), jnp.stack(val, axis=1), jnp.min(v, axis=1)
 
 
 def _candidates_by_blocks(lb: jax.Array, k: int, extra: int, block: int):

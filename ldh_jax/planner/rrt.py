@@ -34,8 +34,9 @@ depend only on its key and iteration count, so :func:`look_ahead` draws them bef
 T steps and finds each one's nearest nodes among those already in the tree in one pass
 (:func:`ldh_jax.planner.nn_index.nearest_ahead`: one matrix product for all T, then exact
 distances for the candidates). Each step then scans only the nodes added since, and a
-step whose candidates the bound could not certify scans the whole tree. The steps get the
-same targets and the same nearest nodes as without it, so the trees are the same (tested).
+step whose candidates the bound could not certify scans the whole tree. The pass draws the
+steps' other random numbers too (:func:`step_draws`, from the same keys). The steps get the
+same targets, random numbers and nearest nodes as without it, so the trees are the same (tested).
 
 Cached encodings: a learned head that is a :class:`ldh_jax.types.SplitHead` reads the
 obstacle and neighbour sets only through its encoder, and those sets (like the velocity
@@ -118,7 +119,12 @@ def approx_steer(key, x_near, x_rand, dt, problem: Problem, config: PlannerConfi
     the one landing closest to x_rand (hand-tuned metric) wins. Candidates that break a
     speed bound lose to any that keep it.
     """
-    u = _disc(key, problem.max_acceleration, (config.num_controls,))  # [M, N, 2]
+    return steer_among(_disc(key, problem.max_acceleration, (config.num_controls,)), x_near, x_rand, dt, problem,
+                       config)
+
+
+def steer_among(u: jax.Array, x_near, x_rand, dt, problem: Problem, config: PlannerConfig) -> jax.Array:
+    """ApproxSteer's choice among drawn controls u [M, N, 2]: the one landing closest to x_rand."""
     x1 = jax.vmap(propagate, in_axes=(None, 0, None))(x_near, u, dt)  # [M, N, 4]
     d = state_distance(x1, x_rand, config.velocity_weight)  # [M]
     fast = jnp.any(jnp.linalg.norm(x1[..., 2:], axis=-1) > problem.max_velocity, axis=-1)
@@ -173,6 +179,7 @@ class Ahead:
     slots: jax.Array  # [T, k] int32 their slots
     exact: jax.Array  # [T] bool: False where the step must scan the whole tree instead
     count: jax.Array  # [] int32 the tree's count when these were found
+    draws: Optional[dict] = None  # {name: [T, ...]}: the steps' other random numbers (:func:`step_draws`)
 
 
 def iteration_keys(key: jax.Array, iteration) -> jax.Array:
@@ -180,17 +187,38 @@ def iteration_keys(key: jax.Array, iteration) -> jax.Array:
     return jax.random.split(jax.random.fold_in(key, iteration), 5)
 
 
+def step_draws(keys: jax.Array, problem: Problem, config: PlannerConfig, learned: tuple[bool, bool]) -> dict:
+    """An iteration's random numbers besides its target, from its :func:`iteration_keys`.
+
+    ``learned``: (steer, distance) heads present; a mixing coin is drawn only for a head that
+    is there. :func:`expand` draws these itself, or takes them from :func:`look_ahead`, which
+    draws T iterations' at once: the same numbers (the same keys), and on XLA:CPU, whose
+    threefry is a rolled loop of small ops, several times cheaper than T separate draws.
+    """
+    _, k_pick, k_dt, k_steer, k_mix = keys
+    draws = {"dt": jax.random.uniform(k_dt, minval=config.dt_min, maxval=config.dt_max),
+             "controls": _disc(k_steer, problem.max_acceleration, (config.num_controls,))}
+    if learned[0]:
+        draws["mix"] = jax.random.uniform(k_mix)
+    if learned[1]:
+        draws["pick"] = jax.random.uniform(k_pick)
+    return draws
+
+
 def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConfig, k: Optional[int], *,
-               prefix: int, steps: int) -> Ahead:
+               prefix: int, steps: int, learned: Optional[tuple[bool, bool]] = None) -> Ahead:
     """Alg. 1 (1) and the metric part of (2) for the next ``steps`` iterations of one map, in one pass.
 
     The targets are those :func:`expand` would draw at iterations ``tree.iterations + j``
     (the iteration count of a map that is still active); the nearest nodes are over the
-    live slots of ``[0, prefix)`` as the tree is now.
+    live slots of ``[0, prefix)`` as the tree is now. ``learned`` given, the steps' other
+    random numbers are drawn too (:func:`step_draws`).
     """
     its = tree.iterations + jnp.arange(steps, dtype=jnp.int32)
-    keys = jax.vmap(lambda i: iteration_keys(key, i)[0])(its)
-    x_rand, t_rand, is_goal = jax.vmap(sample_target, in_axes=(0, None, None))(keys, problem, config)
+    all_keys = jax.vmap(lambda i: iteration_keys(key, i))(its)  # [T, 5]
+    x_rand, t_rand, is_goal = jax.vmap(sample_target, in_axes=(0, None, None))(all_keys[:, 0], problem, config)
+    draws = None if learned is None else jax.vmap(step_draws, in_axes=(0, None, None, None))(
+        all_keys, problem, config, learned)
     lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)
     points, k = _points(tree)[:, :prefix], 1 if k is None else k
     dist, slots, exact = nn_index.nearest_ahead(points, tree.count, x_rand, t_rand, lambda_t,
@@ -207,7 +235,7 @@ def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConf
     slots = jnp.where(is_goal[:, None], goal_s[None], slots)
     exact = exact | is_goal
     return Ahead(x_rand=x_rand, t_rand=t_rand, is_goal=is_goal, dist=dist, slots=slots, exact=exact,
-                 count=tree.count)
+                 count=tree.count, draws=draws)
 
 
 def _nearest_since(tree: Tree, ahead: Ahead, j, x_rand, t_rand, lambda_t, config: PlannerConfig, k: int):
@@ -353,13 +381,19 @@ def expand(
     """
     capacity = tree.capacity
     active = (~tree.solved) & (tree.iterations < budget) & (tree.count < capacity)
-    k_target, k_pick, k_dt, k_steer, k_mix = iteration_keys(key, tree.iterations)
-    # Alg. 1 (1): x_rand with goal bias mu (drawn ahead, from the same key, when searching ahead).
+    # Alg. 1 (1): x_rand with goal bias mu; it and the step's other random numbers are drawn
+    # ahead, from the same keys, when searching ahead.
+    learned = (steer_fn is not None, distance_fn is not None)
+    if ahead is None or ahead[0].draws is None:
+        keys = iteration_keys(key, tree.iterations)
+        draws = step_draws(keys, problem, config, learned)
     if ahead is None:
-        x_rand, t_rand, is_goal = sample_target(k_target, problem, config)
+        x_rand, t_rand, is_goal = sample_target(keys[0], problem, config)
     else:
         look, j = ahead
         x_rand, t_rand, is_goal = look.x_rand[j], look.t_rand[j], look.is_goal[j]
+        if look.draws is not None:
+            draws = jax.tree.map(lambda a: a[j], look.draws)
     lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)  # the goal set has no time
 
     # Alg. 1 (2): nearest node over the live prefix only, or, with probability beta_d, the
@@ -368,15 +402,15 @@ def expand(
     nearest, cand = scan_nearest(tree, x_rand, t_rand, lambda_t, config, k, prefix=prefix, ahead=ahead)
     if distance_fn is not None:
         guided = distance_pick(tree, problem, cand, x_rand, t_rand, lambda_t, config, distance_fn)
-        nearest = jnp.where(jax.random.uniform(k_pick) < config.beta_d, guided, nearest)
+        nearest = jnp.where(draws["pick"] < config.beta_d, guided, nearest)
     x_near, t_near, cost_near = node_fields(tree, nearest, "states", "times", "costs")
 
     # Alg. 1 (3): steer: ApproxSteer, or with probability beta_s the learned H_s.
-    dt = jax.random.uniform(k_dt, minval=config.dt_min, maxval=config.dt_max)
-    u = approx_steer(k_steer, x_near, x_rand, dt, problem, config)
+    dt = draws["dt"]
+    u = steer_among(draws["controls"], x_near, x_rand, dt, problem, config)
     if steer_fn is not None:
         u_h = learned_steer(tree, problem, nearest, x_rand, config, steer_fn)
-        u = jnp.where(jax.random.uniform(k_mix) < config.beta_s, u_h, u)
+        u = jnp.where(draws["mix"] < config.beta_s, u_h, u)
 
     # Alg. 1 (4) and (5): propagate x_new and check the whole edge exactly.
     x_new, ok = edge_check(x_near, u, dt, problem, margin=config.edge_margin)
@@ -459,7 +493,9 @@ def run_chunk(
     step_ahead = jax.vmap(functools.partial(expand, prefix=prefix), in_axes=axes + ((0, None),))
     ahead = ahead_steps(trees, ahead)
     k = None if distance_fn is None else config.k_nearest
-    look = jax.vmap(functools.partial(look_ahead, k=k, prefix=prefix, steps=ahead), in_axes=(0, 0, 0, None))
+    learned = (steer_fn is not None, distance_fn is not None)
+    look = jax.vmap(functools.partial(look_ahead, k=k, prefix=prefix, steps=ahead, learned=learned),
+                    in_axes=(0, 0, 0, None))
 
     def chunk(trees, problems, keys, budgets, config, steer_fn, distance_fn, moving):
         def one(t, found=None):
