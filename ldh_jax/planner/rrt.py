@@ -384,16 +384,15 @@ def expand(
     # Alg. 1 (1): x_rand with goal bias mu; it and the step's other random numbers are drawn
     # ahead, from the same keys, when searching ahead.
     learned = (steer_fn is not None, distance_fn is not None)
-    if ahead is None or ahead[0].draws is None:
-        keys = iteration_keys(key, tree.iterations)
-        draws = step_draws(keys, problem, config, learned)
     if ahead is None:
+        keys = iteration_keys(key, tree.iterations)
         x_rand, t_rand, is_goal = sample_target(keys[0], problem, config)
+        draws = step_draws(keys, problem, config, learned)
     else:
         look, j = ahead
         x_rand, t_rand, is_goal = look.x_rand[j], look.t_rand[j], look.is_goal[j]
-        if look.draws is not None:
-            draws = jax.tree.map(lambda a: a[j], look.draws)
+        draws = (step_draws(iteration_keys(key, tree.iterations), problem, config, learned) if look.draws is None
+                 else jax.tree.map(lambda a: a[j], look.draws))
     lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)  # the goal set has no time
 
     # Alg. 1 (2): nearest node over the live prefix only, or, with probability beta_d, the
