@@ -25,7 +25,8 @@ Prints and writes:
   measured as separate kernels (nearest search, heads, edge check with ApproxSteer,
   insertion; per map and step), and the memory-bandwidth bound of the full prefix scan
   (bandwidth / bytes the scan reads per step). Paths, in the same run, on the same trees,
-  their calls alternating: ``old`` runs the heads on full observations
+  their calls alternating, and the tree sizes of one (variant, N, B) likewise (every
+  (size, path) in turn: the 1k/30k ratios are timed side by side too): ``old`` runs the heads on full observations
   (``EngineConfig(node_cache=False)``) with the brute-force nearest scan (the code before
   issue #13), ``new`` from the per-node encoding caches, ``ahead`` as ``new`` searching a
   call's steps ahead in one pass (``run_chunk(..., ahead=steps)``, :func:`ldh_jax.planner.rrt.look_ahead`),
@@ -198,7 +199,8 @@ def plain_table(args) -> tuple[list[dict], dict]:
 
 # --- Guided expansions at live tree sizes (issue 13) ----------------------------------------
 
-GUIDED_SECONDS = 3.0  # timed wall time per configuration, all paths (after two warm-up calls and a round), >= 3 calls
+GUIDED_SECONDS = 3.0  # timed wall time per tree size of a configuration, all paths (after two warm-up calls and a round), >= 3 calls
+VISIT_CALLS = 2  # timed calls of one (tree size, path) in a row, after an untimed one
 COMPONENT_REPS = 256  # repetitions of each component kernel in one timed call (best of 3 calls)
 
 
@@ -394,62 +396,75 @@ def _index_runner(run, config, prefix: int, steps: int):
     return call
 
 
-def guided(variant: str, n: int, live: int, batch: int, paths: list[str], steer, distance, bandwidth: float,
-           grown: str | None = None) -> list[dict]:
-    """One configuration, one row per path: full-step throughput and the time split of its parts.
-
-    The paths' calls alternate (old, new, old, new, ...), so a load that comes and goes on
-    a shared machine weighs on both alike; each call is synced and timed, and the median
-    call gives iterations/s.
-    """
+def _guided_run(variant: str, n: int, live: int, batch: int, path: str, steer, distance, grown: str | None) -> dict:
+    """One path at one tree size, compiled and warmed up: its trees, its jitted call and what its rows need."""
     steps = steps_per_call()
     prefix = prefix_for(live + 16 * steps, 2**40, 1024)
     binding = bind_variant(variant, PlannerConfig(capacity=prefix, tier_base=1024), steer, distance)
     config, fns = binding.config, (binding.steer_fn, binding.distance_fn)
     maps = generate_maps(n, 0.1, batch, 0)
-    runs = {}
-    for path in paths:
-        cache = tuple(path != "old" and fn is not None for fn in fns)
-        trees, problems, keys, budgets = synthetic_trees(maps, live, config, fns, cache, grown=grown)
-        # No goal set: a solved tree stops iterating, and the learned heads solve some of
-        # these maps within the timed calls (the goal check itself still runs every step).
-        problems = problems.replace(goal_threshold=jnp.full_like(problems.goal_threshold, -1.0))
-        if path == "old":  # the code path before this work: row-major scan, heads on full observations
-            trees = trees.replace(table=None)
-        run = functools.partial(run_chunk, problems=problems, keys=keys, budgets=budgets, config=config,
-                                steer_fn=fns[0], distance_fn=fns[1], prefix=prefix, num_steps=steps)
-        if path == "ahead":
-            run = functools.partial(run, ahead=steps)
-        if path == "index":
-            run = _index_runner(run, config, prefix, steps)
-        t0 = time.perf_counter()
-        trees = run(trees)
-        trees.count.block_until_ready()
-        compile_s = time.perf_counter() - t0
-        trees = run(trees)  # a second warm-up call: the first after compiling can be far slower
-        trees.count.block_until_ready()
-        runs[path] = {"trees": trees, "run": run, "cache": cache, "compile_s": compile_s, "calls": [],
-                      "problems": problems, "keys": keys}
+    cache = tuple(path != "old" and fn is not None for fn in fns)
+    trees, problems, keys, budgets = synthetic_trees(maps, live, config, fns, cache, grown=grown)
+    # No goal set: a solved tree stops iterating, and the learned heads solve some of
+    # these maps within the timed calls (the goal check itself still runs every step).
+    problems = problems.replace(goal_threshold=jnp.full_like(problems.goal_threshold, -1.0))
+    if path == "old":  # the code path before this work: row-major scan, heads on full observations
+        trees = trees.replace(table=None)
+    run = functools.partial(run_chunk, problems=problems, keys=keys, budgets=budgets, config=config,
+                            steer_fn=fns[0], distance_fn=fns[1], prefix=prefix, num_steps=steps)
+    if path == "ahead":
+        run = functools.partial(run, ahead=steps)
+    if path == "index":
+        run = _index_runner(run, config, prefix, steps)
+    t0 = time.perf_counter()
+    trees = run(trees)
+    trees.count.block_until_ready()
+    compile_s = time.perf_counter() - t0
+    trees = run(trees)  # a second warm-up call: the first after compiling can be far slower
+    trees.count.block_until_ready()
+    return {"trees": trees, "run": run, "cache": cache, "compile_s": compile_s, "calls": [], "problems": problems,
+            "keys": keys, "live": live, "path": path, "prefix": prefix, "config": config, "fns": fns}
+
+
+def guided(variant: str, n: int, lives: list[int], batch: int, paths: list[str], steer, distance, bandwidth: float,
+           grown: str | None = None) -> list[dict]:
+    """One configuration, one row per tree size and path: full-step throughput and the time split of its parts.
+
+    Every (tree size, path) is visited in turn (1k old, 1k new, ..., 30k old, 30k new, 1k
+    old, ...), so a load that comes and goes on a shared machine weighs on all of them
+    alike, and the ratios between paths and between tree sizes are measured side by side.
+    A visit is one untimed call (the first call after another kernel is slower) and
+    ``VISIT_CALLS`` timed ones; each call is synced and timed, and the median call gives
+    iterations/s.
+    """
+    steps = steps_per_call()
+    runs = [_guided_run(variant, n, live, batch, path, steer, distance, grown) for live in lives for path in paths]
     round_s = 0.0
-    for r in runs.values():  # one untimed round in turn: the first call after the other paths' warm-up can be ~2x slower
+    for r in runs:  # one untimed round in turn: the first call after the other paths' warm-up can be ~2x slower
         t0 = time.perf_counter()
         r["trees"] = r["run"](r["trees"])
         r["trees"].count.block_until_ready()
         round_s += time.perf_counter() - t0
         r["start"] = (int(r["trees"].iterations.sum()), int(r["trees"].count.sum()))
-    room = (prefix - max(int(r["trees"].count.max()) for r in runs.values())) // steps - 1  # calls within the prefix
+    room = min((r["prefix"] - int(r["trees"].count.max())) // steps - 1 for r in runs)  # calls within the prefixes
     # From the round, not the warm-up calls: the index's second call compiles its first rebuild.
-    calls = int(max(3, min(room, GUIDED_SECONDS / max(round_s, 1e-9))))
-    for _ in range(calls):
-        for r in runs.values():
-            t0 = time.perf_counter()
+    calls = int(max(3, min(room, GUIDED_SECONDS * len(lives) / max(round_s, 1e-9))))
+    # Visits in turn, each an untimed call (the first call after another kernel ran is
+    # slower: its buffers and code are cold) and VISIT_CALLS timed ones.
+    visits = max(2, min(room // (1 + VISIT_CALLS), -(-calls // VISIT_CALLS)))
+    for _ in range(visits):
+        for r in runs:
             r["trees"] = r["run"](r["trees"])
             r["trees"].count.block_until_ready()
-            r["calls"].append(time.perf_counter() - t0)
-    scan_bytes = prefix * (n * 4 + 1) * 4  # states and times of the prefix, per map and step
+            for _ in range(VISIT_CALLS):
+                t0 = time.perf_counter()
+                r["trees"] = r["run"](r["trees"])
+                r["trees"].count.block_until_ready()
+                r["calls"].append(time.perf_counter() - t0)
     rows = []
-    for path, r in runs.items():
-        trees, per_call = r["trees"], r["calls"]
+    for r in runs:
+        trees, per_call, path, prefix, config, fns = r["trees"], r["calls"], r["path"], r["prefix"], r["config"], r["fns"]
+        scan_bytes = prefix * (n * 4 + 1) * 4  # states and times of the prefix, per map and step
         (it0, n0), it1, n1 = r["start"], int(trees.iterations.sum()), int(trees.count.sum())
         dt, median = float(np.sum(per_call)), float(np.median(per_call))
         split = {}
@@ -464,8 +479,8 @@ def guided(variant: str, n: int, live: int, batch: int, paths: list[str], steer,
                                     lambda_t=config.lambda_t, **shape)
             build = jax.jit(lambda t: jax.vmap(one)(t.states, t.times, t.count))  # not donating: timed thrice
             split["index_build_ms"] = 1e3 * _time(build, trees, repeats=3)
-        rows.append({"variant": variant, "N": n, "live": live, "prefix": prefix, "B": batch, "path": path,
-                     "trees": "grown" if grown else "synthetic",
+        rows.append({"variant": variant, "N": n, "live": r["live"], "prefix": prefix, "B": batch, "path": path,
+                     "trees": "grown" if grown else "synthetic", "timed_with_live": list(lives),
                      "cached": list(r["cache"]), "iterations_per_s": (it1 - it0) / len(per_call) / median,
                      "nodes_per_s": (n1 - n0) / dt, "mean_iterations_per_s": (it1 - it0) / dt,
                      "step_ms": 1e3 * median / steps, "call_ms": [1e3 * c for c in per_call],
@@ -518,22 +533,22 @@ def guided_table(args, plain_rows) -> tuple[list[dict], dict]:
     for n in args.robots:
         best = max((r for r in plain_rows if r["N"] == n), key=lambda r: r["expansions_per_s"], default=None)
         batches = sorted({1, min(args.max_batch, best["B"] if best else 1)}) if args.batches is None else args.batches
-        for live in args.live:
-            for b in batches:
-                for variant in args.variants:
-                    paths = args.paths  # NONE too: its old path is the row-major scan without the node table
-                    grown = args.tree_cache if args.trees == "grown" and n <= args.grown_max_robots else None
-                    if (variant, n, live, b) in done:
-                        continue
-                    jax.clear_caches()  # every configuration compiles its own kernels: do not keep them all
-                    new_rows = guided(variant, n, live, b, paths, steer, distance, bandwidth, grown)
-                    rows.extend(new_rows)
-                    atomic_write_json(partial, {"settings": settings, "rows": rows})
-                    for r in new_rows:
-                        print(f"{variant:>8} {n:>3} {live:>6} {b:>3} {r['path']:>4} {r['iterations_per_s']:>8.0f} "
-                              f"{r['nodes_per_s']:>8.0f} {r['step_ms']:>8.3f} {r['nearest_ms']:>8.3f} "
-                              f"{r['heads_ms']:>8.3f} {r['edge_ms']:>8.3f} {r['insert_ms']:>7.3f} "
-                              f"{r['scan_bound_iterations_per_s']:>15.0f}", flush=True)
+        for b in batches:
+            for variant in args.variants:
+                paths = args.paths  # NONE too: its old path is the row-major scan without the node table
+                grown = args.tree_cache if args.trees == "grown" and n <= args.grown_max_robots else None
+                lives = [live for live in args.live if (variant, n, live, b) not in done]
+                if not lives:
+                    continue
+                jax.clear_caches()  # every configuration compiles its own kernels: do not keep them all
+                new_rows = guided(variant, n, lives, b, paths, steer, distance, bandwidth, grown)
+                rows.extend(new_rows)
+                atomic_write_json(partial, {"settings": settings, "rows": rows})
+                for r in new_rows:
+                    print(f"{variant:>8} {n:>3} {r['live']:>6} {b:>3} {r['path']:>4} {r['iterations_per_s']:>8.0f} "
+                          f"{r['nodes_per_s']:>8.0f} {r['step_ms']:>8.3f} {r['nearest_ms']:>8.3f} "
+                          f"{r['heads_ms']:>8.3f} {r['edge_ms']:>8.3f} {r['insert_ms']:>7.3f} "
+                          f"{r['scan_bound_iterations_per_s']:>15.0f}", flush=True)
     return rows, {"memory_bandwidth_bytes_per_s": bandwidth}
 
 

@@ -402,7 +402,8 @@ def _candidates_by_blocks(lb: jax.Array, k: int, extra: int, block: int):
     minima = jnp.min(lb[:, : full * block].reshape(t_n, full, block), axis=2)
     if nb > full:  # a short last block, reduced on its own: padding lb would copy all of it
         minima = jnp.concatenate([minima, jnp.min(lb[:, full * block:], axis=1, keepdims=True)], axis=1)
-    chosen, low, rest = fewest(minima, min(k + extra, nb))
+    # A barrier: XLA would fold the first pick's min of the minima into one more full reduction of lb.
+    chosen, low, rest = fewest(jax.lax.optimization_barrier(minima), min(k + extra, nb))
     chosen = jnp.sort(jnp.where(jnp.isfinite(low), chosen, nb), axis=1)  # blocks with no live node: past the end
     cand = (chosen[:, :, None] * block + jnp.arange(block, dtype=jnp.int32)).reshape(t_n, -1)
     return cand, rest  # a node outside: its bound >= its block's least >= rest
