@@ -200,6 +200,7 @@ def plain_table(args) -> tuple[list[dict], dict]:
 # --- Guided expansions at live tree sizes (issue 13) ----------------------------------------
 
 GUIDED_SECONDS = 3.0  # timed wall time per tree size of a configuration, all paths (after two warm-up calls and a round), >= 3 calls
+UNTIMED_ROUNDS = 2  # untimed calls of every (tree size, path) in turn, after the two warm-up calls of each
 VISIT_CALLS = 2  # timed calls of one (tree size, path) in a row, after an untimed one
 COMPONENT_REPS = 256  # repetitions of each component kernel in one timed call (best of 3 calls)
 
@@ -439,15 +440,16 @@ def guided(variant: str, n: int, lives: list[int], batch: int, paths: list[str],
     """
     steps = steps_per_call()
     runs = [_guided_run(variant, n, live, batch, path, steer, distance, grown) for live in lives for path in paths]
-    round_s = 0.0
-    for r in runs:  # one untimed round in turn: the first call after the other paths' warm-up can be ~2x slower
-        t0 = time.perf_counter()
-        r["trees"] = r["run"](r["trees"])
-        r["trees"].count.block_until_ready()
-        round_s += time.perf_counter() - t0
-        r["start"] = (int(r["trees"].iterations.sum()), int(r["trees"].count.sum()))
+    for _ in range(UNTIMED_ROUNDS):  # untimed rounds in turn: the first calls after the other kernels' warm-up are slower
+        round_s = 0.0
+        for r in runs:
+            t0 = time.perf_counter()
+            r["trees"] = r["run"](r["trees"])
+            r["trees"].count.block_until_ready()
+            round_s += time.perf_counter() - t0
+            r["done"] = [0, 0]  # iterations and nodes of the timed calls
     room = min((r["prefix"] - int(r["trees"].count.max())) // steps - 1 for r in runs)  # calls within the prefixes
-    # From the round, not the warm-up calls: the index's second call compiles its first rebuild.
+    # From the last round, not the warm-up calls: the index's second call compiles its first rebuild.
     calls = int(max(3, min(room, GUIDED_SECONDS * len(lives) / max(round_s, 1e-9))))
     # Visits in turn, each an untimed call (the first call after another kernel ran is
     # slower: its buffers and code are cold) and VISIT_CALLS timed ones.
@@ -457,15 +459,18 @@ def guided(variant: str, n: int, lives: list[int], batch: int, paths: list[str],
             r["trees"] = r["run"](r["trees"])
             r["trees"].count.block_until_ready()
             for _ in range(VISIT_CALLS):
+                before = int(r["trees"].iterations.sum()), int(r["trees"].count.sum())
                 t0 = time.perf_counter()
                 r["trees"] = r["run"](r["trees"])
                 r["trees"].count.block_until_ready()
                 r["calls"].append(time.perf_counter() - t0)
+                r["done"][0] += int(r["trees"].iterations.sum()) - before[0]
+                r["done"][1] += int(r["trees"].count.sum()) - before[1]
     rows = []
     for r in runs:
         trees, per_call, path, prefix, config, fns = r["trees"], r["calls"], r["path"], r["prefix"], r["config"], r["fns"]
         scan_bytes = prefix * (n * 4 + 1) * 4  # states and times of the prefix, per map and step
-        (it0, n0), it1, n1 = r["start"], int(trees.iterations.sum()), int(trees.count.sum())
+        its, nodes = r["done"]  # of the timed calls only (the untimed ones grow the trees too)
         dt, median = float(np.sum(per_call)), float(np.median(per_call))
         split = {}
         ahead = steps if path == "ahead" else 0
@@ -481,8 +486,8 @@ def guided(variant: str, n: int, lives: list[int], batch: int, paths: list[str],
             split["index_build_ms"] = 1e3 * _time(build, trees, repeats=3)
         rows.append({"variant": variant, "N": n, "live": r["live"], "prefix": prefix, "B": batch, "path": path,
                      "trees": "grown" if grown else "synthetic", "timed_with_live": list(lives),
-                     "cached": list(r["cache"]), "iterations_per_s": (it1 - it0) / len(per_call) / median,
-                     "nodes_per_s": (n1 - n0) / dt, "mean_iterations_per_s": (it1 - it0) / dt,
+                     "cached": list(r["cache"]), "iterations_per_s": its / len(per_call) / median,
+                     "nodes_per_s": nodes / dt, "mean_iterations_per_s": its / dt,
                      "step_ms": 1e3 * median / steps, "call_ms": [1e3 * c for c in per_call],
                      "compile_s": r["compile_s"], **split, "scan_bound_iterations_per_s": bandwidth / scan_bytes})
     return rows
