@@ -17,7 +17,7 @@ from ldh_jax.planner.heuristics import VARIANTS
 def markdown_guided(path: str) -> str:
     """The guided-expansion table of one benchmark JSON, for the README (``<!-- bench:begin FILE -->``).
 
-    Iterations/s are means over all timed calls (index rebuilds included); the nearest-search
+    Iterations/s are :func:`rate`'s (the median call; the index's mean over all calls, rebuilds included); the nearest-search
     component is shown for the brute-force scan (``new``), the search ahead and the index, and the
     rest of the step's parts (each timed as its own kernel) for the search ahead.
     """
@@ -44,12 +44,12 @@ def markdown_guided(path: str) -> str:
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for (n, live, b, variant), paths in sorted(by.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2],
                                                                            VARIANTS.index(kv[0][3]))):
-        rate = {p: r["mean_iterations_per_s"] for p, r in paths.items()}
+        rates = {p: rate(r) for p, r in paths.items()}
         near = " → ".join(fmt(paths[p]["nearest_ms"], ".3f") for p in ("new", "ahead", "index") if p in paths)
         any_row = next(iter(paths.values()))
-        lines.append(f"| {n} | {live:,} | {b} | {variant} | {fmt(rate.get('old'))} | {fmt(rate.get('new'))} |"
-                     f" {fmt(rate.get('ahead'))} | {fmt(rate.get('index'))} | {ratio(rate.get('new'), rate.get('old'))} |"
-                     f" {ratio(rate.get('ahead'), rate.get('old'))} | {ratio(rate.get('index'), rate.get('new'))} |"
+        lines.append(f"| {n} | {live:,} | {b} | {variant} | {fmt(rates.get('old'))} | {fmt(rates.get('new'))} |"
+                     f" {fmt(rates.get('ahead'))} | {fmt(rates.get('index'))} | {ratio(rates.get('new'), rates.get('old'))} |"
+                     f" {ratio(rates.get('ahead'), rates.get('old'))} | {ratio(rates.get('index'), rates.get('new'))} |"
                      f" {near} | {split(paths.get('ahead'))} | {fmt(paths.get('index', {}).get('index_build_ms'), '.1f')} |"
                      f" {fmt(any_row['scan_bound_iterations_per_s'])} |")
     if result.get("ompl"):
@@ -57,9 +57,9 @@ def markdown_guided(path: str) -> str:
                   " per OMPL step; an iteration here is one propagation and its exact edge check): "
                   + "; ".join(f"{o['planner']} N = {o['N']}: {o['propagations_per_s']:,.0f} propagations/s"
                               for o in result["ompl"]) + "."]
-    ratios = result.get("guided_ratios", {})
+    ratios = guided_ratios(rows)  # from the rows, by this module's rule (older files stored means)
     if ratios:
-        lines += ["", "Ratios (`guided_ratios` in the JSON): " + "; ".join(f"`{k}` {v:.2f}" for k, v in ratios.items()) + "."]
+        lines += ["", "Ratios (`bench_report.guided_ratios` of the rows): " + "; ".join(f"`{k}` {v:.2f}" for k, v in ratios.items()) + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -94,7 +94,8 @@ def markdown_ratios(folder: str) -> str:
     runs = []
     for name in names:
         with open(os.path.join(folder, name)) as fh:
-            runs.append((name, json.load(fh).get("guided_ratios", {})))
+            result = json.load(fh)
+        runs.append((name, guided_ratios(result["guided"]) if "guided" in result else result.get("guided_ratios", {})))
     keys = list(dict.fromkeys(k for _, ratios in runs for k in ratios))  # first appearance
     lines = ["| file | " + " | ".join(f"`{k}`" for k in keys) + " |", "|---|" + "---|" * len(keys)]
     for name, ratios in runs:
@@ -102,8 +103,18 @@ def markdown_ratios(folder: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def rate(row: dict) -> float:
+    """A row's iterations/s: of its median call, or for the index the mean over all calls (its rebuilds included).
+
+    The median, because one slow call (a pause of the process, seen at 30 ms in a row of
+    1 ms calls) moves the mean of a handful of calls far more than a ratio can afford; the
+    index's rebuilds are part of its cost, and fall in a few of the calls.
+    """
+    return row["mean_iterations_per_s"] if row["path"] == "index" else row["iterations_per_s"]
+
+
 def guided_ratios(rows: list[dict]) -> dict:
-    """The issue's two targets, where the rows hold them, from mean iterations/s over all calls.
+    """The issue's two targets, where the rows hold them, from :func:`rate`.
 
     ``BOTH_N8_30k_B{b}_{path}_over_old``: 8 robots, BOTH, 30k nodes, each path against the
     code before the issue; ``{variant}_N4_B{b}_{path}_1k_over_30k``: what 4 robots lose
@@ -111,7 +122,6 @@ def guided_ratios(rows: list[dict]) -> dict:
     """
     out = {}
     pick = lambda **kw: next((r for r in rows if all(r[k] == v for k, v in kw.items())), None)  # noqa: E731
-    rate = lambda r: r["mean_iterations_per_s"]  # noqa: E731
     for b in sorted({r["B"] for r in rows}):
         old = pick(variant="BOTH", N=8, live=30000, B=b, path="old")
         for path in ("new", "ahead", "index"):
@@ -123,6 +133,4 @@ def guided_ratios(rows: list[dict]) -> dict:
                 small, big = pick(variant=v, N=4, live=1000, B=b, path=path), pick(variant=v, N=4, live=30000, B=b, path=path)
                 if small and big:
                     out[f"{v}_N4_B{b}_{path}_1k_over_30k"] = rate(small) / rate(big)
-    for k, v in out.items():
-        print(f"{k}: {v:.2f}")
     return out

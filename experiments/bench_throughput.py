@@ -452,7 +452,7 @@ def guided(variant: str, n: int, lives: list[int], batch: int, paths: list[str],
     # From the last round, not the warm-up calls: the index's second call compiles its first rebuild.
     calls = int(max(3, min(room, GUIDED_SECONDS * len(lives) / max(round_s, 1e-9))))
     # Visits in turn, each an untimed call (the first call after another kernel ran is
-    # slower: its buffers and code are cold) and VISIT_CALLS timed ones.
+    # slower) and VISIT_CALLS timed ones.
     visits = max(2, min(room // (1 + VISIT_CALLS), -(-calls // VISIT_CALLS)))
     for _ in range(visits):
         for r in runs:
@@ -609,6 +609,8 @@ def main(argv=None) -> int:
         result.update(extra)
         result["ompl"] = ompl_rates(args.robots, args.ompl_seconds) if args.ompl_seconds > 0 else []
         result["guided_ratios"] = guided_ratios(result["guided"])
+        for k, v in result["guided_ratios"].items():
+            print(f"{k}: {v:.2f}")
     write_json(args.out, result)
     if os.path.exists(args.out + ".partial.json"):
         os.remove(args.out + ".partial.json")

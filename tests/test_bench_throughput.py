@@ -27,9 +27,11 @@ def test_guided_markdown_and_ratios_from_a_json(tmp_path):
     from experiments.bench_report import guided_ratios, markdown_guided
 
     def row(variant, n, live, path, rate, near):
+        # The median call's rate is the row's, but for the index: its mean (rebuilds included).
+        mean, median = (rate, rate * 3) if path == "index" else (rate / 3, rate)
         return {"variant": variant, "N": n, "live": live, "B": 1, "path": path, "trees": "grown",
-                "mean_iterations_per_s": rate, "nearest_ms": near, "index_build_ms": 12.5 if path == "index" else None,
-                "scan_bound_iterations_per_s": 5000.0}
+                "iterations_per_s": median, "mean_iterations_per_s": mean, "nearest_ms": near,
+                "index_build_ms": 12.5 if path == "index" else None, "scan_bound_iterations_per_s": 5000.0}
 
     rows = [row("BOTH", 8, 30000, "old", 400.0, 4.0), row("BOTH", 8, 30000, "new", 380.0, 4.1),
             dict(row("BOTH", 8, 30000, "ahead", 1000.0, 1.2), heads_ms=0.05, edge_ms=0.02, insert_ms=0.125),
@@ -58,9 +60,13 @@ def test_repeated_runs_ratios_side_by_side(tmp_path):
     (tmp_path / "b_run2.json").write_text(json.dumps({"guided_ratios": {"A_over_old": 5.014, "B_1k_over_30k": 1.8}}))
     (tmp_path / "a_run1.json").write_text(json.dumps({"guided_ratios": {"B_1k_over_30k": 2.391}}))
     (tmp_path / "notes.txt").write_text("not a run")
+    # A file with its rows: the ratios come from them (median calls), not from what it stored.
+    rows = [{"variant": "NONE", "N": 4, "live": live, "B": 1, "path": "ahead", "iterations_per_s": rate,
+             "mean_iterations_per_s": rate / 4} for live, rate in ((1000, 9000.0), (30000, 6000.0))]
+    (tmp_path / "c_run3.json").write_text(json.dumps({"guided": rows, "guided_ratios": {"NONE_N4_B1_ahead_1k_over_30k": 9.9}}))
     assert markdown_ratios(str(tmp_path)).splitlines() == [
-        "| file | `B_1k_over_30k` | `A_over_old` |", "|---|---|---|",
-        "| a_run1.json | 2.39 |  |", "| b_run2.json | 1.80 | 5.01 |"]
+        "| file | `B_1k_over_30k` | `A_over_old` | `NONE_N4_B1_ahead_1k_over_30k` |", "|---|---|---|---|",
+        "| a_run1.json | 2.39 |  |  |", "| b_run2.json | 1.80 | 5.01 |  |", "| c_run3.json |  |  | 1.50 |"]
 
 
 def test_plain_markdown_from_a_json(tmp_path):

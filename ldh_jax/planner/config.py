@@ -57,7 +57,7 @@ class PlannerConfig:
 # these are first guesses until experiments/gpu_bench.sh has run on a card.
 # Nearest search: see the guided table in docs/results/bench/guided.json (README, "Guided
 # expansions at real tree sizes"): on this 2-core CPU searching ahead (--nn ahead, 64 steps
-# per pass, so 64 steps per call) is the fastest from 4k-node prefixes on, and the exact
+# per pass, so 64 steps per call) is the fastest at every tree size it measures (1k nodes, prefix 2k, up), and the exact
 # index (nn_index, --nn index) is slower than the scan everywhere; accelerators are unmeasured.
 BACKEND_DEFAULTS: dict[str, dict] = {
     "cpu": {"chunk_seconds": 0.5, "steps_per_call": 64, "nn": "ahead"},
@@ -79,7 +79,7 @@ class EngineConfig:
     node_cache: bool = True  # cache learned heads' set encodings per tree node (same plans, faster); off where memory is short
     nn: Optional[str] = None  # nearest search, "brute", "ahead" or "index" (same plans); None: per backend
     ahead_steps: int = 64  # with nn="ahead", the steps whose nearest nodes one pass finds (see rrt.look_ahead)
-    ahead_min_prefix: int = 4096  # with nn="ahead", trees whose search prefix is below this search step by step
+    ahead_min_prefix: int = 2048  # with nn="ahead", trees whose search prefix is below this search step by step
     index_min_prefix: int = 4096  # with nn="index", trees whose search prefix is below this scan by brute force
 
     def __post_init__(self):
