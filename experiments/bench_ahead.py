@@ -22,7 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments.bench_throughput import ints, machine_description, synthetic_trees, write_json
+from experiments.bench_guided import synthetic_trees
+from experiments.bench_throughput import ints, machine_description, write_json
 from ldh_jax.generate import generate_maps
 from ldh_jax.heads import load_distance, load_steer
 from ldh_jax.planner import PlannerConfig, bind_variant

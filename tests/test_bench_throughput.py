@@ -4,7 +4,7 @@ import numpy as np
 
 from ldh_jax.generate import generate_maps
 
-from experiments.bench_throughput import synthetic_states
+from experiments.bench_guided import synthetic_states
 
 
 def test_synthetic_states_are_valid_joint_states():
