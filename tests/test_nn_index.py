@@ -174,24 +174,18 @@ def _ahead(points, count, x, t, lt, k, block):
 
 @pytest.mark.parametrize("bound", ["tight", "useless"])
 @pytest.mark.parametrize("block", [16, 64])
-@pytest.mark.parametrize("node_block", [None, 4])
 @pytest.mark.parametrize("n, capacity, count", [(2, 1024, 1000), (4, 3000, 2999), (3, 512, 7)])
-def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capacity, count, block, node_block, bound,
-                                                                        monkeypatch):
+def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capacity, count, block, bound, monkeypatch):
     # nearest_ahead finds T targets' k nearest from one matrix product and exact distances
     # of the nodes of least bound (k = 1: of the two blocks of least bound); where it says exact, it must give the
     # scan's nodes and distances (bit for bit, ties to the lower slot). Lattice trees with
     # duplicates, lattice and jittered targets, targets on nodes, lambda_t 0 and not; 7 live
     # nodes: fewer than k; capacities that are not a multiple of the block. A useless bound
     # (the time term alone) picks wrong candidates: whatever it still certifies must be right.
-    # node_block 4: k = 10 picks its candidates by groups of blocks (the path of prefixes of
-    # 8k slots and more at the default 16) on capacities 1024 and 512 too.
     from ldh_jax.planner import nn_index
 
     if bound == "useless":
         monkeypatch.setattr(nn_index, "ahead_slack", lambda n: 1e6)
-    if node_block is not None:
-        monkeypatch.setattr(nn_index, "NODE_BLOCK", node_block)
     _ahead.clear_cache()
     rng = np.random.default_rng(capacity)
     states, times = lattice_tree(rng, capacity, count, n)
@@ -214,22 +208,18 @@ def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capaci
             assert not np.isfinite(np.asarray(d)[:, count:]).any()
 
 
-@pytest.mark.parametrize("variant, bound, node_block", [("BOTH", "tight", None), ("NONE", "tight", None),
-                                                       ("BOTH", "useless", None), ("BOTH", "tight", 4)])
-def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, bound, node_block, monkeypatch):
+@pytest.mark.parametrize("variant, bound", [("BOTH", "tight"), ("NONE", "tight"), ("BOTH", "useless")])
+def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, bound, monkeypatch):
     # nn="ahead": one pass finds the nearest nodes of 16 steps; each step adds the nodes
     # inserted since, and scans the whole tree where the list is not certified. A useless
     # bound (a rounding slack so large that every bound is the time term alone) picks
     # wrong candidates and certifies none of them: only the fallback scan keeps the trees.
     # 40 steps per call: two blocks of 16 and 8 steps one at a time; small tiers change
     # the prefix during the run. BOTH with beta_d = 0.5: the 1-NN and the K-NN pre-filter.
-    # node_block 4: the K-NN candidates by groups of blocks from the 512-slot tier on.
     from ldh_jax.planner import nn_index
 
     if bound == "useless":
         monkeypatch.setattr(nn_index, "ahead_slack", lambda n: 1e6)
-    if node_block is not None:
-        monkeypatch.setattr(nn_index, "NODE_BLOCK", node_block)
     jax.clear_caches()  # a kernel compiled with the other bound must not be reused
     b = bind_variant(variant, PlannerConfig(capacity=1024, tier_base=256), *analytic_heuristics())
     config = b.config.replace(beta_d=0.5) if variant == "BOTH" else b.config

@@ -409,50 +409,11 @@ def _candidates_by_blocks(lb: jax.Array, k: int, extra: int, block: int):
     return cand, rest  # a node outside: its bound >= its block's least >= rest
 
 
-NODE_BLOCK = 16  # k > 1: slots per block, and blocks per group, of the pass's selection
-
-
-def _least(v: jax.Array, m: int) -> tuple[jax.Array, jax.Array]:
-    """The m least entries of each row of v [T, M] (M >= m) by value: (positions [T, m], a bound [T]).
-
-    Every entry left out is >= the bound: the largest of those taken. (Reading one entry
-    of the ``top_k`` on its own, such as the (m+1)-th least, makes XLA:CPU sort whole rows.)
-    """
-    neg, pos = jax.lax.top_k(-v, m)
-    return pos, -jnp.min(neg, axis=1)
-
-
-def _candidates_by_nodes(lb: jax.Array, k: int, extra: int, block: Optional[int] = None):
-    """The ``k + extra`` nodes of least bound: (slots [T, m] ascending, bound of the rest [T]).
-
-    On a prefix of more than ``block``² · m slots (a multiple of ``block``²), found in three
-    small steps after one reduction of lb [T, P] to block minima: the m groups of
-    ``block`` blocks with the least minima, the m blocks of least minimum in those, the m
-    nodes of least bound in those. The nodes need not be the m least overall: the bound
-    of the rest is the least of the bounds of what each step left out, so the certificate
-    holds. Measured on this project's CPU at 32k slots and 64 targets: 2.2 ms against
-    2.5 ms for :func:`smallest_k` per target, which shorter prefixes use.
-    """
-    t_n, prefix = lb.shape
-    m, block = min(k + extra, prefix), NODE_BLOCK if block is None else block
-    if prefix % (block * block) or prefix // (block * block) <= m:
-        return _candidates_by_nodes_topk(lb, m)
-    nb = prefix // block
-    minima = jnp.min(lb.reshape(t_n, nb, block), axis=2)  # [T, P / block]
-    groups, rest_g = _least(jnp.min(minima.reshape(t_n, -1, block), axis=2), m)  # [T, m] groups of blocks
-    # Row by row, whole groups and blocks: XLA:CPU gathers slices far faster than single entries.
-    rows = jax.vmap(lambda v, i: v.reshape(-1, block)[i])
-    pos, rest_b = _least(rows(minima, groups).reshape(t_n, -1), m)
-    blocks = jnp.take_along_axis(groups, pos // block, axis=1) * block + pos % block  # [T, m] blocks
-    pos, rest_n = _least(rows(lb, blocks).reshape(t_n, -1), m)
-    cand = jnp.take_along_axis(blocks, pos // block, axis=1) * block + pos % block  # [T, m] slots
-    return jnp.sort(cand, axis=-1), jnp.minimum(jnp.minimum(rest_g, rest_b), rest_n)
-
-
-def _candidates_by_nodes_topk(lb: jax.Array, m: int):
-    """:func:`_candidates_by_nodes` by one :func:`smallest_k` per target (short prefixes)."""
+def _candidates_by_nodes(lb: jax.Array, k: int, extra: int):
+    """The ``k + extra`` nodes of least bound: (slots [T, m] ascending, bound of the rest [T])."""
+    m = min(k + extra, lb.shape[1])
     lb_m, cand = jax.vmap(smallest_k, in_axes=(0, None))(lb, m)  # [T, m]: bounds ascending
-    rest = jnp.max(lb_m, axis=1) if m < lb.shape[1] else jnp.full(lb.shape[:1], jnp.inf, lb.dtype)
+    rest = lb_m[:, -1] if m < lb.shape[1] else jnp.full(lb.shape[:1], jnp.inf, lb.dtype)
     return jnp.sort(cand, axis=-1), rest  # a node outside: its bound >= the m-th least
 
 
@@ -468,8 +429,7 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
 
     Which nodes get exact distances: for k = 1, all nodes of the ``1 + extra`` blocks of
     ``block`` slots with the least bounds (default :data:`AHEAD_EXTRA_BLOCKS`); for k > 1,
-    ``k + extra`` nodes of least bound (default :data:`AHEAD_EXTRA`; on long prefixes found
-    by groups of blocks, :func:`_candidates_by_nodes`). Each was the
+    the ``k + extra`` nodes of least bound (default :data:`AHEAD_EXTRA`). Each was the
     faster of the two at its k in the planner's step on this project's CPU (4 robots,
     30k nodes): a few argmins over block minima beat ``lax.top_k`` for the 1-NN, while
     for k = 10 the k + 1 blocks' exact distances cost more than the two top_k.
@@ -484,18 +444,10 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
     # elementwise sum of rows it is fused into (recomputed by) the [T, P] bound below.
     nx = jnp.matmul(w2[None], x * x, precision=jax.lax.Precision.HIGHEST)[0]  # [P]
     ns = jnp.sum(w2 * s * s, axis=1)  # [T]
+    sq = nx[None, :] - 2.0 * cross + ns[:, None]
+    err = ahead_slack(n) * (jnp.sqrt(nx)[None, :] + jnp.sqrt(ns)[:, None]) ** 2
+    lb = jnp.sqrt(jnp.maximum(sq - err, 0.0)) + lambda_t[:, None] * jnp.abs(points[-1][None, :] - t_rand[:, None])
     live = jnp.arange(prefix) < count
-    # The rounding bound of each target's row, with the largest live |x|^2 for every node's
-    # (ahead_slack: sqrt|x|^2 <= sqrt max|x|^2), so that the [T, P] bound below is a few
-    # operations per entry.
-    err = ahead_slack(n) * (jnp.sqrt(jnp.max(jnp.where(live, nx, 0.0))) + jnp.sqrt(ns)) ** 2  # [T]
-    # Barriers: XLA would otherwise recompute the targets' times, weights and shifts (from the
-    # random bits they were drawn from) inside the [T, P] loop, for every entry.
-    shift, t_rand_b, lambda_b = jax.lax.optimization_barrier((ns - err, t_rand, lambda_t))
-    sq = nx[None, :] - 2.0 * cross + shift[:, None]
-    lb = jnp.sqrt(jnp.maximum(sq, 0.0)) + lambda_b[:, None] * jnp.abs(points[-1][None, :] - t_rand_b[:, None])
-    # The select also ends the fusion: without it XLA:CPU fuses the whole bound into the
-    # product's YNN kernel, ~10x slower.
     lb = jnp.where(live[None, :], lb * (1.0 - AHEAD_REL), jnp.inf)
     if k == 1:
         cand, rest = _candidates_by_blocks(lb, k, AHEAD_EXTRA_BLOCKS if extra is None else extra, block)
@@ -507,5 +459,5 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
     neg, pos = jax.lax.top_k(-d, k)  # [T, k] by (distance, slot): candidates are in slot order
     d, slots = -neg, jnp.take_along_axis(cand, pos, axis=-1)
     # A node without an exact distance has distance >= its bound >= rest.
-    exact = (rest > jnp.max(d, axis=1)) | jnp.isinf(rest)  # the k-th: reading it alone makes XLA sort rows
+    exact = (rest > d[:, -1]) | jnp.isinf(rest)
     return d, slots, exact
