@@ -45,10 +45,10 @@ from ldh_jax.generate import generate_maps
 from ldh_jax.planner import PlannerConfig, bind_variant, init_tree, map_key, plan_instances, planning_problem, run_chunk
 from ldh_jax.planner import nn_index
 from ldh_jax.planner.config import EngineConfig
-from ldh_jax.planner.engine import _build_indexes, attach_caches, padded_obstacles
+from ldh_jax.planner.engine import _build_indexes, attach_caches, attach_goal_lists, padded_obstacles
 from ldh_jax.planner.rrt import (
     approx_steer, distance_pick, encode_node, insert, learned_steer, look_ahead, node_encodings, node_fields,
-    sample_target, scan_nearest,
+    pass_rows, sample_target, scan_nearest,
 )
 from ldh_jax.planner.tree import node_table, prefix_for
 from ldh_jax.problem import stack_problems
@@ -172,7 +172,7 @@ def _components(config, steer_fn, distance_fn, prefix, ahead: int = 0):
         k = None if distance_fn is None else config.k_nearest
         if ahead > 1:
             found = look_ahead(tree.replace(iterations=tree.iterations + i * ahead), problem, key, config, k,
-                               prefix=prefix, steps=ahead)
+                               prefix=prefix, steps=ahead, rows=pass_rows(ahead, config.goal_bias))
             near, cand = scan_nearest(tree, found.x_rand[0], found.t_rand[0], config.lambda_t, config, k,
                                       prefix=prefix, ahead=(found, 0))
             return near + jnp.sum(found.slots) + (0 if cand is None else jnp.sum(cand))
@@ -266,10 +266,12 @@ def _guided_run(variant: str, n: int, live: int, batch: int, path: str, steer, d
     problems = problems.replace(goal_threshold=jnp.full_like(problems.goal_threshold, -1.0))
     if path == "old":  # the code path before this work: row-major scan, heads on full observations
         trees = trees.replace(table=None)
+    if path == "ahead":  # as the engine keeps them when searching ahead
+        trees = attach_goal_lists(trees, problems, config, 1 if fns[1] is None else config.k_nearest)
     run = functools.partial(run_chunk, problems=problems, keys=keys, budgets=budgets, config=config,
                             steer_fn=fns[0], distance_fn=fns[1], prefix=prefix, num_steps=steps)
-    if path == "ahead":
-        run = functools.partial(run, ahead=steps)
+    if path == "ahead":  # as the engine runs it: the pass's rows from the goal bias
+        run = functools.partial(run, ahead=steps, ahead_rows=pass_rows(steps, config.goal_bias))
     if path == "index":
         run = _index_runner(run, config, prefix, steps)
     t0 = time.perf_counter()

@@ -208,12 +208,16 @@ def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capaci
             assert not np.isfinite(np.asarray(d)[:, count:]).any()
 
 
-@pytest.mark.parametrize("variant, bound", [("BOTH", "tight"), ("NONE", "tight"), ("BOTH", "useless")])
-def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, bound, monkeypatch):
+@pytest.mark.parametrize("variant, bound, rows", [("BOTH", "tight", None), ("NONE", "tight", None),
+                                                 ("BOTH", "useless", None), ("BOTH", "tight", 8), ("NONE", "tight", 8)])
+def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, bound, rows, monkeypatch):
     # nn="ahead": one pass finds the nearest nodes of 16 steps; each step adds the nodes
     # inserted since, and scans the whole tree where the list is not certified. A useless
     # bound (a rounding slack so large that every bound is the time term alone) picks
     # wrong candidates and certifies none of them: only the fallback scan keeps the trees.
+    # rows=8: a pass has rows for the first 8 non-goal targets of its 16 (the default,
+    # rrt.pass_rows, gives 16 at this goal bias), so most passes leave some out, and those
+    # steps scan.
     # 40 steps per call: two blocks of 16 and 8 steps one at a time; small tiers change
     # the prefix during the run. BOTH with beta_d = 0.5: the 1-NN and the K-NN pre-filter.
     from ldh_jax.planner import nn_index
@@ -227,7 +231,49 @@ def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, b
     kw = dict(steer_fn=b.steer_fn, distance_fn=b.distance_fn, seed=5, max_iterations=1200, progress=False)
     plain = plan_instances(maps, config, engine=EngineConfig(nn="brute", steps_per_call=40), **kw)
     ahead = plan_instances(maps, config, engine=EngineConfig(nn="ahead", ahead_steps=16, ahead_min_prefix=0,
-                                                           steps_per_call=40), **kw)
+                                                           ahead_rows=rows, steps_per_call=40), **kw)
     jax.clear_caches()
     assert max(r.nodes for r in plain) > 256, "the trees should pass a tier change"
     _same_plans(plain, ahead)
+
+
+def test_pass_rows_cover_the_expected_non_goal_targets():
+    from ldh_jax.planner.rrt import pass_rows
+
+    assert pass_rows(64, 0.3) == 48  # 44.8 expected, 3.7 the standard deviation
+    assert pass_rows(64, 0.0) == 64 and pass_rows(16, 0.3) == 16
+    assert pass_rows(64, 1.0) == 8  # at least one block of rows
+    assert all(8 <= pass_rows(t, mu) <= t and pass_rows(t, mu) % 8 == 0
+               for t in (8, 16, 64, 128) for mu in (0.0, 0.05, 0.3, 0.5, 0.9, 1.0))
+
+
+@pytest.mark.parametrize("k", [1, 10])
+def test_the_goal_list_is_what_the_scan_gives_ties_included(k):
+    # Each accepted node enters the tree's goal list as it is inserted; at every count the
+    # list must be the scan's k nearest to the goal, by (distance, slot), on a lattice tree
+    # where many nodes repeat (equal distances). A dropped write (slot C) changes nothing.
+    from types import SimpleNamespace
+
+    from ldh_jax.planner import rrt
+    from ldh_jax.planner.tree import init_tree, node_table
+
+    n, capacity = 2, 96
+    states, times = lattice_tree(np.random.default_rng(7), capacity, capacity, n, dup=0.5)
+    config = PlannerConfig(capacity=capacity, tier_base=16, velocity_weight=W)
+    goal = states[5] + 0.25  # off the lattice by a quarter: ties come from repeated nodes
+    tree = init_tree(states[0], capacity)
+    tree = tree.replace(table=node_table(states, times, tree.controls, tree.durations, tree.costs))
+    tree = rrt.with_goal_list(tree, SimpleNamespace(goal=goal), config, k)
+    add = jax.jit(rrt._goal_list_add)
+    scan = jax.jit(rrt._goal_scan, static_argnames=("k", "prefix"))
+    for c in range(1, capacity):
+        before = (tree.goal_near, tree.goal_dist)
+        tree = add(tree, goal, jnp.int32(capacity), config)  # a rejected edge
+        np.testing.assert_array_equal(np.asarray(tree.goal_near), np.asarray(before[0]))
+        tree = add(tree, goal, jnp.int32(c), config).replace(count=jnp.int32(c + 1))
+        want_d, want_s = scan(tree, goal, config, k=k, prefix=capacity)
+        np.testing.assert_array_equal(np.asarray(tree.goal_dist), np.asarray(want_d))
+        live = np.isfinite(np.asarray(want_d))
+        np.testing.assert_array_equal(np.asarray(tree.goal_near)[live], np.asarray(want_s)[live])
+    d = np.asarray(tree.goal_dist)
+    assert k == 1 or np.any(d[1:] == d[:-1]), "the lattice should give equal distances among the nearest"

@@ -22,7 +22,8 @@ added since the last build could overflow the index's brute-force tail, and shor
 chunk so that they cannot. The index returns the nodes the brute-force scan would, ties
 included, so the plans are the same either way. With ``nn`` = "ahead" and a search prefix
 of at least ``ahead_min_prefix``, ``_run`` asks :func:`ldh_jax.planner.rrt.run_chunk` to
-search ``ahead_steps`` steps at a time (the same nodes again).
+search ``ahead_steps`` steps at a time (the same nodes again), with ``ahead_rows`` rows
+per pass for the targets that are not the goal (default :func:`ldh_jax.planner.rrt.pass_rows`).
 
 Encoding caches: when a heuristic is a split learned head (:class:`ldh_jax.types.SplitHead`)
 and ``EngineConfig.node_cache`` is on, ``_open`` gives the trees a per-node cache of its set
@@ -74,7 +75,9 @@ from ldh_jax.planner.config import EngineConfig, PlannerConfig, PlanOptions, pla
 from ldh_jax.planner import nn_index
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
 from ldh_jax.moving import MovingObstacles
-from ldh_jax.planner.rrt import cacheable, planning_problem, run_chunk, with_caches
+from ldh_jax.planner.rrt import (
+    cacheable, pass_rows, planning_problem, run_chunk, with_caches, with_goal_list,
+)
 from ldh_jax.planner.timing import Clock, compile_seconds
 from ldh_jax.planner.tree import Tree, cache_nbytes, init_tree, path_to, prefix_for, tree_nbytes, without_caches
 from ldh_jax.problem import Instance, Problem, stack_problems
@@ -316,11 +319,18 @@ def attach_caches(trees: Tree, problems: Problem, config: PlannerConfig, fns: tu
     return jax.vmap(with_caches, in_axes=(0, 0, None, None, None))(trees, problems, config, *heads)
 
 
+@functools.partial(jax.jit, static_argnames=("k",))
+def attach_goal_lists(trees: Tree, problems: Problem, config: PlannerConfig, k: int) -> Tree:
+    """Trees [B, C, ...] keeping their goal lists of the goal's k nearest nodes (:func:`rrt.with_goal_list`)."""
+    return jax.vmap(with_goal_list, in_axes=(0, 0, None, None))(trees, problems, config, k)
+
+
 def _open(instances, config: PlannerConfig, ledger: Ledger, options: PlanOptions, fns: tuple, moving, mesh,
-          n_obs: int, cache: tuple[bool, bool]) -> tuple[Batch, tuple]:
+          n_obs: int, cache: tuple[bool, bool], goal_k: Optional[int] = None) -> tuple[Batch, tuple]:
     """The first bucket: every map in a slot, padded to a multiple of the device count.
 
     ``cache``: which of the heads get per-node encoding caches (:func:`cache_plan`).
+    ``goal_k``: the trees keep goal lists of that many nodes (searching ahead), or None.
     """
     n = len(instances)
     size = padded_size(n, mesh)
@@ -338,6 +348,8 @@ def _open(instances, config: PlannerConfig, ledger: Ledger, options: PlanOptions
         trees = _init_trees(problems.start, config.capacity, batch_sharding(mesh))  # each device builds its block
     if any(cache):
         trees = attach_caches(trees, problems, config, fns, cache)
+    if goal_k is not None:
+        trees = attach_goal_lists(trees, problems, config, goal_k)
     zeros = np.zeros(size, np.int64)
     return Batch(trees, problems, keys, budgets, moving, slots, live, zeros, zeros), fns
 
@@ -440,7 +452,7 @@ def _index(batch: Batch, config: PlannerConfig, engine: EngineConfig, prefix: in
 
 
 def _run(batch: Batch, config: PlannerConfig, fns: tuple, prefix: int, calls: int, steps: int, mesh,
-         ahead: int = 0) -> tuple[Batch, float]:
+         ahead: int = 0, ahead_rows: Optional[int] = None) -> tuple[Batch, float]:
     """``calls`` calls of ``steps`` expansions, dispatched without waiting; one sync at the end.
 
     Returns the new batch and the chunk's wall time without compilation [s].
@@ -449,7 +461,7 @@ def _run(batch: Batch, config: PlannerConfig, fns: tuple, prefix: int, calls: in
     trees = batch.trees
     for _ in range(calls):
         trees = run_chunk(trees, batch.problems, batch.keys, batch.budgets, config, *fns, batch.moving,
-                          prefix=prefix, num_steps=steps, mesh=mesh, ahead=ahead)
+                          prefix=prefix, num_steps=steps, mesh=mesh, ahead=ahead, ahead_rows=ahead_rows)
     trees.count.block_until_ready()
     wall = time.perf_counter() - t0
     age = batch.index_age + calls * steps if trees.nn_index is not None else 0
@@ -481,9 +493,11 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
     width = sum(fn.encoding_width for fn, on in zip(fns, cache) if on)
     check_memory(len(instances), n_robots, n_obs, config, engine, log, width)
     ledger, clock = Ledger.of(len(instances), options, budgets, seconds), Clock()
-    batch, fns = _open(instances, config, ledger, options, fns, moving, mesh, n_obs, cache)
+    goal_k = (1 if fns[1] is None else config.k_nearest) if engine.nn == "ahead" else None
+    batch, fns = _open(instances, config, ledger, options, fns, moving, mesh, n_obs, cache, goal_k)
     buckets = bucket_sizes(len(batch.slots), engine.bucket_ratio, shards)
     step_time: dict[tuple[int, int], float] = {}  # (B, prefix) -> seconds per step, compilation excluded
+    rows = engine.ahead_rows if engine.ahead_rows is not None else pass_rows(engine.ahead_steps, config.goal_bias)
     results: dict[int, MapResult] = {}
     bar = tqdm(total=len(instances), desc=f"N={instances[0].num_robots}", unit="map", disable=not options.progress,
                file=sys.stderr)
@@ -500,7 +514,7 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
         if engine.nn == "index":
             batch, calls = _index(batch, config, engine, prefix, calls)
         ahead = engine.ahead_steps if engine.nn == "ahead" and prefix >= engine.ahead_min_prefix else 0
-        batch, work = _run(batch, config, fns, prefix, calls, engine.steps_per_call, mesh, ahead)
+        batch, work = _run(batch, config, fns, prefix, calls, engine.steps_per_call, mesh, ahead, rows)
         ledger.charge(batch, work, shards)
         step_time[(len(batch.slots), prefix)] = work / (calls * engine.steps_per_call)
         bar.set_postfix(nodes=int(batch.count[batch.live].sum()), B=len(batch.slots), P=prefix, refresh=False)

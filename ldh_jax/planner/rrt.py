@@ -52,6 +52,7 @@ wrapped in the safety layer, or the analytic heads) are called on full observati
 from __future__ import annotations
 
 import functools
+import math
 from typing import Optional
 
 import jax
@@ -156,6 +157,38 @@ def with_caches(tree: Tree, problem: Problem, config: PlannerConfig, steer_fn=No
     return tree.replace(**caches)
 
 
+def _goal_scan(tree: Tree, goal: jax.Array, config: PlannerConfig, k: int, prefix: int):
+    """The goal's k nearest live slots of [0, prefix), by (distance, slot): (distances [k], slots [k]).
+
+    A goal target has no time (lambda_t = 0 makes the time term 0, whatever t_rand is).
+    """
+    return nn_index.scan_smallest(_points(tree)[:, :prefix], tree.count, goal, 0.0, 0.0, config.velocity_weight, k)
+
+
+def with_goal_list(tree: Tree, problem: Problem, config: PlannerConfig, k: int) -> Tree:
+    """The tree (one map, with a node table) keeping its goal list: the goal's k nearest nodes, by one scan.
+
+    Each accepted node then enters the list as it is inserted (:func:`expand`), so the list is
+    always what the scan would give, and :func:`look_ahead` takes the goal targets' nodes
+    from it instead of scanning the tree once per pass.
+    """
+    dist, slots = _goal_scan(tree, problem.goal, config, k, prefix=tree.capacity)
+    return tree.replace(goal_near=slots, goal_dist=dist)
+
+
+def _goal_list_add(tree: Tree, goal: jax.Array, slot, config: PlannerConfig) -> Tree:
+    """The goal list with the node just written at ``slot`` (C: none); its distance as the scan computes it."""
+    rows = table_rows(tree.num_robots)
+    first, last = rows["states"].start, rows["times"].stop
+    col = jax.lax.dynamic_slice(tree.table, (jnp.int32(first), jnp.minimum(slot, tree.capacity - 1)), (last - first, 1))
+    d = nn_index.block_distance(col, goal, 0.0, 0.0, config.velocity_weight)  # [1], bit for bit the scan's
+    d = jnp.where(slot < tree.capacity, d, jnp.inf)
+    # The new slot is above every listed one: top_k's ties go to the listed nodes, as the scan's do.
+    dd, ss = jnp.concatenate([tree.goal_dist, d]), jnp.concatenate([tree.goal_near, jnp.reshape(slot, (1,))])
+    neg, pos = jax.lax.top_k(-dd, tree.goal_near.shape[-1])
+    return tree.replace(goal_dist=-neg, goal_near=ss[pos].astype(jnp.int32))
+
+
 def _psi_at(fn: SplitHead, cache: jax.Array, x: jax.Array, x_rand: jax.Array, config: PlannerConfig) -> jax.Array:
     """The head at node states x [..., N, 4] toward x_rand [N, 4] from their cached encodings."""
     goal = jnp.vectorize(lambda xi: goal_parts(xi, x_rand, config.observation), signature="(n,d)->(n,d)")(x)
@@ -205,14 +238,30 @@ def step_draws(keys: jax.Array, problem: Problem, config: PlannerConfig, learned
     return draws
 
 
+def pass_rows(steps: int, goal_bias: float) -> int:
+    """The rows of a search-ahead pass of ``steps`` targets when a share ``goal_bias`` of them is the goal.
+
+    A goal target takes its list from one scan per pass (:func:`look_ahead`), so the pass
+    needs rows only for the others: their expected number plus one standard deviation,
+    rounded to a multiple of 8 (a matrix product of 49 rows was slower than one of 48
+    here). Past that many in one pass, the rest are scanned by their steps.
+    """
+    mu = min(max(float(goal_bias), 0.0), 1.0)
+    want = steps * (1.0 - mu) + math.sqrt(steps * mu * (1.0 - mu))
+    return int(min(steps, max(8, 8 * round(want / 8))))
+
+
 def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConfig, k: Optional[int], *,
-               prefix: int, steps: int, learned: Optional[tuple[bool, bool]] = None) -> Ahead:
+               prefix: int, steps: int, learned: Optional[tuple[bool, bool]] = None,
+               rows: Optional[int] = None) -> Ahead:
     """Alg. 1 (1) and the metric part of (2) for the next ``steps`` iterations of one map, in one pass.
 
     The targets are those :func:`expand` would draw at iterations ``tree.iterations + j``
     (the iteration count of a map that is still active); the nearest nodes are over the
     live slots of ``[0, prefix)`` as the tree is now. ``learned`` given, the steps' other
-    random numbers are drawn too (:func:`step_draws`).
+    random numbers are drawn too (:func:`step_draws`). ``rows`` < ``steps``: the pass
+    searches for the first ``rows`` targets that are not the goal (in step order), and
+    the steps of any others are not certified (they scan; see :func:`pass_rows`).
     """
     its = tree.iterations + jnp.arange(steps, dtype=jnp.int32)
     all_keys = jax.vmap(lambda i: iteration_keys(key, i))(its)  # [T, 5]
@@ -221,16 +270,25 @@ def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConf
         all_keys, problem, config, learned)
     lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)
     points, k = _points(tree)[:, :prefix], 1 if k is None else k
-    dist, slots, exact = nn_index.nearest_ahead(points, tree.count, x_rand, t_rand, lambda_t,
-                                                config.velocity_weight, k)
+    if rows is None or rows >= steps:
+        dist, slots, exact = nn_index.nearest_ahead(points, tree.count, x_rand, t_rand, lambda_t,
+                                                    config.velocity_weight, k)
+    else:  # the goal targets' rows would be wasted: the pass gets the first `rows` others
+        pick = jnp.argsort(is_goal, stable=True)[:rows]  # non-goal steps first, in step order
+        d, s, e = nn_index.nearest_ahead(points, tree.count, x_rand[pick], t_rand[pick], lambda_t[pick],
+                                         config.velocity_weight, k)
+        dist = jnp.full((steps, k), jnp.inf, d.dtype).at[pick].set(d)
+        slots = jnp.zeros((steps, k), s.dtype).at[pick].set(s)
+        exact = jnp.zeros((steps,), bool).at[pick].set(e)  # the steps left out scan
     # A goal target ignores time, and a tree holds many nodes at nearly the same state, so
-    # the bound rarely certifies it; but it is the same target every time: one exact scan
-    # serves all of them (lambda_t = 0 makes the time term 0, whatever t_rand is).
+    # the bound rarely certifies it; but it is the same target every time: the tree's goal
+    # list (with_goal_list) holds its nodes, or else one exact scan serves all of them.
     # The scan slices the tree inside: a slice passed to only_if would be copied every pass.
-    def goal_scan(t, goal):
-        return nn_index.scan_smallest(_points(t)[:, :prefix], t.count, goal, 0.0, 0.0, config.velocity_weight, k)
-
-    goal_d, goal_s = only_if(jnp.any(is_goal), goal_scan, tree, problem.goal)
+    if tree.goal_near is not None and tree.goal_near.shape[-1] == k:
+        goal_d, goal_s = tree.goal_dist, tree.goal_near
+    else:
+        goal_d, goal_s = only_if(jnp.any(is_goal), functools.partial(_goal_scan, config=config, k=k, prefix=prefix),
+                                 tree, problem.goal)
     dist = jnp.where(is_goal[:, None], goal_d[None], dist)
     slots = jnp.where(is_goal[:, None], goal_s[None], slots)
     exact = exact | is_goal
@@ -243,7 +301,12 @@ def _nearest_since(tree: Tree, ahead: Ahead, j, x_rand, t_rand, lambda_t, config
     steps = ahead.t_rand.shape[0]
     start = jnp.minimum(ahead.count, tree.capacity - steps)  # a static-size slice that stays in the buffer
     fresh = start + jnp.arange(steps, dtype=jnp.int32)
-    block = jax.lax.dynamic_slice_in_dim(_points(tree), start, steps, axis=1)
+    # One dynamic slice of the table, rows and columns: a static row slice under it made
+    # XLA:CPU's cost model see the whole [4N + 1, C] rows and split this small read over
+    # threads every step (seen in the compiled HLO at 32k slots, not at 2k).
+    rows = table_rows(tree.num_robots)
+    first, last = rows["states"].start, rows["times"].stop
+    block = jax.lax.dynamic_slice(tree.table, (jnp.int32(first), start), (last - first, steps))
     d = nn_index.block_distance(block, x_rand, t_rand, lambda_t, config.velocity_weight)
     d = jnp.where((fresh >= ahead.count) & (fresh < tree.count), d, jnp.inf)
     # Older nodes first, each part in (distance, slot) order: top_k's ties go to the lower slot.
@@ -426,6 +489,8 @@ def expand(
     encode = functools.partial(encode_node, tree, problem, config=config, steer_fn=steer_fn,
                                distance_fn=distance_fn) if cached else None
     tree, x_new = insert(tree, slot, x_new, t_near + dt, nearest, u, dt, cost, encode)
+    if tree.goal_near is not None and tree.table is not None:
+        tree = _goal_list_add(tree, problem.goal, slot, config)
     # Alg. 1 (7): goal check, on the state as written (the same floats, read back).
     reached = ok & in_goal(x_new, problem)
     if moving is not None:
@@ -448,7 +513,8 @@ def ahead_steps(trees: Tree, requested: int) -> int:
     return requested if requested > 1 and usable else 0
 
 
-@functools.partial(jax.jit, static_argnames=("prefix", "num_steps", "mesh", "ahead"), donate_argnames=("trees",))
+@functools.partial(jax.jit, static_argnames=("prefix", "num_steps", "mesh", "ahead", "ahead_rows"),
+                   donate_argnames=("trees",))
 def run_chunk(
     trees: Tree,
     problems: Problem,
@@ -463,6 +529,7 @@ def run_chunk(
     num_steps: int,
     mesh: Optional[Mesh] = None,
     ahead: int = 0,
+    ahead_rows: Optional[int] = None,
 ) -> Tree:
     """``num_steps`` expansions of B maps in lock-step.
 
@@ -486,6 +553,8 @@ def run_chunk(
       ahead: static; T > 1 searches the nearest nodes of T steps at a time (:func:`look_ahead`;
         the same trees, fewer passes over the nodes); 0 or 1, or a tree without a node table
         or with an index, searches step by step.
+      ahead_rows: static; the rows of each pass for the targets that are not the goal
+        (:func:`pass_rows`; None: ``ahead``, one per step).
     """
     axes = (0, 0, 0, 0, None, None, None, 0)
     step = jax.vmap(functools.partial(expand, prefix=prefix), in_axes=axes)
@@ -493,7 +562,7 @@ def run_chunk(
     ahead = ahead_steps(trees, ahead)
     k = None if distance_fn is None else config.k_nearest
     learned = (steer_fn is not None, distance_fn is not None)
-    look = jax.vmap(functools.partial(look_ahead, k=k, prefix=prefix, steps=ahead, learned=learned),
+    look = jax.vmap(functools.partial(look_ahead, k=k, prefix=prefix, steps=ahead, learned=learned, rows=ahead_rows),
                     in_axes=(0, 0, 0, None))
 
     def chunk(trees, problems, keys, budgets, config, steer_fn, distance_fn, moving):

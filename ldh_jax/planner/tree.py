@@ -15,6 +15,11 @@ into the other buffers' writes and copy whole buffers each step to keep the old 
 (two ~4 MB copies of the states per step at 8 robots and 30k slots). A tree without a
 table (None) runs the code path from before it, which the benchmark keeps as ``old``.
 
+With the node table a tree may keep its *goal list* (``goal_near``, ``goal_dist``): the k
+nodes nearest the goal under the nearest-node metric of a goal target, updated as each node
+is inserted (:func:`ldh_jax.planner.rrt.with_goal_list`), so that searching ahead needs no
+scan for the goal targets.
+
 A tree may also carry per-node caches of the learned heads' set encodings
 (``steer_cache``, ``distance_cache``, see :func:`ldh_jax.planner.rrt.with_caches`); they
 are None when a head is not cached, and are left out of host copies. So is the exact
@@ -52,6 +57,8 @@ class Tree:
     steer_cache: Optional[jax.Array] = None  # [C, N, W_s] H_s's set encodings per node; None: not cached
     distance_cache: Optional[jax.Array] = None  # [C, N, W_d] H_d's set encodings per node; None: not cached
     nn_index: Optional[Any] = None  # an NNIndex over the first nodes; None: brute-force nearest search
+    goal_near: Optional[jax.Array] = None  # [k] int32 the goal's k nearest live slots, by (distance, slot); None: not kept
+    goal_dist: Optional[jax.Array] = None  # [k] their distances under the goal metric (+inf past the live nodes)
 
     ROOT_INDEX: ClassVar[int] = 0
     NO_PARENT: ClassVar[int] = -1
@@ -131,8 +138,9 @@ def table_fields(table: jax.Array, idx, num_robots: int) -> dict:
 
 
 def without_caches(tree: Tree) -> Tree:
-    """The tree without its encoding caches, node table and index (what host copies and results carry)."""
-    return tree.replace(steer_cache=None, distance_cache=None, nn_index=None, table=None)
+    """The tree without its encoding caches, node table, index and goal list (what host copies and results carry)."""
+    return tree.replace(steer_cache=None, distance_cache=None, nn_index=None, table=None, goal_near=None,
+                        goal_dist=None)
 
 
 def tier_sizes(capacity: int, base: int) -> tuple[int, ...]:
