@@ -396,7 +396,8 @@ def fewest(v: jax.Array, b: int) -> tuple[jax.Array, jax.Array, jax.Array]:
 
 
 def _candidates_by_blocks(lb: jax.Array, k: int, extra: int, block: int):
-    """The nodes of the ``k + extra`` blocks of least bound: (slots [T, b * block] ascending, bound of the rest [T])."""
+    """The nodes of the ``k + extra`` blocks of least bound: (slots [T, b * block] ascending, bound of the rest [T],
+    blocks [T, b] ascending; those with no live node are numbered past the last)."""
     t_n, prefix = lb.shape
     full, nb = prefix // block, -(-prefix // block)
     minima = jnp.min(lb[:, : full * block].reshape(t_n, full, block), axis=2)
@@ -406,7 +407,7 @@ def _candidates_by_blocks(lb: jax.Array, k: int, extra: int, block: int):
     chosen, low, rest = fewest(jax.lax.optimization_barrier(minima), min(k + extra, nb))
     chosen = jnp.sort(jnp.where(jnp.isfinite(low), chosen, nb), axis=1)  # blocks with no live node: past the end
     cand = (chosen[:, :, None] * block + jnp.arange(block, dtype=jnp.int32)).reshape(t_n, -1)
-    return cand, rest  # a node outside: its bound >= its block's least >= rest
+    return cand, rest, chosen  # a node outside: its bound >= its block's least >= rest
 
 
 def _candidates_by_nodes(lb: jax.Array, k: int, extra: int):
@@ -450,10 +451,16 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
     live = jnp.arange(prefix) < count
     lb = jnp.where(live[None, :], lb * (1.0 - AHEAD_REL), jnp.inf)
     if k == 1:
-        cand, rest = _candidates_by_blocks(lb, k, AHEAD_EXTRA_BLOCKS if extra is None else extra, block)
+        cand, rest, chosen = _candidates_by_blocks(lb, k, AHEAD_EXTRA_BLOCKS if extra is None else extra, block)
     else:
-        cand, rest = _candidates_by_nodes(lb, k, AHEAD_EXTRA if extra is None else extra)
-    cols = jnp.moveaxis(points[:, jnp.minimum(cand, prefix - 1)], 1, 0)  # [T, 4N + 1, candidates]
+        (cand, rest), chosen = _candidates_by_nodes(lb, k, AHEAD_EXTRA if extra is None else extra), None
+    if chosen is not None and prefix % block == 0:
+        # Whole blocks as windows of consecutive columns (a gather of slices), not column by column.
+        start = jnp.minimum(chosen, prefix // block - 1) * block  # [T, b]
+        window = jax.vmap(jax.vmap(lambda at: jax.lax.dynamic_slice_in_dim(points, at, block, axis=1)))(start)
+        cols = jnp.moveaxis(window, 2, 1).reshape(t_n, points.shape[0], -1)  # [T, 4N + 1, b * block]
+    else:
+        cols = jnp.moveaxis(points[:, jnp.minimum(cand, prefix - 1)], 1, 0)  # [T, 4N + 1, candidates]
     d = jax.vmap(block_distance, in_axes=(0, 0, 0, 0, None))(cols, x_rand, t_rand, lambda_t, velocity_weight)
     d = jnp.where(cand < count, d, jnp.inf)
     neg, pos = jax.lax.top_k(-d, k)  # [T, k] by (distance, slot): candidates are in slot order
