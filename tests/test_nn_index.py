@@ -102,6 +102,8 @@ def test_vmapped_query_matches_per_map_queries():
 def test_unknown_nn_search_is_refused():
     with pytest.raises(ValueError, match="nn must be one of"):
         EngineConfig(nn="kdtree")
+    with pytest.raises(ValueError, match="ahead_rows must be >= 1"):
+        EngineConfig(nn="ahead", ahead_rows=0)
 
 
 def _same_plans(a, b):

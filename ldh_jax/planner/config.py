@@ -86,6 +86,8 @@ class EngineConfig:
     def __post_init__(self):
         if self.nn is not None and self.nn not in NN_SEARCHES:
             raise ValueError(f"EngineConfig.nn must be one of {NN_SEARCHES}, got {self.nn!r}")
+        if self.ahead_rows is not None and self.ahead_rows < 1:
+            raise ValueError(f"EngineConfig.ahead_rows must be >= 1 or None, got {self.ahead_rows!r}")
 
     def resolved(self, backend: Optional[str] = None) -> "EngineConfig":
         """This config with the None fields set for ``backend`` (default: JAX's default backend).
