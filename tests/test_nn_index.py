@@ -279,3 +279,41 @@ def test_the_goal_list_is_what_the_scan_gives_ties_included(k):
         np.testing.assert_array_equal(np.asarray(tree.goal_near)[live], np.asarray(want_s)[live])
     d = np.asarray(tree.goal_dist)
     assert k == 1 or np.any(d[1:] == d[:-1]), "the lattice should give equal distances among the nearest"
+
+
+def test_kept_norms_follow_the_inserted_nodes_and_certify_the_scan_nodes():
+    # A tree searching ahead keeps its nodes' state norms (rrt.with_norms), each written as
+    # its node is inserted; a dropped write (slot C) changes nothing. The pass reads them
+    # instead of recomputing them; what it certifies with them must still be the scan's.
+    from ldh_jax.planner import nn_index, rrt
+    from ldh_jax.planner.tree import init_tree, node_table
+
+    n, capacity, count = 3, 640, 600
+    rng = np.random.default_rng(11)
+    states, times = lattice_tree(rng, capacity, count, n)
+    config = PlannerConfig(capacity=capacity, tier_base=16, velocity_weight=W)
+    tree = init_tree(states[0], capacity)
+    tree = tree.replace(table=node_table(states, times, tree.controls, tree.durations, tree.costs))
+    tree = rrt.with_norms(tree, config)
+    want = np.asarray(nn_index.state_norms(points_of(states, times), W))
+    np.testing.assert_array_equal(np.asarray(tree.norms), want)
+    tree = tree.replace(norms=jnp.zeros_like(tree.norms))
+    add = jax.jit(rrt._norms_add)
+    for c in range(count):
+        tree = add(tree, jnp.int32(capacity), config)  # a rejected edge
+        tree = add(tree, jnp.int32(c), config)
+    kept = np.asarray(tree.norms)
+    np.testing.assert_allclose(kept[:count], want[:count], rtol=1e-6)
+    assert not kept[count:].any(), "slots past the inserted nodes must stay unwritten"
+    qs = queries(rng, n, 24, states, count)
+    x = jnp.stack([q[0] for q in qs])
+    t = jnp.asarray([q[1] for q in qs], jnp.float32)
+    lt = jnp.asarray([q[2] for q in qs], jnp.float32)
+    ahead = jax.jit(lambda *a: nn_index.nearest_ahead(*a, W, 1, norms=tree.norms))  # jitted, as in the planner
+    d, s, exact = ahead(points_of(states, times), count, x, t, lt)
+    assert np.mean(np.asarray(exact)) >= 0.5, "the bound should certify most targets"
+    for j, (xq, tq, lq) in enumerate(qs):
+        _, want_s, want_d = brute(states, times, count, xq, tq, lq, 1)
+        if exact[j]:
+            np.testing.assert_array_equal(np.asarray(d[j]), np.asarray(want_d))
+            np.testing.assert_array_equal(np.asarray(s[j]), np.asarray(want_s))

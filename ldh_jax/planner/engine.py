@@ -76,7 +76,7 @@ from ldh_jax.planner import nn_index
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
 from ldh_jax.moving import MovingObstacles
 from ldh_jax.planner.rrt import (
-    cacheable, pass_rows, planning_problem, run_chunk, with_caches, with_goal_list,
+    cacheable, pass_rows, planning_problem, run_chunk, with_caches, with_goal_list, with_norms,
 )
 from ldh_jax.planner.timing import Clock, compile_seconds
 from ldh_jax.planner.tree import Tree, cache_nbytes, init_tree, path_to, prefix_for, tree_nbytes, without_caches
@@ -149,10 +149,13 @@ def estimate_memory(batch: int, num_robots: int, num_obstacles: int, config: Pla
     per_tree = tree_nbytes(num_robots, config.capacity) + cache_nbytes(num_robots, config.capacity, cache_width)
     if engine.nn == "index" or (engine.nn is None and engine.resolved().nn == "index"):
         per_tree += nn_index.index_nbytes(num_robots, config.capacity)
+    ahead = (engine.nn or engine.resolved().nn) == "ahead"
+    if ahead:
+        per_tree += config.capacity * 4  # the kept state norms (rrt.with_norms); a goal list is k slots
     trees = batch * per_tree
     repack = trees / max(engine.bucket_ratio, 1)
     prefix = batch * config.capacity * (num_robots * 4 + 2) * 4
-    if (engine.nn or engine.resolved().nn) == "ahead":
+    if ahead:
         prefix += batch * config.capacity * engine.ahead_steps * 4 * AHEAD_ARRAYS
         # and the T steps' targets and random numbers (rrt.step_draws: ApproxSteer's controls the most)
         prefix += batch * engine.ahead_steps * (config.num_controls * num_robots * 2 + num_robots * 4 + 8) * 4
@@ -321,8 +324,10 @@ def attach_caches(trees: Tree, problems: Problem, config: PlannerConfig, fns: tu
 
 @functools.partial(jax.jit, static_argnames=("k",))
 def attach_goal_lists(trees: Tree, problems: Problem, config: PlannerConfig, k: int) -> Tree:
-    """Trees [B, C, ...] keeping their goal lists of the goal's k nearest nodes (:func:`rrt.with_goal_list`)."""
-    return jax.vmap(with_goal_list, in_axes=(0, 0, None, None))(trees, problems, config, k)
+    """Trees [B, C, ...] keeping their goal lists of the goal's k nearest nodes (:func:`rrt.with_goal_list`)
+    and their nodes' state norms (:func:`rrt.with_norms`): what searching ahead reads."""
+    trees = jax.vmap(with_goal_list, in_axes=(0, 0, None, None))(trees, problems, config, k)
+    return jax.vmap(with_norms, in_axes=(0, None))(trees, config)
 
 
 def _open(instances, config: PlannerConfig, ledger: Ledger, options: PlanOptions, fns: tuple, moving, mesh,

@@ -418,8 +418,23 @@ def _candidates_by_nodes(lb: jax.Array, k: int, extra: int):
     return jnp.sort(cand, axis=-1), rest  # a node outside: its bound >= the m-th least
 
 
+def state_norms(points: jax.Array, velocity_weight) -> jax.Array:
+    """The weighted squared norms of nodes' states, ``sum w^2 x^2`` [P], of points [4N + 1, P] (the time row ignored).
+
+    What :func:`nearest_ahead` needs of every node; a tree can keep them as nodes are
+    inserted (:func:`ldh_jax.planner.rrt.with_goal_list`), so that a pass does not recompute them.
+    """
+    n = (points.shape[0] - 1) // 4
+    w2 = _metric_weights(n, velocity_weight, 1.0)[:-1].astype(points.dtype) ** 2  # [4N]
+    x = points[: 4 * n]
+    # A product: as a reduction over the major axis XLA:CPU is ~30x slower, and as an
+    # elementwise sum of rows it is fused into (recomputed by) the pass's [T, P] bound.
+    return jnp.matmul(w2[None], x * x, precision=jax.lax.Precision.HIGHEST)[0]
+
+
 def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand: jax.Array, lambda_t: jax.Array,
-                  velocity_weight, k: int, extra: Optional[int] = None, block: int = AHEAD_BLOCK):
+                  velocity_weight, k: int, extra: Optional[int] = None, block: int = AHEAD_BLOCK,
+                  norms: Optional[jax.Array] = None):
     """The k nearest of slots [0, count) to each of T targets, certified: (dist [T, k], slots [T, k], exact [T]).
 
     ``points`` [4N + 1, P] (the node table's search rows over the scanned prefix),
@@ -434,6 +449,9 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
     faster of the two at its k in the planner's step on this project's CPU (4 robots,
     30k nodes): a few argmins over block minima beat ``lax.top_k`` for the 1-NN, while
     for k = 10 the k + 1 blocks' exact distances cost more than the two top_k.
+
+    ``norms`` [P]: the nodes' :func:`state_norms`, if kept (any float32 evaluation of them
+    is within the bound's rounding allowance, so the same nodes certify either way).
     """
     t_n, n = x_rand.shape[:2]
     prefix = points.shape[-1]
@@ -441,9 +459,7 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
     s = x_rand.reshape(t_n, 4 * n)
     x = points[: 4 * n]
     cross = jnp.matmul(s * w2, x, precision=jax.lax.Precision.HIGHEST)  # [T, P]
-    # A product too: as a reduction over the major axis XLA:CPU is ~30x slower, and as an
-    # elementwise sum of rows it is fused into (recomputed by) the [T, P] bound below.
-    nx = jnp.matmul(w2[None], x * x, precision=jax.lax.Precision.HIGHEST)[0]  # [P]
+    nx = state_norms(points, velocity_weight) if norms is None else norms  # [P]
     ns = jnp.sum(w2 * s * s, axis=1)  # [T]
     sq = nx[None, :] - 2.0 * cross + ns[:, None]
     err = ahead_slack(n) * (jnp.sqrt(nx)[None, :] + jnp.sqrt(ns)[:, None]) ** 2

@@ -176,11 +176,31 @@ def with_goal_list(tree: Tree, problem: Problem, config: PlannerConfig, k: int) 
     return tree.replace(goal_near=slots, goal_dist=dist)
 
 
-def _goal_list_add(tree: Tree, goal: jax.Array, slot, config: PlannerConfig) -> Tree:
-    """The goal list with the node just written at ``slot`` (C: none); its distance as the scan computes it."""
+def with_norms(tree: Tree, config: PlannerConfig) -> Tree:
+    """The tree (one map, with a node table) keeping its nodes' state norms (:func:`nn_index.state_norms`).
+
+    Each inserted node's norm is written as it is inserted (:func:`expand`), and
+    :func:`look_ahead` reads them instead of computing them over the whole prefix per pass.
+    """
+    return tree.replace(norms=nn_index.state_norms(_points(tree), config.velocity_weight))
+
+
+def _column(tree: Tree, slot) -> jax.Array:
+    """The search rows of one slot's table column, [4N + 1, 1] (slot C: the last slot's)."""
     rows = table_rows(tree.num_robots)
     first, last = rows["states"].start, rows["times"].stop
-    col = jax.lax.dynamic_slice(tree.table, (jnp.int32(first), jnp.minimum(slot, tree.capacity - 1)), (last - first, 1))
+    return jax.lax.dynamic_slice(tree.table, (jnp.int32(first), jnp.minimum(slot, tree.capacity - 1)), (last - first, 1))
+
+
+def _norms_add(tree: Tree, slot, config: PlannerConfig) -> Tree:
+    """The kept norms with the node just written at ``slot`` (C: none, dropped)."""
+    norm = nn_index.state_norms(_column(tree, slot), config.velocity_weight)  # [1]
+    return tree.replace(norms=tree.norms.at[jnp.reshape(slot, (1,))].set(norm, mode="drop"))
+
+
+def _goal_list_add(tree: Tree, goal: jax.Array, slot, config: PlannerConfig) -> Tree:
+    """The goal list with the node just written at ``slot`` (C: none); its distance as the scan computes it."""
+    col = _column(tree, slot)
     d = nn_index.block_distance(col, goal, 0.0, 0.0, config.velocity_weight)  # [1], bit for bit the scan's
     d = jnp.where(slot < tree.capacity, d, jnp.inf)
     # The new slot is above every listed one: top_k's ties go to the listed nodes, as the scan's do.
@@ -270,13 +290,14 @@ def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConf
         all_keys, problem, config, learned)
     lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)
     points, k = _points(tree)[:, :prefix], 1 if k is None else k
+    norms = None if tree.norms is None else tree.norms[:prefix]
     if rows is None or rows >= steps:
         dist, slots, exact = nn_index.nearest_ahead(points, tree.count, x_rand, t_rand, lambda_t,
-                                                    config.velocity_weight, k)
+                                                    config.velocity_weight, k, norms=norms)
     else:  # the goal targets' rows would be wasted: the pass gets the first `rows` others
         pick = jnp.argsort(is_goal, stable=True)[:rows]  # non-goal steps first, in step order
         d, s, e = nn_index.nearest_ahead(points, tree.count, x_rand[pick], t_rand[pick], lambda_t[pick],
-                                         config.velocity_weight, k)
+                                         config.velocity_weight, k, norms=norms)
         dist = jnp.full((steps, k), jnp.inf, d.dtype).at[pick].set(d)
         slots = jnp.zeros((steps, k), s.dtype).at[pick].set(s)
         exact = jnp.zeros((steps,), bool).at[pick].set(e)  # the steps left out scan
@@ -491,6 +512,8 @@ def expand(
     tree, x_new = insert(tree, slot, x_new, t_near + dt, nearest, u, dt, cost, encode)
     if tree.goal_near is not None and tree.table is not None:
         tree = _goal_list_add(tree, problem.goal, slot, config)
+    if tree.norms is not None and tree.table is not None:
+        tree = _norms_add(tree, slot, config)
     # Alg. 1 (7): goal check, on the state as written (the same floats, read back).
     reached = ok & in_goal(x_new, problem)
     if moving is not None:

@@ -18,7 +18,8 @@ table (None) runs the code path from before it, which the benchmark keeps as ``o
 With the node table a tree may keep its *goal list* (``goal_near``, ``goal_dist``): the k
 nodes nearest the goal under the nearest-node metric of a goal target, updated as each node
 is inserted (:func:`ldh_jax.planner.rrt.with_goal_list`), so that searching ahead needs no
-scan for the goal targets.
+scan for the goal targets; and the weighted squared norms of its nodes' states (``norms``),
+which each search-ahead pass would otherwise recompute for the whole prefix.
 
 A tree may also carry per-node caches of the learned heads' set encodings
 (``steer_cache``, ``distance_cache``, see :func:`ldh_jax.planner.rrt.with_caches`); they
@@ -59,6 +60,7 @@ class Tree:
     nn_index: Optional[Any] = None  # an NNIndex over the first nodes; None: brute-force nearest search
     goal_near: Optional[jax.Array] = None  # [k] int32 the goal's k nearest live slots, by (distance, slot); None: not kept
     goal_dist: Optional[jax.Array] = None  # [k] their distances under the goal metric (+inf past the live nodes)
+    norms: Optional[jax.Array] = None  # [C] nn_index.state_norms of the nodes' table columns; None: not kept
 
     ROOT_INDEX: ClassVar[int] = 0
     NO_PARENT: ClassVar[int] = -1
@@ -140,7 +142,7 @@ def table_fields(table: jax.Array, idx, num_robots: int) -> dict:
 def without_caches(tree: Tree) -> Tree:
     """The tree without its encoding caches, node table, index and goal list (what host copies and results carry)."""
     return tree.replace(steer_cache=None, distance_cache=None, nn_index=None, table=None, goal_near=None,
-                        goal_dist=None)
+                        goal_dist=None, norms=None)
 
 
 def tier_sizes(capacity: int, base: int) -> tuple[int, ...]:
