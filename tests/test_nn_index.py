@@ -227,16 +227,27 @@ def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, b
     if bound == "useless":
         monkeypatch.setattr(nn_index, "ahead_slack", lambda n: 1e6)
     jax.clear_caches()  # a kernel compiled with the other bound must not be reused
-    b = bind_variant(variant, PlannerConfig(capacity=1024, tier_base=256), *analytic_heuristics())
-    config = b.config.replace(beta_d=0.5) if variant == "BOTH" else b.config
-    maps = generate_maps(4, 0.1, 2, 0)
-    kw = dict(steer_fn=b.steer_fn, distance_fn=b.distance_fn, seed=5, max_iterations=1200, progress=False)
-    plain = plan_instances(maps, config, engine=EngineConfig(nn="brute", steps_per_call=40), **kw)
+    maps, config, kw = _seed_run(variant)
+    plain = _brute_plans(variant)
     ahead = plan_instances(maps, config, engine=EngineConfig(nn="ahead", ahead_steps=16, ahead_min_prefix=0,
                                                            ahead_rows=rows, steps_per_call=40), **kw)
     jax.clear_caches()
     assert max(r.nodes for r in plain) > 256, "the trees should pass a tier change"
     _same_plans(plain, ahead)
+
+
+def _seed_run(variant):
+    b = bind_variant(variant, PlannerConfig(capacity=1024, tier_base=256), *analytic_heuristics())
+    config = b.config.replace(beta_d=0.5) if variant == "BOTH" else b.config
+    kw = dict(steer_fn=b.steer_fn, distance_fn=b.distance_fn, seed=5, max_iterations=1200, progress=False)
+    return generate_maps(4, 0.1, 2, 0), config, kw
+
+
+@functools.lru_cache(maxsize=None)
+def _brute_plans(variant):
+    """The step-by-step scan's plans, planned once per variant (the scan does not read the ahead bound)."""
+    maps, config, kw = _seed_run(variant)
+    return plan_instances(maps, config, engine=EngineConfig(nn="brute", steps_per_call=40), **kw)
 
 
 def test_pass_rows_cover_the_expected_non_goal_targets():
