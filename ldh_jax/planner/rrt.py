@@ -185,22 +185,28 @@ def with_norms(tree: Tree, config: PlannerConfig) -> Tree:
     return tree.replace(norms=nn_index.state_norms(_points(tree), config.velocity_weight))
 
 
-def _column(tree: Tree, slot) -> jax.Array:
-    """The search rows of one slot's table column, [4N + 1, 1] (slot C: the last slot's)."""
+def _columns(tree: Tree, start, width: int = 1) -> jax.Array:
+    """The search rows (state and time) of table columns [start, start + width): [4N + 1, width].
+
+    One dynamic slice of rows and columns (a start past the table reads its last columns): a
+    static row slice under a dynamic column slice made XLA:CPU's cost model see the whole
+    [4N + 1, C] rows and split a small per-step read over threads (seen in the compiled HLO
+    at 32k slots, not at 2k).
+    """
     rows = table_rows(tree.num_robots)
     first, last = rows["states"].start, rows["times"].stop
-    return jax.lax.dynamic_slice(tree.table, (jnp.int32(first), jnp.minimum(slot, tree.capacity - 1)), (last - first, 1))
+    return jax.lax.dynamic_slice(tree.table, (jnp.int32(first), start), (last - first, width))
 
 
 def _norms_add(tree: Tree, slot, config: PlannerConfig) -> Tree:
     """The kept norms with the node just written at ``slot`` (C: none, dropped)."""
-    norm = nn_index.state_norms(_column(tree, slot), config.velocity_weight)  # [1]
+    norm = nn_index.state_norms(_columns(tree, slot), config.velocity_weight)  # [1]
     return tree.replace(norms=tree.norms.at[jnp.reshape(slot, (1,))].set(norm, mode="drop"))
 
 
 def _goal_list_add(tree: Tree, goal: jax.Array, slot, config: PlannerConfig) -> Tree:
     """The goal list with the node just written at ``slot`` (C: none); its distance as the scan computes it."""
-    col = _column(tree, slot)
+    col = _columns(tree, slot)  # slot C reads the last column: its distance is replaced by +inf below
     d = nn_index.block_distance(col, goal, 0.0, 0.0, config.velocity_weight)  # [1], bit for bit the scan's
     d = jnp.where(slot < tree.capacity, d, jnp.inf)
     # The new slot is above every listed one: top_k's ties go to the listed nodes, as the scan's do.
@@ -322,12 +328,7 @@ def _nearest_since(tree: Tree, ahead: Ahead, j, x_rand, t_rand, lambda_t, config
     steps = ahead.t_rand.shape[0]
     start = jnp.minimum(ahead.count, tree.capacity - steps)  # a static-size slice that stays in the buffer
     fresh = start + jnp.arange(steps, dtype=jnp.int32)
-    # One dynamic slice of the table, rows and columns: a static row slice under it made
-    # XLA:CPU's cost model see the whole [4N + 1, C] rows and split this small read over
-    # threads every step (seen in the compiled HLO at 32k slots, not at 2k).
-    rows = table_rows(tree.num_robots)
-    first, last = rows["states"].start, rows["times"].stop
-    block = jax.lax.dynamic_slice(tree.table, (jnp.int32(first), start), (last - first, steps))
+    block = _columns(tree, start, steps)
     d = nn_index.block_distance(block, x_rand, t_rand, lambda_t, config.velocity_weight)
     d = jnp.where((fresh >= ahead.count) & (fresh < tree.count), d, jnp.inf)
     # Older nodes first, each part in (distance, slot) order: top_k's ties go to the lower slot.
