@@ -167,23 +167,28 @@ def test_fewest_picks_like_top_k_ties_and_empty_rows_included(b):
     np.testing.assert_array_equal(np.asarray(rest), -np.asarray(neg)[:, b])
 
 
-@functools.partial(jax.jit, static_argnames=("k", "block"))
-def _ahead(points, count, x, t, lt, k, block):
+@functools.partial(jax.jit, static_argnames=("k", "block", "tile"))
+def _ahead(points, count, x, t, lt, k, block, tile=None):
     from ldh_jax.planner.nn_index import nearest_ahead
 
-    return nearest_ahead(points, count, x, t, lt, W, k, block=block)
+    return nearest_ahead(points, count, x, t, lt, W, k, block=block, tile=tile)
 
 
+@pytest.mark.parametrize("tile", [0, 256])
 @pytest.mark.parametrize("bound", ["tight", "useless"])
 @pytest.mark.parametrize("block", [16, 64])
 @pytest.mark.parametrize("n, capacity, count", [(2, 1024, 1000), (4, 3000, 2999), (3, 512, 7)])
-def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capacity, count, block, bound, monkeypatch):
+def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capacity, count, block, bound, tile,
+                                                                        monkeypatch):
     # nearest_ahead finds T targets' k nearest from one matrix product and exact distances
     # of the nodes of least bound (k = 1: of the two blocks of least bound); where it says exact, it must give the
     # scan's nodes and distances (bit for bit, ties to the lower slot). Lattice trees with
     # duplicates, lattice and jittered targets, targets on nodes, lambda_t 0 and not; 7 live
     # nodes: fewer than k; capacities that are not a multiple of the block. A useless bound
     # (the time term alone) picks wrong candidates: whatever it still certifies must be right.
+    # tile 256 (k = 1): the bounds tile by tile, the loop stopping at the last live tile (count
+    # 1000 of 1024 ends inside the last tile, 7 of 512 inside the first; 3000 is not a multiple
+    # of the tile and takes the whole prefix at once); 0: the whole prefix at once.
     from ldh_jax.planner import nn_index
 
     if bound == "useless":
@@ -197,7 +202,7 @@ def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capaci
     lt = jnp.asarray([q[2] for q in qs], jnp.float32)
     points = points_of(states, times)
     for k in (1, 10):
-        d, s, exact = _ahead(points, count, x, t, lt, k=k, block=block)
+        d, s, exact = _ahead(points, count, x, t, lt, k=k, block=block, tile=tile)
         if bound == "tight":
             assert np.mean(np.asarray(exact)) >= 0.5, "the bound should certify most targets"
         for j, (xq, tq, lq) in enumerate(qs):
@@ -208,6 +213,33 @@ def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capaci
                 np.testing.assert_array_equal(np.asarray(s[j])[live], np.asarray(want_s)[live])
         if count < k:
             assert not np.isfinite(np.asarray(d)[:, count:]).any()
+
+
+def test_tiles_of_maps_of_different_sizes_in_one_batch_give_each_maps_own_answer():
+    # vmapped over maps, the tile loop's trip count is batched: it runs to the largest tree's
+    # last live tile, and a smaller tree must not take bounds from the tiles past its own.
+    from ldh_jax.planner.nn_index import nearest_ahead
+
+    rng = np.random.default_rng(5)
+    n, capacity, counts = 2, 1024, (1000, 300)
+    trees = [lattice_tree(rng, capacity, c, n) for c in counts]
+    qs = queries(rng, n, 16, trees[0][0], counts[0])
+    x = jnp.stack([q[0] for q in qs])
+    t = jnp.asarray([q[1] for q in qs], jnp.float32)
+    lt = jnp.asarray([q[2] for q in qs], jnp.float32)
+    points = jnp.stack([points_of(s, tm) for s, tm in trees])
+    one = functools.partial(nearest_ahead, velocity_weight=W, k=1, tile=256)
+    batched = jax.jit(jax.vmap(one, in_axes=(0, 0, None, None, None)))(points, jnp.asarray(counts), x, t, lt)
+    for b, count in enumerate(counts):
+        alone = jax.jit(one)(points[b], count, x, t, lt)
+        for got, want in zip(batched, alone):
+            np.testing.assert_array_equal(np.asarray(got[b]), np.asarray(want))
+        d, s, exact = alone
+        for j, (xq, tq, lq) in enumerate(qs):
+            if exact[j]:
+                _, want_s, want_d = brute(*trees[b], count, xq, tq, lq, 1)
+                np.testing.assert_array_equal(np.asarray(d[j]), np.asarray(want_d))
+                np.testing.assert_array_equal(np.asarray(s[j]), np.asarray(want_s))
 
 
 @pytest.mark.parametrize("variant, bound, rows", [("BOTH", "tight", None), ("NONE", "tight", None),

@@ -362,6 +362,7 @@ def query(index: NNIndex, points: jax.Array, count: jax.Array, x_rand: jax.Array
 AHEAD_EXTRA = 16  # k > 1: candidates beyond k whose exact distance a target gets
 AHEAD_BLOCK = 64  # k = 1: consecutive slots per block of the pass's selection
 AHEAD_EXTRA_BLOCKS = 1  # k = 1: blocks beyond the first whose nodes get exact distances
+AHEAD_TILE = 4096  # k = 1: slots per tile of the pass's bounds (0: the whole prefix at once)
 _U = 2.0**-24  # float32 unit roundoff
 AHEAD_REL = 1e-5  # relative shrink of a bound: covers the rounding of the exact expression (~(4N + 5) u)
 
@@ -395,15 +396,22 @@ def fewest(v: jax.Array, b: int) -> tuple[jax.Array, jax.Array, jax.Array]:
     return jnp.stack(pos, axis=1), jnp.stack(val, axis=1), jnp.min(v, axis=1)
 
 
-def _candidates_by_blocks(lb: jax.Array, k: int, extra: int, block: int):
-    """The nodes of the ``k + extra`` blocks of least bound: (slots [T, b * block] ascending, bound of the rest [T],
-    blocks [T, b] ascending; those with no live node are numbered past the last)."""
-    t_n, prefix = lb.shape
-    full, nb = prefix // block, -(-prefix // block)
+def block_minima(lb: jax.Array, block: int) -> jax.Array:
+    """The least entry of each run of ``block`` columns of lb [T, M]: [T, ceil(M / block)]."""
+    t_n, m = lb.shape
+    full = m // block
     minima = jnp.min(lb[:, : full * block].reshape(t_n, full, block), axis=2)
-    if nb > full:  # a short last block, reduced on its own: padding lb would copy all of it
+    if m > full * block:  # a short last block, reduced on its own: padding lb would copy all of it
         minima = jnp.concatenate([minima, jnp.min(lb[:, full * block:], axis=1, keepdims=True)], axis=1)
-    # A barrier: XLA would fold the first pick's min of the minima into one more full reduction of lb.
+    return minima
+
+
+def _candidates_by_blocks(minima: jax.Array, k: int, extra: int, block: int):
+    """The nodes of the ``k + extra`` blocks of least bound, from the blocks' least bounds minima [T, nb]:
+    (slots [T, b * block] ascending, bound of the rest [T], blocks [T, b] ascending; those with no live node
+    are numbered past the last)."""
+    t_n, nb = minima.shape
+    # A barrier: XLA would fold the first pick's min of the minima into one more full reduction of the bounds.
     chosen, low, rest = fewest(jax.lax.optimization_barrier(minima), min(k + extra, nb))
     chosen = jnp.sort(jnp.where(jnp.isfinite(low), chosen, nb), axis=1)  # blocks with no live node: past the end
     cand = (chosen[:, :, None] * block + jnp.arange(block, dtype=jnp.int32)).reshape(t_n, -1)
@@ -434,11 +442,12 @@ def state_norms(points: jax.Array, velocity_weight) -> jax.Array:
 
 def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand: jax.Array, lambda_t: jax.Array,
                   velocity_weight, k: int, extra: Optional[int] = None, block: int = AHEAD_BLOCK,
-                  norms: Optional[jax.Array] = None):
+                  norms: Optional[jax.Array] = None, tile: Optional[int] = None, prefix: Optional[int] = None):
     """The k nearest of slots [0, count) to each of T targets, certified: (dist [T, k], slots [T, k], exact [T]).
 
-    ``points`` [4N + 1, P] (the node table's search rows over the scanned prefix),
-    x_rand [T, N, 4], t_rand [T], lambda_t [T]. Ordered by (distance, slot), as the scan
+    ``points`` [D, C]: rows 0 to 4N the nodes' states and times (the node table itself
+    serves; rows past them are ignored), of which the first ``prefix`` columns are
+    searched (default all C). x_rand [T, N, 4], t_rand [T], lambda_t [T]. Ordered by (distance, slot), as the scan
     orders them; distances are :func:`block_distance`'s, bit for bit. Entries past the
     live nodes are +inf. ``exact[t]`` is False where a node without an exact distance
     might still be nearer than the k-th found: that target must be scanned.
@@ -450,33 +459,62 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
     30k nodes): a few argmins over block minima beat ``lax.top_k`` for the 1-NN, while
     for k = 10 the k + 1 blocks' exact distances cost more than the two top_k.
 
-    ``norms`` [P]: the nodes' :func:`state_norms`, if kept (any float32 evaluation of them
+    ``norms`` [>= P]: the nodes' :func:`state_norms`, if kept (any float32 evaluation of them
     is within the bound's rounding allowance, so the same nodes certify either way).
+
+    ``tile`` (k = 1; default :data:`AHEAD_TILE`): the bounds are made ``tile`` slots at a
+    time and reduced to their blocks' least at once, and the loop stops at the last live
+    tile. On this project's CPU a ``[T, P]`` array costs about 0.4 ms per pass over it at
+    T = 48 and P = 32k (memory-bound), and the whole-prefix version makes four such passes
+    (the product, its read and the bounds' write, their reduction) plus a copy of the rows;
+    tiles keep the product and the bounds in the cache. 0: the whole prefix at once.
     """
     t_n, n = x_rand.shape[:2]
-    prefix = points.shape[-1]
+    prefix = points.shape[-1] if prefix is None else prefix
+    rows = 4 * n + 1
     w2 = _metric_weights(n, velocity_weight, 1.0)[:-1].astype(points.dtype) ** 2  # [4N]
     s = x_rand.reshape(t_n, 4 * n)
-    x = points[: 4 * n]
-    cross = jnp.matmul(s * w2, x, precision=jax.lax.Precision.HIGHEST)  # [T, P]
-    nx = state_norms(points, velocity_weight) if norms is None else norms  # [P]
-    ns = jnp.sum(w2 * s * s, axis=1)  # [T]
-    sq = nx[None, :] - 2.0 * cross + ns[:, None]
-    err = ahead_slack(n) * (jnp.sqrt(nx)[None, :] + jnp.sqrt(ns)[:, None]) ** 2
-    lb = jnp.sqrt(jnp.maximum(sq - err, 0.0)) + lambda_t[:, None] * jnp.abs(points[-1][None, :] - t_rand[:, None])
-    live = jnp.arange(prefix) < count
-    lb = jnp.where(live[None, :], lb * (1.0 - AHEAD_REL), jnp.inf)
-    if k == 1:
-        cand, rest, chosen = _candidates_by_blocks(lb, k, AHEAD_EXTRA_BLOCKS if extra is None else extra, block)
+    sw, ns = s * w2, jnp.sum(w2 * s * s, axis=1)  # [T, 4N], [T]
+    rns, slack = jnp.sqrt(ns), ahead_slack(n)
+    nx_all = state_norms(points[:rows, :prefix], velocity_weight) if norms is None else norms[:prefix]  # [P]
+
+    def bounds(cols, nx, first):
+        """The lower bounds [T, L] of the nodes of slots [first, first + L): their columns cols [4N + 1, L]."""
+        cross = jnp.matmul(sw, cols[: 4 * n], precision=jax.lax.Precision.HIGHEST)  # [T, L]
+        sq = nx[None, :] - 2.0 * cross + ns[:, None]
+        err = slack * (jnp.sqrt(nx)[None, :] + rns[:, None]) ** 2
+        lb = jnp.sqrt(jnp.maximum(sq - err, 0.0)) + lambda_t[:, None] * jnp.abs(cols[-1][None, :] - t_rand[:, None])
+        live = first + jnp.arange(cols.shape[-1]) < count
+        return jnp.where(live[None, :], lb * (1.0 - AHEAD_REL), jnp.inf)
+
+    tile = min(AHEAD_TILE if tile is None else tile, prefix)
+    if k == 1 and tile and prefix % tile == 0 and tile % block == 0:
+        # Tile by tile, to the blocks' least bounds: the [T, P] products and bounds never leave the
+        # cache, and the tiles past the live nodes are skipped (the loop's trip count is the tree's).
+        per = tile // block
+
+        def one_tile(i, minima):  # the tile's columns straight from points: a sliced copy would be made per pass
+            cols = jax.lax.dynamic_slice(points, (0, i * tile), (rows, tile))
+            nx = jax.lax.dynamic_slice_in_dim(nx_all, i * tile, tile)
+            return jax.lax.dynamic_update_slice_in_dim(minima, block_minima(bounds(cols, nx, i * tile), block),
+                                                       i * per, axis=1)
+
+        minima = jax.lax.fori_loop(0, (jnp.minimum(count, prefix) + tile - 1) // tile, one_tile,
+                                   jnp.full((t_n, prefix // block), jnp.inf, points.dtype))
+        cand, rest, chosen = _candidates_by_blocks(minima, k, AHEAD_EXTRA_BLOCKS if extra is None else extra, block)
+    elif k == 1:
+        minima = block_minima(bounds(points[:rows, :prefix], nx_all, 0), block)
+        cand, rest, chosen = _candidates_by_blocks(minima, k, AHEAD_EXTRA_BLOCKS if extra is None else extra, block)
     else:
+        lb = bounds(points[:rows, :prefix], nx_all, 0)
         (cand, rest), chosen = _candidates_by_nodes(lb, k, AHEAD_EXTRA if extra is None else extra), None
     if chosen is not None and prefix % block == 0:
         # Whole blocks as windows of consecutive columns (a gather of slices), not column by column.
         start = jnp.minimum(chosen, prefix // block - 1) * block  # [T, b]
-        window = jax.vmap(jax.vmap(lambda at: jax.lax.dynamic_slice_in_dim(points, at, block, axis=1)))(start)
-        cols = jnp.moveaxis(window, 2, 1).reshape(t_n, points.shape[0], -1)  # [T, 4N + 1, b * block]
+        window = jax.vmap(jax.vmap(lambda at: jax.lax.dynamic_slice(points, (0, at), (rows, block))))(start)
+        cols = jnp.moveaxis(window, 2, 1).reshape(t_n, rows, -1)  # [T, 4N + 1, b * block]
     else:
-        cols = jnp.moveaxis(points[:, jnp.minimum(cand, prefix - 1)], 1, 0)  # [T, 4N + 1, candidates]
+        cols = jnp.moveaxis(points[:rows, jnp.minimum(cand, prefix - 1)], 1, 0)  # [T, 4N + 1, candidates]
     d = jax.vmap(block_distance, in_axes=(0, 0, 0, 0, None))(cols, x_rand, t_rand, lambda_t, velocity_weight)
     d = jnp.where(cand < count, d, jnp.inf)
     neg, pos = jax.lax.top_k(-d, k)  # [T, k] by (distance, slot): candidates are in slot order

@@ -295,15 +295,17 @@ def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConf
     draws = None if learned is None else jax.vmap(step_draws, in_axes=(0, None, None, None))(
         all_keys, problem, config, learned)
     lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)
-    points, k = _points(tree)[:, :prefix], 1 if k is None else k
-    norms = None if tree.norms is None else tree.norms[:prefix]
+    k = 1 if k is None else k
+    # The table itself, not its search rows (_points): a slice would be copied every pass. Its
+    # rows 0 to 4N are the states and times (table_rows), all that the search reads.
+    points = tree.table
     if rows is None or rows >= steps:
         dist, slots, exact = nn_index.nearest_ahead(points, tree.count, x_rand, t_rand, lambda_t,
-                                                    config.velocity_weight, k, norms=norms)
+                                                    config.velocity_weight, k, norms=tree.norms, prefix=prefix)
     else:  # the goal targets' rows would be wasted: the pass gets the first `rows` others
         pick = jnp.argsort(is_goal, stable=True)[:rows]  # non-goal steps first, in step order
         d, s, e = nn_index.nearest_ahead(points, tree.count, x_rand[pick], t_rand[pick], lambda_t[pick],
-                                         config.velocity_weight, k, norms=norms)
+                                         config.velocity_weight, k, norms=tree.norms, prefix=prefix)
         dist = jnp.full((steps, k), jnp.inf, d.dtype).at[pick].set(d)
         slots = jnp.zeros((steps, k), s.dtype).at[pick].set(s)
         exact = jnp.zeros((steps,), bool).at[pick].set(e)  # the steps left out scan
