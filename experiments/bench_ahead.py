@@ -4,7 +4,7 @@
 
 For each robot count and tree size: the grown tree of the benchmark's first map (plain RRT,
 seed 0, from ``--tree-cache``; grown there if missing), and ``--passes`` passes of the
-planner's look-ahead (:func:`ldh_jax.planner.rrt.look_ahead`, ``--steps`` targets each, at
+planner's look-ahead (:func:`ldh_jax.planner.ahead.look_ahead`, ``--steps`` targets each, at
 iterations 0, steps, 2 steps, ...), for the 1-NN (k = 1: NONE and STEER) and for the K-NN
 pre-filter (k = K: DISTANCE and BOTH). A step whose list is not certified scans the whole
 tree, so the certified share is how much of the scan the pass saves. Goal targets are
@@ -28,7 +28,7 @@ from ldh_jax.generate import generate_maps
 from ldh_jax.heads import load_distance, load_steer
 from ldh_jax.planner import PlannerConfig, bind_variant
 from ldh_jax.planner.config import EngineConfig
-from ldh_jax.planner.rrt import look_ahead
+from ldh_jax.planner.ahead import look_ahead
 from ldh_jax.planner.tree import prefix_for
 
 

@@ -19,7 +19,7 @@ ratios and the 1k/30k ratios are timed side by side: ``old`` runs the heads on f
 observations (``EngineConfig(node_cache=False)``) with the brute-force nearest scan (the code
 before issue #13), ``new`` from the per-node encoding caches, ``ahead`` as ``new`` searching a
 call's steps ahead in one pass (``run_chunk(..., ahead=steps)``,
-:func:`ldh_jax.planner.rrt.look_ahead`), ``index`` from the caches with the exact nearest-node
+:func:`ldh_jax.planner.ahead.look_ahead`), ``index`` from the caches with the exact nearest-node
 index (:mod:`ldh_jax.planner.nn_index`), rebuilt inside the timed calls whenever its tail
 would overflow, as the engine does. Ratios use :func:`experiments.bench_report.rate` (the
 index's mean over all calls, so its rebuilds are paid for). The guided problems have no goal
@@ -46,9 +46,10 @@ from ldh_jax.planner import PlannerConfig, bind_variant, init_tree, map_key, pla
 from ldh_jax.planner import nn_index
 from ldh_jax.planner.config import EngineConfig
 from ldh_jax.planner.engine import _build_indexes, attach_caches, attach_goal_lists, padded_obstacles
+from ldh_jax.planner.ahead import look_ahead, pass_rows
 from ldh_jax.planner.rrt import (
-    approx_steer, distance_pick, encode_node, insert, learned_steer, look_ahead, node_encodings, node_fields,
-    pass_rows, sample_target, scan_nearest,
+    approx_steer, distance_pick, encode_node, insert, learned_steer, node_encodings, node_fields, sample_target,
+    scan_nearest,
 )
 from ldh_jax.planner.tree import node_table, prefix_for
 from ldh_jax.problem import stack_problems

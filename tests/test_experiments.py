@@ -1,7 +1,6 @@
 """Tiny end-to-end runs of the evaluation and the beta sweep (analytic heuristics)."""
 
 import dataclasses
-import os
 
 import numpy as np
 import pytest

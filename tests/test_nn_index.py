@@ -250,7 +250,7 @@ def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, b
     # bound (a rounding slack so large that every bound is the time term alone) picks
     # wrong candidates and certifies none of them: only the fallback scan keeps the trees.
     # rows=8: a pass has rows for the first 8 non-goal targets of its 16 (the default,
-    # rrt.pass_rows, gives 16 at this goal bias), so most passes leave some out, and those
+    # ahead.pass_rows, gives 16 at this goal bias), so most passes leave some out, and those
     # steps scan.
     # 40 steps per call: two blocks of 16 and 8 steps one at a time; small tiers change
     # the prefix during the run. BOTH with beta_d = 0.5: the 1-NN and the K-NN pre-filter.
@@ -283,7 +283,7 @@ def _brute_plans(variant):
 
 
 def test_pass_rows_cover_the_expected_non_goal_targets():
-    from ldh_jax.planner.rrt import pass_rows
+    from ldh_jax.planner.ahead import pass_rows
 
     assert pass_rows(64, 0.3) == 48  # 44.8 expected, 3.7 the standard deviation
     assert pass_rows(64, 0.0) == 64 and pass_rows(16, 0.3) == 16
@@ -299,7 +299,7 @@ def test_the_goal_list_is_what_the_scan_gives_ties_included(k):
     # where many nodes repeat (equal distances). A dropped write (slot C) changes nothing.
     from types import SimpleNamespace
 
-    from ldh_jax.planner import rrt
+    from ldh_jax.planner import ahead
     from ldh_jax.planner.tree import init_tree, node_table
 
     n, capacity = 2, 96
@@ -308,9 +308,9 @@ def test_the_goal_list_is_what_the_scan_gives_ties_included(k):
     goal = states[5] + 0.25  # off the lattice by a quarter: ties come from repeated nodes
     tree = init_tree(states[0], capacity)
     tree = tree.replace(table=node_table(states, times, tree.controls, tree.durations, tree.costs))
-    tree = rrt.with_goal_list(tree, SimpleNamespace(goal=goal), config, k)
-    add = jax.jit(rrt._goal_list_add)
-    scan = jax.jit(rrt._goal_scan, static_argnames=("k", "prefix"))
+    tree = ahead.with_goal_list(tree, SimpleNamespace(goal=goal), config, k)
+    add = jax.jit(ahead.add_to_goal_list)
+    scan = jax.jit(ahead.goal_scan, static_argnames=("k", "prefix"))
     for c in range(1, capacity):
         before = (tree.goal_near, tree.goal_dist)
         tree = add(tree, goal, jnp.int32(capacity), config)  # a rejected edge
@@ -325,10 +325,10 @@ def test_the_goal_list_is_what_the_scan_gives_ties_included(k):
 
 
 def test_kept_norms_follow_the_inserted_nodes_and_certify_the_scan_nodes():
-    # A tree searching ahead keeps its nodes' state norms (rrt.with_norms), each written as
+    # A tree searching ahead keeps its nodes' state norms (ahead.with_norms), each written as
     # its node is inserted; a dropped write (slot C) changes nothing. The pass reads them
     # instead of recomputing them; what it certifies with them must still be the scan's.
-    from ldh_jax.planner import nn_index, rrt
+    from ldh_jax.planner import ahead, nn_index
     from ldh_jax.planner.tree import init_tree, node_table
 
     n, capacity, count = 3, 640, 600
@@ -337,11 +337,11 @@ def test_kept_norms_follow_the_inserted_nodes_and_certify_the_scan_nodes():
     config = PlannerConfig(capacity=capacity, tier_base=16, velocity_weight=W)
     tree = init_tree(states[0], capacity)
     tree = tree.replace(table=node_table(states, times, tree.controls, tree.durations, tree.costs))
-    tree = rrt.with_norms(tree, config)
+    tree = ahead.with_norms(tree, config)
     want = np.asarray(nn_index.state_norms(points_of(states, times), W))
     np.testing.assert_array_equal(np.asarray(tree.norms), want)
     tree = tree.replace(norms=jnp.zeros_like(tree.norms))
-    add = jax.jit(rrt._norms_add)
+    add = jax.jit(ahead.add_norm)
     for c in range(count):
         tree = add(tree, jnp.int32(capacity), config)  # a rejected edge
         tree = add(tree, jnp.int32(c), config)

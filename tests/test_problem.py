@@ -1,4 +1,3 @@
-import os
 import pathlib
 import subprocess
 import sys

@@ -6,10 +6,9 @@ import subprocess
 import sys
 
 import numpy as np
-import pytest
 import yaml
 
-from ldh_jax.problem import Instance, load_instance, save_instance
+from ldh_jax.problem import Instance, load_instance
 from ldh_jax.reference import euler_step
 from ldh_jax.solution import RobotTrajectory, Solution, load_solution, save_solution
 from ldh_jax.validate import validate

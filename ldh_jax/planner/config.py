@@ -78,9 +78,9 @@ class EngineConfig:
     devices: Optional[int] = None  # local devices the map axis is sharded over; None: all of them
     node_cache: bool = True  # cache learned heads' set encodings per tree node (same plans, faster); off where memory is short
     nn: Optional[str] = None  # nearest search, "brute", "ahead" or "index" (same plans); None: per backend
-    ahead_steps: int = 64  # with nn="ahead", the steps whose nearest nodes one pass finds (see rrt.look_ahead)
+    ahead_steps: int = 64  # with nn="ahead", the steps whose nearest nodes one pass finds (see ahead.look_ahead)
     ahead_min_prefix: int = 2048  # with nn="ahead", trees whose search prefix is below this search step by step
-    ahead_rows: Optional[int] = None  # with nn="ahead", a pass's rows for non-goal targets; None: rrt.pass_rows
+    ahead_rows: Optional[int] = None  # with nn="ahead", a pass's rows for non-goal targets; None: ahead.pass_rows
     index_min_prefix: int = 4096  # with nn="index", trees whose search prefix is below this scan by brute force
 
     def __post_init__(self):

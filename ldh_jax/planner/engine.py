@@ -23,7 +23,7 @@ chunk so that they cannot. The index returns the nodes the brute-force scan woul
 included, so the plans are the same either way. With ``nn`` = "ahead" and a search prefix
 of at least ``ahead_min_prefix``, ``_run`` asks :func:`ldh_jax.planner.rrt.run_chunk` to
 search ``ahead_steps`` steps at a time (the same nodes again), with ``ahead_rows`` rows
-per pass for the targets that are not the goal (default :func:`ldh_jax.planner.rrt.pass_rows`).
+per pass for the targets that are not the goal (default :func:`ldh_jax.planner.ahead.pass_rows`).
 
 Encoding caches: when a heuristic is a split learned head (:class:`ldh_jax.types.SplitHead`)
 and ``EngineConfig.node_cache`` is on, ``_open`` gives the trees a per-node cache of its set
@@ -75,9 +75,8 @@ from ldh_jax.planner.config import EngineConfig, PlannerConfig, PlanOptions, pla
 from ldh_jax.planner import nn_index
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
 from ldh_jax.moving import MovingObstacles
-from ldh_jax.planner.rrt import (
-    cacheable, pass_rows, planning_problem, run_chunk, with_caches, with_goal_list, with_norms,
-)
+from ldh_jax.planner.ahead import pass_rows, with_goal_list, with_norms
+from ldh_jax.planner.rrt import cacheable, planning_problem, run_chunk, with_caches
 from ldh_jax.planner.timing import Clock, compile_seconds
 from ldh_jax.planner.tree import Tree, cache_nbytes, init_tree, path_to, prefix_for, tree_nbytes, without_caches
 from ldh_jax.problem import Instance, Problem, stack_problems
@@ -151,13 +150,13 @@ def estimate_memory(batch: int, num_robots: int, num_obstacles: int, config: Pla
         per_tree += nn_index.index_nbytes(num_robots, config.capacity)
     ahead = (engine.nn or engine.resolved().nn) == "ahead"
     if ahead:
-        per_tree += config.capacity * 4  # the kept state norms (rrt.with_norms); a goal list is k slots
+        per_tree += config.capacity * 4  # the kept state norms (ahead.with_norms); a goal list is k slots
     trees = batch * per_tree
     repack = trees / max(engine.bucket_ratio, 1)
     prefix = batch * config.capacity * (num_robots * 4 + 2) * 4
     if ahead:
         prefix += batch * config.capacity * engine.ahead_steps * 4 * AHEAD_ARRAYS
-        # and the T steps' targets and random numbers (rrt.step_draws: ApproxSteer's controls the most)
+        # and the T steps' targets and random numbers (sampling.step_draws: ApproxSteer's controls the most)
         prefix += batch * engine.ahead_steps * (config.num_controls * num_robots * 2 + num_robots * 4 + 8) * 4
     problems = batch * (num_obstacles * 5 + num_robots * 12 + 8) * 4
     return int(trees + repack + prefix + problems)
@@ -324,8 +323,8 @@ def attach_caches(trees: Tree, problems: Problem, config: PlannerConfig, fns: tu
 
 @functools.partial(jax.jit, static_argnames=("k",))
 def attach_goal_lists(trees: Tree, problems: Problem, config: PlannerConfig, k: int) -> Tree:
-    """Trees [B, C, ...] keeping their goal lists of the goal's k nearest nodes (:func:`rrt.with_goal_list`)
-    and their nodes' state norms (:func:`rrt.with_norms`): what searching ahead reads."""
+    """Trees [B, C, ...] keeping their goal lists of the goal's k nearest nodes (:func:`ldh_jax.planner.ahead.with_goal_list`)
+    and their nodes' state norms (:func:`ldh_jax.planner.ahead.with_norms`): what searching ahead reads."""
     trees = jax.vmap(with_goal_list, in_axes=(0, 0, None, None))(trees, problems, config, k)
     return jax.vmap(with_norms, in_axes=(0, None))(trees, config)
 

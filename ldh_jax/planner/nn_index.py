@@ -430,7 +430,7 @@ def state_norms(points: jax.Array, velocity_weight) -> jax.Array:
     """The weighted squared norms of nodes' states, ``sum w^2 x^2`` [P], of points [4N + 1, P] (the time row ignored).
 
     What :func:`nearest_ahead` needs of every node; a tree can keep them as nodes are
-    inserted (:func:`ldh_jax.planner.rrt.with_norms`), so that a pass does not recompute them.
+    inserted (:func:`ldh_jax.planner.ahead.with_norms`), so that a pass does not recompute them.
     """
     n = (points.shape[0] - 1) // 4
     w2 = _metric_weights(n, velocity_weight, 1.0)[:-1].astype(points.dtype) ** 2  # [4N]

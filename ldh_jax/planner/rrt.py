@@ -10,7 +10,7 @@ uses slot ``C`` (out of range), which drops the write instead of copying the buf
 
 Randomness: the key of iteration k of a map is ``fold_in(map_key, k)``, so a map's
 samples depend only on its own key and iteration count, never on the batch it is in,
-the chunk lengths or the prefix tier.
+the chunk lengths or the prefix tier (:mod:`ldh_jax.planner.sampling`).
 
 Algorithm 1, step by step; ``# Alg. 1 (k)`` comments below mark where each step is done.
 The steps are numbered in the order the paper's Algorithm 1 lists them (its printed line
@@ -29,14 +29,9 @@ numbers were not at hand when these comments were written: check them against th
   (6) add x_new to the tree with its parent, control, duration and cost .. :func:`expand`
   (7) goal check: x_new in the joint goal set ends the search ......... :func:`expand`
 
-Searching ahead (``run_chunk(..., ahead=T)``): the targets of a map's next T iterations
-depend only on its key and iteration count, so :func:`look_ahead` draws them before the
-T steps and finds each one's nearest nodes among those already in the tree in one pass
-(:func:`ldh_jax.planner.nn_index.nearest_ahead`: one matrix product for all T, then exact
-distances for the candidates). Each step then scans only the nodes added since, and a
-step whose candidates the bound could not certify scans the whole tree. The pass draws the
-steps' other random numbers too (:func:`step_draws`, from the same keys). The steps get the
-same targets, random numbers and nearest nodes as without it, so the trees are the same (tested).
+Searching ahead (``run_chunk(..., ahead=T)``, :mod:`ldh_jax.planner.ahead`): one pass finds
+the nearest nodes of a map's next T iterations, and each step scans only the nodes added
+since; the steps get the same targets, random numbers and nearest nodes, so the same trees.
 
 Cached encodings: a learned head that is a :class:`ldh_jax.types.SplitHead` reads the
 obstacle and neighbour sets only through its encoder, and those sets (like the velocity
@@ -52,12 +47,10 @@ wrapped in the safety layer, or the analytic heads) are called on full observati
 from __future__ import annotations
 
 import functools
-import math
 from typing import Optional
 
 import jax
 import jax.numpy as jnp
-from flax import struct
 from jax.sharding import Mesh
 
 from ldh_jax.distributed import over_maps
@@ -66,10 +59,14 @@ from ldh_jax.moving import PARKED_UNTIL, MovingObstacles, moving_clearance
 from ldh_jax.observation import goal_parts, observe
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner import nn_index
+from ldh_jax.planner.ahead import (
+    Ahead, add_norm, add_to_goal_list, ahead_steps, look_ahead, nearest_since, search_points,
+)
 from ldh_jax.planner.lazy import only_if
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
 from ldh_jax.planner.nn_index import state_distance
-from ldh_jax.planner.tree import Tree, table_column, table_fields, table_rows
+from ldh_jax.planner.sampling import _disc, iteration_keys, sample_target, step_draws
+from ldh_jax.planner.tree import Tree, table_column, table_fields
 from ldh_jax.problem import Problem
 from ldh_jax.types import SplitHead
 
@@ -86,31 +83,6 @@ def planning_problem(problem: Problem) -> Problem:
         max_acceleration=problem.max_acceleration * (1 - BOUND_SHRINK),
         goal_threshold=problem.goal_threshold * (1 - GOAL_SHRINK),
     )
-
-
-def _disc(key: jax.Array, radius: jax.Array, shape: tuple[int, ...]) -> jax.Array:
-    """Uniform samples in discs of the given radii: radius [N] -> [*shape, N, 2]."""
-    k_r, k_a = jax.random.split(key)
-    n = radius.shape[0]
-    r = radius * jnp.sqrt(jax.random.uniform(k_r, shape + (n,)))
-    a = 2 * jnp.pi * jax.random.uniform(k_a, shape + (n,))
-    return jnp.stack([r * jnp.cos(a), r * jnp.sin(a)], axis=-1)
-
-
-def sample_target(key: jax.Array, problem: Problem, config: PlannerConfig):
-    """x_rand [N, 4], t_rand [] and is_goal [] bool.
-
-    Positions are uniform in the workspace, velocities uniform in each robot's velocity
-    disc, t uniform in [0, T]; with probability mu the goal replaces the state.
-    """
-    k_goal, k_p, k_v, k_t = jax.random.split(key, 4)
-    n = problem.start.shape[0]
-    p = jax.random.uniform(k_p, (n, 2), minval=problem.workspace_min, maxval=problem.workspace_max)
-    v = _disc(k_v, problem.max_velocity, ())
-    t = config.goal_time * jax.random.uniform(k_t)
-    is_goal = jax.random.uniform(k_goal) < config.goal_bias
-    x = jnp.where(is_goal, problem.goal, jnp.concatenate([p, v], axis=-1))
-    return x, t, is_goal
 
 
 def approx_steer(key, x_near, x_rand, dt, problem: Problem, config: PlannerConfig) -> jax.Array:
@@ -157,188 +129,10 @@ def with_caches(tree: Tree, problem: Problem, config: PlannerConfig, steer_fn=No
     return tree.replace(**caches)
 
 
-def _goal_scan(tree: Tree, goal: jax.Array, config: PlannerConfig, k: int, prefix: int):
-    """The goal's k nearest live slots of [0, prefix), by (distance, slot): (distances [k], slots [k]).
-
-    A goal target has no time (lambda_t = 0 makes the time term 0, whatever t_rand is).
-    """
-    return nn_index.scan_smallest(_points(tree)[:, :prefix], tree.count, goal, 0.0, 0.0, config.velocity_weight, k)
-
-
-def with_goal_list(tree: Tree, problem: Problem, config: PlannerConfig, k: int) -> Tree:
-    """The tree (one map, with a node table) keeping its goal list: the goal's k nearest nodes, by one scan.
-
-    Each accepted node then enters the list as it is inserted (:func:`expand`), so the list is
-    always what the scan would give, and :func:`look_ahead` takes the goal targets' nodes
-    from it instead of scanning the tree once per pass.
-    """
-    dist, slots = _goal_scan(tree, problem.goal, config, k, prefix=tree.capacity)
-    return tree.replace(goal_near=slots, goal_dist=dist)
-
-
-def with_norms(tree: Tree, config: PlannerConfig) -> Tree:
-    """The tree (one map, with a node table) keeping its nodes' state norms (:func:`nn_index.state_norms`).
-
-    Each inserted node's norm is written as it is inserted (:func:`expand`), and
-    :func:`look_ahead` reads them instead of computing them over the whole prefix per pass.
-    """
-    return tree.replace(norms=nn_index.state_norms(_points(tree), config.velocity_weight))
-
-
-def _columns(tree: Tree, start, width: int = 1) -> jax.Array:
-    """The search rows (state and time) of table columns [start, start + width): [4N + 1, width].
-
-    One dynamic slice of rows and columns (a start past the table reads its last columns): a
-    static row slice under a dynamic column slice made XLA:CPU's cost model see the whole
-    [4N + 1, C] rows and split a small per-step read over threads (seen in the compiled HLO
-    at 32k slots, not at 2k).
-    """
-    rows = table_rows(tree.num_robots)
-    first, last = rows["states"].start, rows["times"].stop
-    return jax.lax.dynamic_slice(tree.table, (jnp.int32(first), start), (last - first, width))
-
-
-def _norms_add(tree: Tree, slot, config: PlannerConfig) -> Tree:
-    """The kept norms with the node just written at ``slot`` (C: none, dropped)."""
-    norm = nn_index.state_norms(_columns(tree, slot), config.velocity_weight)  # [1]
-    return tree.replace(norms=tree.norms.at[jnp.reshape(slot, (1,))].set(norm, mode="drop"))
-
-
-def _goal_list_add(tree: Tree, goal: jax.Array, slot, config: PlannerConfig) -> Tree:
-    """The goal list with the node just written at ``slot`` (C: none); its distance as the scan computes it."""
-    col = _columns(tree, slot)  # slot C reads the last column: its distance is replaced by +inf below
-    d = nn_index.block_distance(col, goal, 0.0, 0.0, config.velocity_weight)  # [1], bit for bit the scan's
-    d = jnp.where(slot < tree.capacity, d, jnp.inf)
-    # The new slot is above every listed one: top_k's ties go to the listed nodes, as the scan's do.
-    dd, ss = jnp.concatenate([tree.goal_dist, d]), jnp.concatenate([tree.goal_near, jnp.reshape(slot, (1,))])
-    neg, pos = jax.lax.top_k(-dd, tree.goal_near.shape[-1])
-    return tree.replace(goal_dist=-neg, goal_near=ss[pos].astype(jnp.int32))
-
-
 def _psi_at(fn: SplitHead, cache: jax.Array, x: jax.Array, x_rand: jax.Array, config: PlannerConfig) -> jax.Array:
     """The head at node states x [..., N, 4] toward x_rand [N, 4] from their cached encodings."""
     goal = jnp.vectorize(lambda xi: goal_parts(xi, x_rand, config.observation), signature="(n,d)->(n,d)")(x)
     return fn.psi(cache, goal, x[..., 2:])
-
-
-def _points(tree: Tree) -> jax.Array:
-    """The node table's search rows, state and time: [4N + 1, C]."""
-    rows = table_rows(tree.num_robots)
-    return tree.table[rows["states"].start: rows["times"].stop]
-
-
-@struct.dataclass
-class Ahead:
-    """The targets of one map's next T iterations and their nearest nodes then in the tree (:func:`look_ahead`)."""
-
-    x_rand: jax.Array  # [T, N, 4]
-    t_rand: jax.Array  # [T]
-    is_goal: jax.Array  # [T] bool
-    dist: jax.Array  # [T, k] the k smallest distances among slots [0, count), by (distance, slot); +inf past them
-    slots: jax.Array  # [T, k] int32 their slots
-    exact: jax.Array  # [T] bool: False where the step must scan the whole tree instead
-    count: jax.Array  # [] int32 the tree's count when these were found
-    draws: Optional[dict] = None  # {name: [T, ...]}: the steps' other random numbers (:func:`step_draws`)
-
-
-def iteration_keys(key: jax.Array, iteration) -> jax.Array:
-    """The five keys of one iteration: target, pick, dt, steer, mix ([5] keys)."""
-    return jax.random.split(jax.random.fold_in(key, iteration), 5)
-
-
-def step_draws(keys: jax.Array, problem: Problem, config: PlannerConfig, learned: tuple[bool, bool]) -> dict:
-    """An iteration's random numbers besides its target, from its :func:`iteration_keys`.
-
-    ``learned``: (steer, distance) heads present; a mixing coin is drawn only for a head that
-    is there. :func:`expand` draws these itself, or takes them from :func:`look_ahead`, which
-    draws T iterations' at once: the same numbers (the same keys), and on XLA:CPU, whose
-    threefry is a rolled loop of small ops, several times cheaper than T separate draws.
-    """
-    _, k_pick, k_dt, k_steer, k_mix = keys
-    draws = {"dt": jax.random.uniform(k_dt, minval=config.dt_min, maxval=config.dt_max),
-             "controls": _disc(k_steer, problem.max_acceleration, (config.num_controls,))}
-    if learned[0]:
-        draws["mix"] = jax.random.uniform(k_mix)
-    if learned[1]:
-        draws["pick"] = jax.random.uniform(k_pick)
-    return draws
-
-
-def pass_rows(steps: int, goal_bias: float) -> int:
-    """The rows of a search-ahead pass of ``steps`` targets when a share ``goal_bias`` of them is the goal.
-
-    A goal target takes its list from one scan per pass (:func:`look_ahead`), so the pass
-    needs rows only for the others: their expected number plus one standard deviation,
-    rounded to a multiple of 8 (a matrix product of 49 rows was slower than one of 48
-    here). Past that many in one pass, the rest are scanned by their steps.
-    """
-    mu = min(max(float(goal_bias), 0.0), 1.0)
-    want = steps * (1.0 - mu) + math.sqrt(steps * mu * (1.0 - mu))
-    return int(min(steps, max(8, 8 * round(want / 8))))
-
-
-def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConfig, k: Optional[int], *,
-               prefix: int, steps: int, learned: Optional[tuple[bool, bool]] = None,
-               rows: Optional[int] = None) -> Ahead:
-    """Alg. 1 (1) and the metric part of (2) for the next ``steps`` iterations of one map, in one pass.
-
-    The targets are those :func:`expand` would draw at iterations ``tree.iterations + j``
-    (the iteration count of a map that is still active); the nearest nodes are over the
-    live slots of ``[0, prefix)`` as the tree is now. ``learned`` given, the steps' other
-    random numbers are drawn too (:func:`step_draws`). ``rows`` < ``steps``: the pass
-    searches for the first ``rows`` targets that are not the goal (in step order), and
-    the steps of any others are not certified (they scan; see :func:`pass_rows`).
-    """
-    its = tree.iterations + jnp.arange(steps, dtype=jnp.int32)
-    all_keys = jax.vmap(lambda i: iteration_keys(key, i))(its)  # [T, 5]
-    x_rand, t_rand, is_goal = jax.vmap(sample_target, in_axes=(0, None, None))(all_keys[:, 0], problem, config)
-    draws = None if learned is None else jax.vmap(step_draws, in_axes=(0, None, None, None))(
-        all_keys, problem, config, learned)
-    lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)
-    k = 1 if k is None else k
-    # The table itself, not its search rows (_points): a slice would be copied every pass. Its
-    # rows 0 to 4N are the states and times (table_rows), all that the search reads.
-    points = tree.table
-    if rows is None or rows >= steps:
-        dist, slots, exact = nn_index.nearest_ahead(points, tree.count, x_rand, t_rand, lambda_t,
-                                                    config.velocity_weight, k, norms=tree.norms, prefix=prefix)
-    else:  # the goal targets' rows would be wasted: the pass gets the first `rows` others
-        pick = jnp.argsort(is_goal, stable=True)[:rows]  # non-goal steps first, in step order
-        d, s, e = nn_index.nearest_ahead(points, tree.count, x_rand[pick], t_rand[pick], lambda_t[pick],
-                                         config.velocity_weight, k, norms=tree.norms, prefix=prefix)
-        dist = jnp.full((steps, k), jnp.inf, d.dtype).at[pick].set(d)
-        slots = jnp.zeros((steps, k), s.dtype).at[pick].set(s)
-        exact = jnp.zeros((steps,), bool).at[pick].set(e)  # the steps left out scan
-    # A goal target ignores time, and a tree holds many nodes at nearly the same state, so
-    # the bound rarely certifies it; but it is the same target every time: the tree's goal
-    # list (with_goal_list) holds its nodes, or else one exact scan serves all of them.
-    # The scan slices the tree inside: a slice passed to only_if would be copied every pass.
-    if tree.goal_near is not None and tree.goal_near.shape[-1] == k:
-        goal_d, goal_s = tree.goal_dist, tree.goal_near
-    else:
-        goal_d, goal_s = only_if(jnp.any(is_goal), functools.partial(_goal_scan, config=config, k=k, prefix=prefix),
-                                 tree, problem.goal)
-    dist = jnp.where(is_goal[:, None], goal_d[None], dist)
-    slots = jnp.where(is_goal[:, None], goal_s[None], slots)
-    exact = exact | is_goal
-    return Ahead(x_rand=x_rand, t_rand=t_rand, is_goal=is_goal, dist=dist, slots=slots, exact=exact,
-                 count=tree.count, draws=draws)
-
-
-def _nearest_since(tree: Tree, ahead: Ahead, j, x_rand, t_rand, lambda_t, config: PlannerConfig, k: int):
-    """The k nearest from step j's look-ahead list and the nodes added since it was made."""
-    steps = ahead.t_rand.shape[0]
-    start = jnp.minimum(ahead.count, tree.capacity - steps)  # a static-size slice that stays in the buffer
-    fresh = start + jnp.arange(steps, dtype=jnp.int32)
-    block = _columns(tree, start, steps)
-    d = nn_index.block_distance(block, x_rand, t_rand, lambda_t, config.velocity_weight)
-    d = jnp.where((fresh >= ahead.count) & (fresh < tree.count), d, jnp.inf)
-    # Older nodes first, each part in (distance, slot) order: top_k's ties go to the lower slot.
-    dd, ss = jnp.concatenate([ahead.dist[j], d]), jnp.concatenate([ahead.slots[j], fresh])
-    neg, pos = jax.lax.top_k(-dd, k)
-    # Past the live nodes the scan gives slots that are not nodes (>= count): so does this.
-    cand = jnp.where(jnp.isfinite(neg), ss[pos], jnp.minimum(tree.count, tree.capacity - 1))
-    return cand[0], cand
 
 
 def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k: Optional[int], *, prefix: int,
@@ -354,14 +148,14 @@ def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k:
     if ahead is not None:
         look, j = ahead
         kk = 1 if k is None else k
-        nearest, cand = _nearest_since(tree, look, j, x_rand, t_rand, lambda_t, config, kk)
+        nearest, cand = nearest_since(tree, look, j, x_rand, t_rand, lambda_t, config, kk)
         exact = look.exact[j]
         scan = functools.partial(scan_nearest, config=config, k=kk, prefix=prefix)
         full = only_if(~exact, scan, tree, x_rand, t_rand, lambda_t)
         nearest = jnp.where(exact, nearest, full[0])
         return nearest, (None if k is None else jnp.where(exact, cand, full[1]))
     if tree.nn_index is not None:
-        points = _points(tree) if tree.table is not None else nn_index.points_of(tree.states, tree.times)
+        points = search_points(tree) if tree.table is not None else nn_index.points_of(tree.states, tree.times)
         _, best = nn_index.query(tree.nn_index, points, tree.count, x_rand, t_rand, lambda_t,
                                  config.velocity_weight, 1 if k is None else k)
         return best[0], (None if k is None else best)
@@ -376,7 +170,7 @@ def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k:
         return nearest, cand
     # Coordinate-major [4N + 1, P]: bit-identical distances, then the same argmin and top_k
     # orderings from a cheaper selection (nn_index.smallest_k).
-    _, cand = nn_index.scan_smallest(_points(tree)[:, :prefix], tree.count, x_rand, t_rand, lambda_t,
+    _, cand = nn_index.scan_smallest(search_points(tree)[:, :prefix], tree.count, x_rand, t_rand, lambda_t,
                                      config.velocity_weight, 1 if k is None else k)
     return cand[0], (None if k is None else cand)
 
@@ -514,9 +308,9 @@ def expand(
                                distance_fn=distance_fn) if cached else None
     tree, x_new = insert(tree, slot, x_new, t_near + dt, nearest, u, dt, cost, encode)
     if tree.goal_near is not None and tree.table is not None:
-        tree = _goal_list_add(tree, problem.goal, slot, config)
+        tree = add_to_goal_list(tree, problem.goal, slot, config)
     if tree.norms is not None and tree.table is not None:
-        tree = _norms_add(tree, slot, config)
+        tree = add_norm(tree, slot, config)
     # Alg. 1 (7): goal check, on the state as written (the same floats, read back).
     reached = ok & in_goal(x_new, problem)
     if moving is not None:
@@ -531,12 +325,6 @@ def expand(
         solved=tree.solved | reached,
         goal_node=jnp.where(reached, slot, tree.goal_node).astype(jnp.int32),
     )
-
-
-def ahead_steps(trees: Tree, requested: int) -> int:
-    """The look-ahead a batch of trees can use: ``requested``, or 0 where the step cannot search ahead."""
-    usable = trees.table is not None and trees.nn_index is None and trees.capacity >= requested
-    return requested if requested > 1 and usable else 0
 
 
 @functools.partial(jax.jit, static_argnames=("prefix", "num_steps", "mesh", "ahead", "ahead_rows"),
@@ -576,11 +364,11 @@ def run_chunk(
       mesh: static; None runs on one device. Otherwise the batched arguments are laid out
         over the mesh's map axis (B a multiple of its size) and each device steps its own
         maps (``shard_map``, no communication); config and heuristics are replicated.
-      ahead: static; T > 1 searches the nearest nodes of T steps at a time (:func:`look_ahead`;
+      ahead: static; T > 1 searches the nearest nodes of T steps at a time (:func:`ldh_jax.planner.ahead.look_ahead`;
         the same trees, fewer passes over the nodes); 0 or 1, or a tree without a node table
         or with an index, searches step by step.
       ahead_rows: static; the rows of each pass for the targets that are not the goal
-        (:func:`pass_rows`; None: ``ahead``, one per step).
+        (:func:`ldh_jax.planner.ahead.pass_rows`; None: ``ahead``, one per step).
     """
     axes = (0, 0, 0, 0, None, None, None, 0)
     step = jax.vmap(functools.partial(expand, prefix=prefix), in_axes=axes)

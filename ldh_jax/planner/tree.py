@@ -17,7 +17,7 @@ table (None) runs the code path from before it, which the benchmark keeps as ``o
 
 With the node table a tree may keep its *goal list* (``goal_near``, ``goal_dist``): the k
 nodes nearest the goal under the nearest-node metric of a goal target, updated as each node
-is inserted (:func:`ldh_jax.planner.rrt.with_goal_list`), so that searching ahead needs no
+is inserted (:func:`ldh_jax.planner.ahead.with_goal_list`), so that searching ahead needs no
 scan for the goal targets; and the weighted squared norms of its nodes' states (``norms``),
 which each search-ahead pass would otherwise recompute for the whole prefix.
 
