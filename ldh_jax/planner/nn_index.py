@@ -362,7 +362,7 @@ def query(index: NNIndex, points: jax.Array, count: jax.Array, x_rand: jax.Array
 AHEAD_EXTRA = 16  # k > 1: candidates beyond k whose exact distance a target gets
 AHEAD_BLOCK = 64  # k = 1: consecutive slots per block of the pass's selection
 AHEAD_EXTRA_BLOCKS = 1  # k = 1: blocks beyond the first whose nodes get exact distances
-AHEAD_TILE = 4096  # k = 1: slots per tile of the pass's bounds (0: the whole prefix at once)
+AHEAD_TILE = 4096  # k = 1: slots per tile of the pass's bounds (0: the whole prefix at once; 2048 was slower here)
 _U = 2.0**-24  # float32 unit roundoff
 AHEAD_REL = 1e-5  # relative shrink of a bound: covers the rounding of the exact expression (~(4N + 5) u)
 
@@ -462,12 +462,13 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
     ``norms`` [>= P]: the nodes' :func:`state_norms`, if kept (any float32 evaluation of them
     is within the bound's rounding allowance, so the same nodes certify either way).
 
-    ``tile`` (k = 1; default :data:`AHEAD_TILE`): the bounds are made ``tile`` slots at a
-    time and reduced to their blocks' least at once, and the loop stops at the last live
-    tile. On this project's CPU a ``[T, P]`` array costs about 0.4 ms per pass over it at
-    T = 48 and P = 32k (memory-bound), and the whole-prefix version makes four such passes
-    (the product, its read and the bounds' write, their reduction) plus a copy of the rows;
-    tiles keep the product and the bounds in the cache. 0: the whole prefix at once.
+    ``tile`` (k = 1; default :data:`AHEAD_TILE`): a prefix of several tiles has its bounds
+    made ``tile`` slots at a time, each tile reduced to its blocks' least bounds at once,
+    and the loop stops at the last live tile; its columns are read from ``points`` itself
+    (a sliced copy of the search rows would be made every pass). A ``[T, P]`` array costs
+    about 0.4 ms per pass over it on this project's CPU at T = 48 and P = 32k
+    (memory-bound); the whole-prefix version writes and reads the products and the
+    bounds, where a tile keeps them in the cache. 0: the whole prefix at once.
     """
     t_n, n = x_rand.shape[:2]
     prefix = points.shape[-1] if prefix is None else prefix
@@ -487,8 +488,8 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
         live = first + jnp.arange(cols.shape[-1]) < count
         return jnp.where(live[None, :], lb * (1.0 - AHEAD_REL), jnp.inf)
 
-    tile = min(AHEAD_TILE if tile is None else tile, prefix)
-    if k == 1 and tile and prefix % tile == 0 and tile % block == 0:
+    tile = AHEAD_TILE if tile is None else tile
+    if k == 1 and 0 < tile < prefix and prefix % tile == 0 and tile % block == 0:
         # Tile by tile, to the blocks' least bounds: the [T, P] products and bounds never leave the
         # cache, and the tiles past the live nodes are skipped (the loop's trip count is the tree's).
         per = tile // block
