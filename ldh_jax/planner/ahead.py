@@ -63,9 +63,10 @@ def goal_scan(tree: Tree, goal: jax.Array, config: PlannerConfig, k: int, prefix
 def with_goal_list(tree: Tree, problem: Problem, config: PlannerConfig, k: int) -> Tree:
     """The tree (one map, with a node table) keeping its goal list: the goal's k nearest nodes, by one scan.
 
-    Each accepted node then enters the list as it is inserted (:func:`ldh_jax.planner.rrt.expand`), so the list is
-    always what the scan would give, and :func:`look_ahead` takes the goal targets' nodes
-    from it instead of scanning the tree once per pass.
+    Each accepted node then enters the list as it is inserted
+    (:func:`ldh_jax.planner.rrt.expand`), so the list is always what the scan would give, and
+    :func:`look_ahead` takes the goal targets' nodes from it instead of scanning the tree once
+    per pass.
     """
     dist, slots = goal_scan(tree, problem.goal, config, k, prefix=tree.capacity)
     return tree.replace(goal_near=slots, goal_dist=dist)
@@ -74,8 +75,8 @@ def with_goal_list(tree: Tree, problem: Problem, config: PlannerConfig, k: int) 
 def with_norms(tree: Tree, config: PlannerConfig) -> Tree:
     """The tree (one map, with a node table) keeping its nodes' state norms (:func:`nn_index.state_norms`).
 
-    Each inserted node's norm is written as it is inserted (:func:`ldh_jax.planner.rrt.expand`), and
-    :func:`look_ahead` reads them instead of computing them over the whole prefix per pass.
+    Each inserted node's norm is written as it is inserted (:func:`ldh_jax.planner.rrt.expand`),
+    and :func:`look_ahead` reads them instead of computing them over the whole prefix per pass.
     """
     return tree.replace(norms=nn_index.state_norms(search_points(tree), config.velocity_weight))
 
