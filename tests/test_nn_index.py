@@ -242,9 +242,10 @@ def test_tiles_of_maps_of_different_sizes_in_one_batch_give_each_maps_own_answer
                 np.testing.assert_array_equal(np.asarray(s[j]), np.asarray(want_s))
 
 
-@pytest.mark.parametrize("variant, bound, rows", [("BOTH", "tight", None), ("NONE", "tight", None),
-                                                 ("BOTH", "useless", None), ("BOTH", "tight", 8), ("NONE", "tight", 8)])
-def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, bound, rows, monkeypatch):
+@pytest.mark.parametrize("variant, bound, rows, tile", [("BOTH", "tight", None, None), ("NONE", "tight", None, 256),
+                                                       ("BOTH", "useless", None, None), ("BOTH", "tight", 8, None),
+                                                       ("NONE", "tight", 8, None)])
+def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, bound, rows, tile, monkeypatch):
     # nn="ahead": one pass finds the nearest nodes of 16 steps; each step adds the nodes
     # inserted since, and scans the whole tree where the list is not certified. A useless
     # bound (a rounding slack so large that every bound is the time term alone) picks
@@ -254,11 +255,15 @@ def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, b
     # steps scan.
     # 40 steps per call: two blocks of 16 and 8 steps one at a time; small tiers change
     # the prefix during the run. BOTH with beta_d = 0.5: the 1-NN and the K-NN pre-filter.
+    # tile=256: NONE's 1-NN pass goes tile by tile on the tiers past 256 slots (by default
+    # only prefixes past 4096 slots do, and no tree here grows that far).
     from ldh_jax.planner import nn_index
 
     if bound == "useless":
         monkeypatch.setattr(nn_index, "ahead_slack", lambda n: 1e6)
-    jax.clear_caches()  # a kernel compiled with the other bound must not be reused
+    if tile is not None:
+        monkeypatch.setattr(nn_index, "AHEAD_TILE", tile)
+    jax.clear_caches()  # a kernel compiled with the other bound or tile must not be reused
     maps, config, kw = _seed_run(variant)
     plain = _brute_plans(variant)
     ahead = plan_instances(maps, config, engine=EngineConfig(nn="ahead", ahead_steps=16, ahead_min_prefix=0,
