@@ -57,10 +57,31 @@ def markdown_guided(path: str) -> str:
                   " per OMPL step; an iteration here is one propagation and its exact edge check): "
                   + "; ".join(f"{o['planner']} N = {o['N']}: {o['propagations_per_s']:,.0f} propagations/s"
                               for o in result["ompl"]) + "."]
+        against = ompl_comparison(rows, result["ompl"])
+        if against:
+            lines += ["", against]
     ratios = guided_ratios(rows)  # from the rows, by this module's rule (older files stored means)
     if ratios:
         lines += ["", "Ratios (`bench_report.guided_ratios` of the rows): " + "; ".join(f"`{k}` {v:.2f}" for k, v in ratios.items()) + "."]
     return "\n".join(lines) + "\n"
+
+
+def ompl_comparison(rows: list[dict], ompl: list[dict]) -> str:
+    """One sentence per N: in how many B = 1 ``ahead`` rows the search ahead iterates faster than the
+    OMPL peer propagates on that N's map, and which rows do not (variant, live nodes, rate)."""
+    parts = []
+    for o in ompl:
+        mine = [r for r in rows if r["N"] == o["N"] and r["B"] == 1 and r["path"] == "ahead"]
+        if not mine:
+            continue
+        slower = sorted((r for r in mine if rate(r) < o["propagations_per_s"]),
+                        key=lambda r: (VARIANTS.index(r["variant"]), r["live"]))
+        text = f"N = {o['N']}: faster than {o['planner']} in {len(mine) - len(slower)} of {len(mine)} rows"
+        if slower:
+            text += " (not " + ", ".join(f"{r['variant']} at {r['live']:,} nodes, {rate(r):,.0f} it/s" for r in slower)
+            text += f", against {o['propagations_per_s']:,.0f} propagations/s)"
+        parts.append(text)
+    return ("The search ahead (`ahead`, B = 1) against the OMPL peer: " + "; ".join(parts) + ".") if parts else ""
 
 
 def markdown_plain(path: str) -> str:

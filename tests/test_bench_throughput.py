@@ -50,6 +50,22 @@ def test_guided_markdown_and_ratios_from_a_json(tmp_path):
     assert "| 4 | 1,000 | 1 | NONE |  |  |  | 9,000 |  |  |  | 0.100 |  | 12.5 | 5,000 |" in text  # no old, no new: no ratios
     assert "trees: grown for N = 4, 8." in text
     assert "OMPL-RRT N = 4: 4,000 propagations/s" in text and "`BOTH_N8_30k_B1_index_over_old` 5.00" in text
+    # No 4-robot ahead row: no sentence for N = 4 (nor for N = 8, which has no OMPL figure).
+    assert "against the OMPL peer" not in text
+
+
+def test_ompl_comparison_names_the_rows_below_the_peer():
+    from experiments.bench_report import ompl_comparison
+
+    rows = [{"variant": v, "N": 4, "live": live, "B": b, "path": p, "iterations_per_s": r, "mean_iterations_per_s": r}
+            for v, live, b, p, r in [("NONE", 1000, 1, "ahead", 9000.0), ("BOTH", 30000, 1, "ahead", 3000.0),
+                                     ("BOTH", 1000, 1, "ahead", 3999.0), ("NONE", 30000, 1, "old", 100.0),
+                                     ("NONE", 30000, 4, "ahead", 10.0)]]
+    text = ompl_comparison(rows, [{"N": 4, "planner": "OMPL-RRT", "propagations_per_s": 4000.0},
+                                  {"N": 8, "planner": "OMPL-RRT", "propagations_per_s": 1.0}])
+    assert text == ("The search ahead (`ahead`, B = 1) against the OMPL peer: N = 4: faster than OMPL-RRT in 1 of 3"
+                    " rows (not BOTH at 1,000 nodes, 3,999 it/s, BOTH at 30,000 nodes, 3,000 it/s, against 4,000"
+                    " propagations/s).")
 
 
 def test_repeated_runs_ratios_side_by_side(tmp_path):

@@ -447,9 +447,9 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
 
     ``points`` [D, C]: rows 0 to 4N the nodes' states and times (the node table itself
     serves; rows past them are ignored), of which the first ``prefix`` columns are
-    searched (default all C). x_rand [T, N, 4], t_rand [T], lambda_t [T]. Ordered by (distance, slot), as the scan
-    orders them; distances are :func:`block_distance`'s, bit for bit. Entries past the
-    live nodes are +inf. ``exact[t]`` is False where a node without an exact distance
+    searched (default all C). x_rand [T, N, 4], t_rand [T], lambda_t [T]. Ordered by
+    (distance, slot), as the scan orders them; distances are :func:`block_distance`'s, bit
+    for bit. Entries past the live nodes are +inf. ``exact[t]`` is False where a node without an exact distance
     might still be nearer than the k-th found: that target must be scanned.
 
     Which nodes get exact distances: for k = 1, all nodes of the ``1 + extra`` blocks of
@@ -477,7 +477,7 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
     s = x_rand.reshape(t_n, 4 * n)
     sw, ns = s * w2, jnp.sum(w2 * s * s, axis=1)  # [T, 4N], [T]
     rns, slack = jnp.sqrt(ns), ahead_slack(n)
-    nx_all = state_norms(points[:rows, :prefix], velocity_weight) if norms is None else norms[:prefix]  # [P]
+    norms = state_norms(points[:rows, :prefix], velocity_weight) if norms is None else norms  # [>= P]
 
     def bounds(cols, nx, first):
         """The lower bounds [T, L] of the nodes of slots [first, first + L): their columns cols [4N + 1, L]."""
@@ -488,27 +488,31 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
         live = first + jnp.arange(cols.shape[-1]) < count
         return jnp.where(live[None, :], lb * (1.0 - AHEAD_REL), jnp.inf)
 
-    tile = AHEAD_TILE if tile is None else tile
-    if k == 1 and 0 < tile < prefix and prefix % tile == 0 and tile % block == 0:
-        # Tile by tile, to the blocks' least bounds: the [T, P] products and bounds never leave the
-        # cache, and the tiles past the live nodes are skipped (the loop's trip count is the tree's).
+    def tiled_minima(tile):
+        """The blocks' least bounds [T, P / block], tile by tile: the [T, P] products and bounds never
+        leave the cache, and the tiles past the live nodes are skipped (the trip count is the tree's).
+        Columns and norms come straight from the arrays given: slices of them would be copied every pass."""
         per = tile // block
 
-        def one_tile(i, minima):  # the tile's columns straight from points: a sliced copy would be made per pass
+        def one_tile(i, minima):
             cols = jax.lax.dynamic_slice(points, (0, i * tile), (rows, tile))
-            nx = jax.lax.dynamic_slice_in_dim(nx_all, i * tile, tile)
+            nx = jax.lax.dynamic_slice_in_dim(norms, i * tile, tile)
             return jax.lax.dynamic_update_slice_in_dim(minima, block_minima(bounds(cols, nx, i * tile), block),
                                                        i * per, axis=1)
 
-        minima = jax.lax.fori_loop(0, (jnp.minimum(count, prefix) + tile - 1) // tile, one_tile,
-                                   jnp.full((t_n, prefix // block), jnp.inf, points.dtype))
-        cand, rest, chosen = _candidates_by_blocks(minima, k, AHEAD_EXTRA_BLOCKS if extra is None else extra, block)
-    elif k == 1:
-        minima = block_minima(bounds(points[:rows, :prefix], nx_all, 0), block)
-        cand, rest, chosen = _candidates_by_blocks(minima, k, AHEAD_EXTRA_BLOCKS if extra is None else extra, block)
-    else:
-        lb = bounds(points[:rows, :prefix], nx_all, 0)
+        return jax.lax.fori_loop(0, (jnp.minimum(count, prefix) + tile - 1) // tile, one_tile,
+                                 jnp.full((t_n, prefix // block), jnp.inf, points.dtype))
+
+    tile = AHEAD_TILE if tile is None else tile
+    if k > 1:
+        lb = bounds(points[:rows, :prefix], norms[:prefix], 0)
         (cand, rest), chosen = _candidates_by_nodes(lb, k, AHEAD_EXTRA if extra is None else extra), None
+    else:
+        if 0 < tile < prefix and prefix % tile == 0 and tile % block == 0:
+            minima = tiled_minima(tile)
+        else:
+            minima = block_minima(bounds(points[:rows, :prefix], norms[:prefix], 0), block)
+        cand, rest, chosen = _candidates_by_blocks(minima, k, AHEAD_EXTRA_BLOCKS if extra is None else extra, block)
     if chosen is not None and prefix % block == 0:
         # Whole blocks as windows of consecutive columns (a gather of slices), not column by column.
         start = jnp.minimum(chosen, prefix // block - 1) * block  # [T, b]
