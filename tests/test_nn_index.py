@@ -201,7 +201,7 @@ def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capaci
     t = jnp.asarray([q[1] for q in qs], jnp.float32)
     lt = jnp.asarray([q[2] for q in qs], jnp.float32)
     points = points_of(states, times)
-    for k in (1, 10):
+    for k in (1, 10) if tile == 0 else (1,):  # k = 10 takes the whole prefix whatever the tile
         d, s, exact = _ahead(points, count, x, t, lt, k=k, block=block, tile=tile)
         if bound == "tight":
             assert np.mean(np.asarray(exact)) >= 0.5, "the bound should certify most targets"

@@ -14,7 +14,8 @@ from jax.tree_util import Partial
 from ldh_jax.dynamics import propagate
 from ldh_jax.problem import stack_problems
 from ldh_jax.planner import PlannerConfig, init_tree, map_key, planning_problem, run_chunk
-from ldh_jax.planner.rrt import _disc, approx_steer, sample_target, state_distance
+from ldh_jax.planner.rrt import approx_steer, sample_target, state_distance
+from ldh_jax.planner.sampling import uniform_disc
 from planner_cases import make_instance
 
 C = 64
@@ -69,7 +70,7 @@ def test_approx_steer_keeps_the_closest_admissible_candidate():
     x_rand = jnp.asarray([[2.0, 1, 0.5, 0], [3, 2, 0, -0.5]])
     key = jax.random.key(3)
     u = approx_steer(key, x_near, x_rand, 0.5, problem, NONE)
-    cands = _disc(key, problem.max_acceleration, (NONE.num_controls,))
+    cands = uniform_disc(key, problem.max_acceleration, (NONE.num_controls,))
     assert np.all(np.linalg.norm(cands, axis=-1) <= problem.max_acceleration)
     x1 = jax.vmap(propagate, in_axes=(None, 0, None))(x_near, cands, 0.5)
     d = np.asarray(state_distance(x1, x_rand, 0.3))

@@ -22,7 +22,8 @@ Layout, for one map (the engine vmaps it; every shape is static):
   distance found.
 
 A second search, :func:`nearest_ahead`, serves ``--nn ahead`` (see its section at the end):
-the k nearest of T targets at once, bounded by one matrix product and certified.
+the k nearest of T targets at once, bounded by one matrix product (tile by tile for the 1-NN)
+and certified.
 
 Exactness: results are ordered by (distance, slot), so the 1-NN is the lowest slot among
 equal distances and the K-NN list is what ``lax.top_k`` of the negated distances gives
@@ -464,8 +465,8 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
 
     ``tile`` (k = 1; default :data:`AHEAD_TILE`): a prefix of several tiles has its bounds
     made ``tile`` slots at a time, each tile reduced to its blocks' least bounds at once,
-    and the loop stops at the last live tile; its columns are read from ``points`` itself
-    (a sliced copy of the search rows would be made every pass). A ``[T, P]`` array costs
+    and the loop stops at the last live tile; each tile's columns are sliced from ``points``
+    itself, where the whole prefix copies all its search rows out first. A ``[T, P]`` array costs
     about 0.4 ms per pass over it on this project's CPU at T = 48 and P = 32k
     (memory-bound); the whole-prefix version writes and reads the products and the
     bounds, where a tile keeps them in the cache. 0: the whole prefix at once.

@@ -65,7 +65,7 @@ from ldh_jax.planner.ahead import (
 from ldh_jax.planner.lazy import only_if
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
 from ldh_jax.planner.nn_index import state_distance
-from ldh_jax.planner.sampling import _disc, iteration_keys, sample_target, step_draws
+from ldh_jax.planner.sampling import iteration_keys, sample_target, step_draws, uniform_disc
 from ldh_jax.planner.tree import Tree, table_column, table_fields
 from ldh_jax.problem import Problem
 from ldh_jax.types import SplitHead
@@ -92,7 +92,7 @@ def approx_steer(key, x_near, x_rand, dt, problem: Problem, config: PlannerConfi
     the one landing closest to x_rand (hand-tuned metric) wins. Candidates that break a
     speed bound lose to any that keep it.
     """
-    return steer_among(_disc(key, problem.max_acceleration, (config.num_controls,)), x_near, x_rand, dt, problem,
+    return steer_among(uniform_disc(key, problem.max_acceleration, (config.num_controls,)), x_near, x_rand, dt, problem,
                        config)
 
 

@@ -15,7 +15,7 @@ from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.problem import Problem
 
 
-def _disc(key: jax.Array, radius: jax.Array, shape: tuple[int, ...]) -> jax.Array:
+def uniform_disc(key: jax.Array, radius: jax.Array, shape: tuple[int, ...]) -> jax.Array:
     """Uniform samples in discs of the given radii: radius [N] -> [*shape, N, 2]."""
     k_r, k_a = jax.random.split(key)
     n = radius.shape[0]
@@ -33,7 +33,7 @@ def sample_target(key: jax.Array, problem: Problem, config: PlannerConfig):
     k_goal, k_p, k_v, k_t = jax.random.split(key, 4)
     n = problem.start.shape[0]
     p = jax.random.uniform(k_p, (n, 2), minval=problem.workspace_min, maxval=problem.workspace_max)
-    v = _disc(k_v, problem.max_velocity, ())
+    v = uniform_disc(k_v, problem.max_velocity, ())
     t = config.goal_time * jax.random.uniform(k_t)
     is_goal = jax.random.uniform(k_goal) < config.goal_bias
     x = jnp.where(is_goal, problem.goal, jnp.concatenate([p, v], axis=-1))
@@ -56,7 +56,7 @@ def step_draws(keys: jax.Array, problem: Problem, config: PlannerConfig, learned
     """
     _, k_pick, k_dt, k_steer, k_mix = keys
     draws = {"dt": jax.random.uniform(k_dt, minval=config.dt_min, maxval=config.dt_max),
-             "controls": _disc(k_steer, problem.max_acceleration, (config.num_controls,))}
+             "controls": uniform_disc(k_steer, problem.max_acceleration, (config.num_controls,))}
     if learned[0]:
         draws["mix"] = jax.random.uniform(k_mix)
     if learned[1]:
