@@ -42,12 +42,16 @@ from ldh_jax.results import guard_settings, read_results, write_results
 
 from experiments import report
 
-VARIANTS = ("NONE", "STEER", "DISTANCE", "BOTH")
-# A variant may carry one modifier, "<VARIANT>-<modifier>": the same binding with other heads.
+VARIANTS = ("NONE", "STEER", "DISTANCE", "BOTH")  # the paper's
+EXTENDED = ("STEER+", "BOTH+")  # the project's: the same mixing with policy extensions (ldh_jax.planner.extend)
+POLICY = "POLICY"  # the steer head alone in closed loop (ldh_jax.rollout) on the same maps: the control
+# A variant may carry modifiers, "<VARIANT>-<modifier>[-<modifier>]": the same binding with other heads or steps.
 MODIFIERS = {
     "analytic": "the analytic heads (PD steer, per-robot metric distance) instead of the learned ones",
-    "safe": "the learned heads, with H_s behind the safety layer (ldh_jax.safety)",
+    "safe": "the learned heads, with H_s behind the safety layer (ldh_jax.safety); POLICY-safe: the policy behind it",
+    "truncate": "a rejected edge keeps its longest valid prefix (PlannerConfig.truncate)",
 }
+EXTEND_CHOICES = (10, 30, 100)  # "-L<n>": policy extensions of n steps instead of the default
 BASELINES = {"ompl-rrt": "rrt", "ompl-sst": "sst"}
 PLANNERS = ("joint", "sequential")
 
@@ -131,24 +135,75 @@ def plan_options(cfg: EvalConfig, progress: bool):
                        engine=EngineConfig(devices=cfg.devices, nn=cfg.nn))
 
 
+def parse_variant(variant: str) -> tuple[str, tuple[str, ...], int]:
+    """``"BOTH+-safe-L100"`` -> ("BOTH+", ("safe",), 100); raises InputError on an unknown name."""
+    base, *mods = variant.split("-")
+    steps = [int(m[1:]) for m in mods if m[:1] == "L" and m[1:].isdigit()]
+    mods = tuple(m for m in mods if not (m[:1] == "L" and m[1:].isdigit()))
+    known = VARIANTS + EXTENDED + (POLICY,)
+    if (base not in known or any(m not in MODIFIERS for m in mods) or len(steps) > 1
+            or (steps and base not in EXTENDED) or (base == POLICY and set(mods) - {"safe"})):
+        raise InputError(None, "--variants", f"unknown variant {variant!r} (known: {', '.join(known)}, each optionally"
+                         f" with -{'/-'.join(MODIFIERS)}, and for {'/'.join(EXTENDED)} -L<steps>; POLICY takes -safe"
+                         " only)")
+    return base, mods, steps[0] if steps else 0
+
+
+def run_policy_cell(cfg: EvalConfig, insts: list[Instance], variant: str, out: str, cfgname: str,
+                    cache: dict) -> list[dict]:
+    """The steer head alone in closed loop on the cell's maps; each rollout validated as a per-robot plan."""
+    from ldh_jax.rollout import REASONS, RolloutConfig
+    from ldh_jax.safety import SafetyConfig
+    from ldh_jax.solution import save_solution
+    from ldh_jax.validate import validate
+    from train.rollout import rollout_instances, to_solution
+
+    steer_fn, _ = _heads(cfg, cache)
+    _, mods, _ = parse_variant(variant)
+    rcfg = RolloutConfig(safety=SafetyConfig() if "safe" in mods else None)
+    sol_dir = os.path.join(out, "solutions", "rollout", variant, cfgname)
+    rows = []
+    t0 = time.perf_counter()
+    results = rollout_instances(steer_fn, insts, rcfg, batch=len(insts))
+    seconds = (time.perf_counter() - t0) / max(len(insts), 1)  # compilation included: one batch for all maps
+    for inst, (res, _) in zip(insts, results):
+        sol = to_solution(res, rcfg, {"planner": "rollout", "variant": variant, "dt": rcfg.dt})
+        row = dict(map=inst.name, n_robots=inst.num_robots, variant=variant, planner="rollout", seed=cfg.seed,
+                   success=False, reason=REASONS[int(res.reason)], iterations=int(res.num_steps),
+                   map_seconds=seconds, nodes=int(res.num_steps) + 1, wall_time=seconds, compile_seconds="",
+                   cost="", makespan="", solution="", config=cfgname)
+        if bool(res.success):
+            report = validate(inst, sol)
+            if report.valid:
+                path = os.path.join(sol_dir, f"{inst.name}.yaml")
+                save_solution(sol, path)
+                row.update(success=True, cost=sol.computed_cost, makespan=sol.makespan,
+                           solution=os.path.relpath(path, out))
+            else:
+                row.update(reason=f"invalid: {report.errors[0]}")
+        rows.append(row)
+    return rows
+
+
 def run_planner_cell(cfg: EvalConfig, insts: list[Instance], planner: str, variant: str, out: str, cfgname: str,
                      cache: dict, progress: bool) -> list[dict]:
     from ldh_jax.planner import PlannerConfig, bind_variant
     from ldh_jax.plan import result_rows
 
-    base, _, mod = variant.partition("-")
+    base, mods, steps = parse_variant(variant)
     steer_fn = distance_fn = None
-    if mod == "analytic":
+    if "analytic" in mods:
         from ldh_jax.planner import analytic_heuristics
 
         steer_fn, distance_fn = analytic_heuristics()
     elif base != "NONE":
         steer_fn, distance_fn = _heads(cfg, cache)
-        if mod == "safe":
+        if "safe" in mods:
             from ldh_jax.safety import with_safety
 
             steer_fn = with_safety(steer_fn)
-    binding = bind_variant(base, PlannerConfig(capacity=cfg.capacity), steer_fn, distance_fn)
+    config = PlannerConfig(capacity=cfg.capacity, extend_steps=steps, truncate="truncate" in mods)
+    binding = bind_variant(base, config, steer_fn, distance_fn)
     sol_dir = os.path.join(out, "solutions", planner, variant, cfgname)
     if planner == "sequential":
         from ldh_jax.sequential import plan_sequential as plan
@@ -177,7 +232,7 @@ def run_baseline_cell(cfg: EvalConfig, paths: list[str], name: str, out: str, cf
 
 def cells_of(cfg: EvalConfig, n: int) -> list[tuple[str, str]]:
     """The (planner, variant) cells of the configs with ``n`` robots, in run order."""
-    cells = [(cfg.planner, v) for v in cfg.variants]
+    cells = [("rollout" if v.split("-")[0] == POLICY else cfg.planner, v) for v in cfg.variants]
     if cfg.side_robots is None or n in cfg.side_robots:
         cells += [("sequential", v) for v in cfg.sequential if ("sequential", v) not in cells]
         cells += [("ompl", b) for b in cfg.baselines]
@@ -194,10 +249,7 @@ def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=
     if cfg.baselines and not cfg.time_limit:
         raise InputError(None, "--baselines", "the OMPL peers need a --time-limit (they have no iteration budget)")
     for v in cfg.variants + cfg.sequential:
-        base, _, mod = v.partition("-")
-        if base not in VARIANTS or (mod and mod not in MODIFIERS):
-            raise InputError(None, "--variants", f"unknown variant {v!r} (known: {', '.join(VARIANTS)}, each"
-                             f" optionally with -{'/-'.join(MODIFIERS)})")
+        parse_variant(v)
     for b in cfg.baselines:
         if b not in BASELINES:
             raise InputError(None, "--baselines", f"unknown baseline {b!r} (known: {', '.join(BASELINES)})")
@@ -237,6 +289,8 @@ def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=
                 t0 = time.perf_counter()
                 if planner == "ompl":
                     rows = run_baseline_cell(cfg, paths, variant, out, cfgname)
+                elif planner == "rollout":
+                    rows = run_policy_cell(cfg, insts, variant, out, cfgname, cache)
                 else:
                     rows = run_planner_cell(cfg, insts, planner, variant, out, cfgname, cache, progress)
                 write_results(path, rows)

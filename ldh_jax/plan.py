@@ -44,7 +44,7 @@ from ldh_jax import distributed
 from ldh_jax.errors import InputError, cli_main
 from ldh_jax.fileio import atomic_write_text
 from ldh_jax.planner import (
-    NN_SEARCHES, VARIANTS, EngineConfig, MapResult, PlannerConfig, PlanOptions, analytic_heuristics, bind_variant, plan_instances,
+    EXTENDED_VARIANTS, NN_SEARCHES, VARIANTS, EngineConfig, MapResult, PlannerConfig, PlanOptions, analytic_heuristics, bind_variant, plan_instances,
 )
 from ldh_jax.problem import Instance, load_instance
 from ldh_jax.results import guard_settings, read_results, write_results
@@ -104,7 +104,13 @@ def result_rows(instances: Sequence[Instance], results: Sequence[MapResult], sol
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m ldh_jax.plan", description=__doc__.split("\n")[0])
     ap.add_argument("maps", nargs="+", help="instance files or folders of them")
-    ap.add_argument("--variant", default="NONE", choices=VARIANTS)
+    ap.add_argument("--variant", default="NONE", choices=VARIANTS + EXTENDED_VARIANTS,
+                    help="the paper's NONE STEER DISTANCE BOTH, or STEER+ BOTH+: the same with policy extensions")
+    ap.add_argument("--extend-steps", type=int, default=0,
+                    help="L: an H_s pick rolls the policy out for up to L steps of 0.1 s (0: the paper's one edge; "
+                         "STEER+/BOTH+ take 30 when 0)")
+    ap.add_argument("--truncate", default="off", choices=("off", "on"),
+                    help="a rejected edge keeps its longest valid prefix (at least dt_min) instead of nothing")
     ap.add_argument("--heuristics", default="learned", choices=sorted(HEURISTICS),
                     help="heuristics bound to STEER/DISTANCE/BOTH (learned: the shipped heads, or --steer/--distance)")
     ap.add_argument("--steer", default=None, help="steer checkpoint for --heuristics learned (default: shipped)")
@@ -132,7 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Arguments that decide what a finished row holds: a rerun into the same folder must repeat them.
 SETTINGS = ("variant", "heuristics", "steer", "distance", "steer_safety", "seed", "time_limit", "batch_time_limit",
-            "max_iterations", "capacity")
+            "max_iterations", "capacity", "extend_steps", "truncate")
 
 
 @contextlib.contextmanager
@@ -158,7 +164,7 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
     each finished map's solution, row and the summary are written as it finishes.
     """
     for flag, value, low in (("--batch", args.batch, 1), ("--capacity", args.capacity, 16),
-                             ("--max-iterations", args.max_iterations, 1)):
+                             ("--max-iterations", args.max_iterations, 1), ("--extend-steps", args.extend_steps, 0)):
         if value is not None and value < low:
             raise InputError(None, flag, f"must be >= {low}, got {value}")
     check_devices(args.devices)
@@ -180,7 +186,8 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
             raise InputError(f, None, f"map name {inst.name!r} repeats {seen[inst.name]} (solutions would collide)")
         seen[inst.name] = f
     instances = [instances[i] for i in distributed.host_slice(len(instances))]  # this process's share
-    binding = bind_variant(args.variant, PlannerConfig(capacity=args.capacity), steer_fn, distance_fn)
+    config = PlannerConfig(capacity=args.capacity, extend_steps=args.extend_steps, truncate=args.truncate == "on")
+    binding = bind_variant(args.variant, config, steer_fn, distance_fn)
     try:  # fail now, not after the planning
         os.makedirs(os.path.join(args.out, "solutions"), exist_ok=True)
     except OSError as err:

@@ -5,13 +5,13 @@ from ldh_jax.planner.engine import (
     MapResult, PlannerMemoryError, estimate_memory, map_key, plan_batch, plan_instances, solution_of,
 )
 from ldh_jax.planner.heuristics import (
-    VARIANTS, Binding, DistanceFn, SteerFn, analytic_heuristics, bind_variant, metric_distance, pd_steer,
+    EXTEND_STEPS, EXTENDED_VARIANTS, VARIANTS, Binding, DistanceFn, SteerFn, analytic_heuristics, bind_variant, metric_distance, pd_steer,
 )
 from ldh_jax.planner.rrt import expand, planning_problem, run_chunk
 from ldh_jax.planner.tree import Tree, init_tree, path_to, tier_sizes
 
 __all__ = [
-    "Binding", "DistanceFn", "EngineConfig", "NN_SEARCHES", "MapResult", "PlanOptions", "PlannerConfig", "PlannerMemoryError", "SteerFn",
+    "Binding", "DistanceFn", "EXTEND_STEPS", "EXTENDED_VARIANTS", "EngineConfig", "NN_SEARCHES", "MapResult", "PlanOptions", "PlannerConfig", "PlannerMemoryError", "SteerFn",
     "Tree", "VARIANTS", "analytic_heuristics", "bind_variant", "estimate_memory", "expand", "init_tree",
     "map_key", "metric_distance", "path_to", "pd_steer", "plan_batch", "plan_instances", "plan_options", "planning_problem",
     "run_chunk", "solution_of", "tier_sizes",

@@ -125,9 +125,9 @@ def pass_rows(steps: int, goal_bias: float) -> int:
     return int(min(steps, max(8, 8 * round(want / 8))))
 
 
-def ahead_steps(trees: Tree, requested: int) -> int:
+def ahead_steps(trees: Tree, requested: int, nodes_per_step: int = 1) -> int:
     """The look-ahead a batch of trees can use: ``requested``, or 0 where the step cannot search ahead."""
-    usable = trees.table is not None and trees.nn_index is None and trees.capacity >= requested
+    usable = trees.table is not None and trees.nn_index is None and trees.capacity >= requested * nodes_per_step
     return requested if requested > 1 and usable else 0
 
 
@@ -180,11 +180,14 @@ def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConf
 
 
 def nearest_since(tree: Tree, ahead: Ahead, j, x_rand, t_rand, lambda_t, config: PlannerConfig, k: int):
-    """The k nearest from step j's look-ahead list and the nodes added since it was made."""
-    steps = ahead.t_rand.shape[0]
-    start = jnp.minimum(ahead.count, tree.capacity - steps)  # a static-size slice that stays in the buffer
-    fresh = start + jnp.arange(steps, dtype=jnp.int32)
-    block = search_columns(tree, start, steps)
+    """The k nearest from step j's look-ahead list and the nodes added since it was made.
+
+    The nodes added since are the T steps' at most (each adds up to ``config.nodes_per_step``).
+    """
+    window = ahead.t_rand.shape[0] * config.nodes_per_step
+    start = jnp.minimum(ahead.count, tree.capacity - window)  # a static-size slice that stays in the buffer
+    fresh = start + jnp.arange(window, dtype=jnp.int32)
+    block = search_columns(tree, start, window)
     d = nn_index.block_distance(block, x_rand, t_rand, lambda_t, config.velocity_weight)
     d = jnp.where((fresh >= ahead.count) & (fresh < tree.count), d, jnp.inf)
     # Older nodes first, each part in (distance, slot) order: top_k's ties go to the lower slot.

@@ -28,12 +28,16 @@ class PlannerConfig:
     dt_min: float = 0.1  # edge duration ~ U[dt_min, dt_max] [s]
     dt_max: float = 0.75
     goal_time: float = 60.0  # T: t_rand ~ U[0, T] [s]
+    policy_dt: float = 0.1  # step of a policy extension [s] (the closed loop's and the expert's Euler step)
     # Static: shapes and compile-time constants.
     capacity: int = struct.field(pytree_node=False, default=50_000)  # C, nodes per tree
     k_nearest: int = struct.field(pytree_node=False, default=10)  # K, metric pre-filter for H_d
     num_controls: int = struct.field(pytree_node=False, default=10)  # M, ApproxSteer candidates
     edge_margin: float = struct.field(pytree_node=False, default=1e-4)  # clearance [m] so the validator agrees
     tier_base: int = struct.field(pytree_node=False, default=1024)  # smallest nearest-neighbour prefix
+    # Beside the paper (0 and False there): see ldh_jax.planner.extend.
+    extend_steps: int = struct.field(pytree_node=False, default=0)  # L: an H_s pick rolls the policy out up to L steps
+    truncate: bool = struct.field(pytree_node=False, default=False)  # a rejected edge keeps its longest valid prefix
     observation: ObservationConfig = struct.field(pytree_node=False, default_factory=ObservationConfig)
 
     def check(self) -> "PlannerConfig":
@@ -46,9 +50,16 @@ class PlannerConfig:
             raise ValueError(f"capacity {self.capacity} must be >= max(2, k_nearest={self.k_nearest})")
         if self.num_controls < 1 or self.k_nearest < 1:
             raise ValueError("num_controls and k_nearest must be >= 1")
+        if self.extend_steps < 0 or not self.policy_dt > 0.0:
+            raise ValueError(f"need extend_steps >= 0 and policy_dt > 0, got {self.extend_steps}, {self.policy_dt}")
         if self.tier_base < self.k_nearest:
             raise ValueError(f"tier_base {self.tier_base} must be >= k_nearest={self.k_nearest}")
         return self
+
+    @property
+    def nodes_per_step(self) -> int:
+        """The most nodes one iteration can add (static): L with policy extensions, else 1."""
+        return max(1, self.extend_steps)
 
 
 # Driver defaults per backend (jax.default_backend()), for the fields left at None.

@@ -302,6 +302,8 @@ def cache_plan(batch: int, num_robots: int, num_obstacles: int, config: PlannerC
     and ``log`` says so.
     """
     want = tuple(engine.node_cache and fn is not None and cacheable(fn) for fn in fns)
+    if config.extend_steps > 0:  # extensions run H_s on full observations: a steer cache would go unread
+        want = (False, want[1])
     width = sum(fn.encoding_width for fn, on in zip(fns, want) if on)
     if not width:
         return (False, False)
@@ -409,8 +411,9 @@ def _schedule(batch: Batch, ledger: Ledger, step_time: dict, clock: Clock, optio
     steps = engine.steps_per_call
     live = np.flatnonzero(batch.live)
     most = int(batch.count[live].max())
-    prefix = prefix_for(most + steps, config.capacity, config.tier_base)
-    room = (prefix - most) // steps if prefix < config.capacity else INT32_MAX
+    grown = steps * config.nodes_per_step  # the most nodes one call can add
+    prefix = prefix_for(most + grown, config.capacity, config.tier_base)
+    room = (prefix - most) // grown if prefix < config.capacity else INT32_MAX
     left = -(-int((ledger.iterations[batch.slots[live]] - batch.iters[live]).max()) // steps)
     calls = min(room, left, engine.max_chunk_steps // steps)
     per_step = step_time.get((len(batch.slots), prefix))
@@ -491,6 +494,8 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
     engine = options.engine.resolved()
     mesh, fns = local_mesh(engine.devices), (_partial(steer_fn), _partial(distance_fn))
     check_heuristics(config.check(), *fns)
+    if engine.nn == "index" and config.nodes_per_step > 1:
+        raise ValueError("EngineConfig.nn='index' takes one node per step; policy extensions need 'brute' or 'ahead'")
     n_obs, shards = padded_obstacles(instances, engine), num_shards(mesh)
     n_robots = instances[0].num_robots
     cache = cache_plan(len(instances), n_robots, n_obs, config, engine, fns, log)

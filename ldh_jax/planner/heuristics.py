@@ -32,7 +32,11 @@ from ldh_jax.observation import Observation
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.types import DistanceFn, SteerFn
 
-VARIANTS = ("NONE", "STEER", "DISTANCE", "BOTH")
+VARIANTS = ("NONE", "STEER", "DISTANCE", "BOTH")  # the paper's
+# The project's own, beside them: the same mixing, where an H_s pick rolls the policy out
+# for up to PlannerConfig.extend_steps steps (ldh_jax.planner.extend); EXTEND_STEPS when 0.
+EXTENDED_VARIANTS = ("STEER+", "BOTH+")
+EXTEND_STEPS = 30  # L of the "+" variants: 3 s of policy at 0.1 s a step
 
 
 def pd_steer(obs: Observation, kp: float = 1.0, kd: float = 1.0) -> jax.Array:
@@ -70,10 +74,15 @@ def bind_variant(
 
     BOTH keeps ``config``'s betas (paper: beta_s = 0.5, beta_d = 1.0); STEER zeroes
     beta_d, DISTANCE zeroes beta_s, NONE zeroes both. A function whose beta is zero is
-    dropped, so its code path is not even compiled.
+    dropped, so its code path is not even compiled. ``STEER+`` and ``BOTH+`` bind STEER and
+    BOTH with policy extensions: ``config.extend_steps``, or :data:`EXTEND_STEPS` where it is 0.
+    The paper's four leave ``config`` as it is otherwise.
     """
-    if variant not in VARIANTS:
-        raise ValueError(f"unknown variant {variant!r} (known: {', '.join(VARIANTS)})")
+    if variant not in VARIANTS + EXTENDED_VARIANTS:
+        raise ValueError(f"unknown variant {variant!r} (known: {', '.join(VARIANTS + EXTENDED_VARIANTS)})")
+    if variant in EXTENDED_VARIANTS:
+        config = config.replace(extend_steps=config.extend_steps or EXTEND_STEPS)
+        variant = variant[:-1]
     use_s = variant in ("STEER", "BOTH")
     use_d = variant in ("DISTANCE", "BOTH")
     cfg = config.replace(beta_s=config.beta_s if use_s else 0.0, beta_d=config.beta_d if use_d else 0.0)

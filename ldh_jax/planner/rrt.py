@@ -62,6 +62,7 @@ from ldh_jax.planner import nn_index
 from ldh_jax.planner.ahead import (
     Ahead, add_norm, add_to_goal_list, ahead_steps, look_ahead, nearest_since, search_points,
 )
+from ldh_jax.planner.extend import choose, insert_segment, policy_extension, single_segment, truncate_edge
 from ldh_jax.planner.lazy import only_if
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
 from ldh_jax.planner.nn_index import state_distance
@@ -288,6 +289,9 @@ def expand(
     # Alg. 1 (3): steer: ApproxSteer, or with probability beta_s the learned H_s.
     dt = draws["dt"]
     u = steer_among(draws["controls"], x_near, x_rand, dt, problem, config)
+    if config.extend_steps > 0 or config.truncate:  # beside the paper: several nodes per iteration
+        return _expand_segment(tree, problem, config, steer_fn, distance_fn, moving, active, nearest, x_near,
+                               t_near, cost_near, x_rand, is_goal, u, dt, draws)
     if steer_fn is not None:
         u_h = learned_steer(tree, problem, nearest, x_rand, config, steer_fn)
         u = jnp.where(draws["mix"] < config.beta_s, u_h, u)
@@ -327,6 +331,59 @@ def expand(
     )
 
 
+def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_fn, distance_fn, moving, active,
+                    nearest, x_near, t_near, cost_near, x_rand, is_goal, u, dt, draws) -> Tree:
+    """Alg. 1 (3) to (7) with policy extensions and/or edge truncation (:mod:`ldh_jax.planner.extend`).
+
+    With ``extend_steps`` L > 0 an H_s pick rolls the policy out for up to L nodes (H_s's
+    single edge is not drawn); the other picks take ApproxSteer's edge ``u`` for ``dt``,
+    truncated to its longest valid prefix with ``truncate``. Up to L nodes are inserted.
+    """
+    def check(x, uu, tau, t):
+        x1, ok = edge_check(x, uu, tau, problem, margin=config.edge_margin)
+        if moving is not None:
+            gap = jax.vmap(moving_clearance, in_axes=(0, 0, None, None, 0, None))(
+                x[:, :2], x[:, 2:], t, tau, problem.radius, moving)
+            ok = ok & (jnp.min(gap) >= config.edge_margin)
+        return x1, ok
+
+    length = config.nodes_per_step
+    use_h = jnp.asarray(False)
+    if steer_fn is not None:
+        use_h = draws["mix"] < config.beta_s
+        if config.extend_steps == 0:  # truncation alone: H_s's single edge, as in the paper's step
+            u_h = learned_steer(tree, problem, nearest, x_rand, config, steer_fn)
+            u = jnp.where(use_h, u_h, u)
+            use_h = jnp.asarray(False)
+    x1, ok = check(x_near, u, dt, t_near)
+    if config.truncate:
+        xt, dtt, okt = only_if(active & ~ok & ~use_h, functools.partial(truncate_edge, check=check, config=config),
+                               x_near, u, dt, t_near)
+        x1, dt, ok = jnp.where(ok, x1, xt), jnp.where(ok, dt, dtt), ok | okt
+    seg = single_segment(x1, u, dt, ok & active, length)
+    if config.extend_steps > 0 and steer_fn is not None:
+        ext = policy_extension(steer_fn, x_near, t_near, x_rand, is_goal, active & use_h, problem, config, check)
+        seg = choose(use_h, ext, seg)
+    seg = seg._replace(length=jnp.where(active, seg.length, 0))
+    cached = tree.steer_cache is not None or tree.distance_cache is not None
+    encode = (jax.vmap(functools.partial(encode_node, tree, problem, config=config, steer_fn=steer_fn,
+                                         distance_fn=distance_fn)) if cached else None)
+    tree, states, valid, slots = insert_segment(tree, seg, nearest, t_near, cost_near, encode, problem.goal, config)
+    reached = valid & jax.vmap(in_goal, in_axes=(0, None))(states, problem)  # [L]
+    if moving is not None:
+        times = t_near + jnp.cumsum(seg.durations)
+        parked = jax.vmap(lambda x, t: jnp.min(jax.vmap(moving_clearance, in_axes=(0, 0, None, None, 0, None))(
+            x[:, :2], jnp.zeros_like(x[:, 2:]), t, PARKED_UNTIL, problem.radius, moving)))(states, times)
+        reached = reached & (parked >= config.edge_margin)
+    first = jnp.argmax(reached)
+    hit = jnp.any(reached)
+    return tree.replace(
+        iterations=tree.iterations + active.astype(jnp.int32),
+        solved=tree.solved | hit,
+        goal_node=jnp.where(hit, slots[first], tree.goal_node).astype(jnp.int32),
+    )
+
+
 @functools.partial(jax.jit, static_argnames=("prefix", "num_steps", "mesh", "ahead", "ahead_rows"),
                    donate_argnames=("trees",))
 def run_chunk(
@@ -359,7 +416,7 @@ def run_chunk(
       steer_fn, distance_fn: heuristics or None (pytrees: wrap in ``jax.tree_util.Partial``;
         a :class:`ldh_jax.types.SplitHead` runs from the trees' encoding cache if they have one).
       moving: batched :class:`ldh_jax.moving.MovingObstacles` ``[B, ...]`` or None.
-      prefix: static, >= count + num_steps for every map.
+      prefix: static, >= count + num_steps * config.nodes_per_step for every map.
       num_steps: static steps per call.
       mesh: static; None runs on one device. Otherwise the batched arguments are laid out
         over the mesh's map axis (B a multiple of its size) and each device steps its own
@@ -373,7 +430,7 @@ def run_chunk(
     axes = (0, 0, 0, 0, None, None, None, 0)
     step = jax.vmap(functools.partial(expand, prefix=prefix), in_axes=axes)
     step_ahead = jax.vmap(functools.partial(expand, prefix=prefix), in_axes=axes + ((0, None),))
-    ahead = ahead_steps(trees, ahead)
+    ahead = ahead_steps(trees, ahead, config.nodes_per_step)
     k = None if distance_fn is None else config.k_nearest
     learned = (steer_fn is not None, distance_fn is not None)
     look = jax.vmap(functools.partial(look_ahead, k=k, prefix=prefix, steps=ahead, learned=learned, rows=ahead_rows),

@@ -1,0 +1,169 @@
+"""Multi-node expansions: policy extensions (CONNECT with the learned steer) and edge truncation.
+
+The paper's iteration adds at most one edge. Two additions beside it, both off in the
+paper's variants (``PlannerConfig.extend_steps = 0``, ``truncate = False``):
+
+* **Policy extension** (the CONNECT step of RRT-Connect, Kuffner & LaValle 2000, with the
+  learned steer): where the iteration picks H_s, the decentralized policy is rolled forward
+  from x_near toward x_rand for up to ``L = extend_steps`` steps of ``policy_dt`` seconds,
+  exactly as the closed loop (:mod:`ldh_jax.rollout`) runs it: each robot observes the
+  scene with its target part of x_rand, the control is clipped to a_max and projected so
+  that the new speed stays within v_max, and a robot already inside its own goal region
+  (a goal target only) brakes to rest and stays parked. Every step's joint edge is checked
+  exactly; the extension stops at the first rejected step (keeping the valid prefix), on
+  arrival (every robot inside its own target region), or when the joint goal set is reached.
+  Every step becomes a node, so a path is a chain of ordinary one-control edges.
+* **Edge truncation**: a rejected single edge (ApproxSteer, or H_s in a step without
+  extensions) keeps its longest valid prefix on a grid of ``TRUNCATE_GRID`` fractions of
+  its duration, when that prefix lasts at least ``dt_min``. Positions move linearly with
+  the edge's start velocity and the velocity bound is convex in the duration, so every
+  prefix of a valid prefix is valid and the grid's longest valid point is a true prefix.
+
+Both give an iteration a :class:`Segment` of at most L nodes, which :func:`insert_segment`
+writes in one scatter per buffer (O(L) work, never a buffer copy). The rollout loop's carry
+holds only the segment ([L, N, 4] and [L, N, 2]), not the tree, so its per-trip selects
+under ``vmap`` cost O(L N), and it stops when no map of the batch is still extending.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+
+from ldh_jax.dynamics import clip_norm, goal_distance_sq, in_goal
+from ldh_jax.observation import observe
+from ldh_jax.planner import nn_index
+from ldh_jax.planner.ahead import search_columns
+from ldh_jax.planner.config import PlannerConfig
+from ldh_jax.planner.lazy import only_if
+from ldh_jax.planner.tree import Tree, table_column, table_fields
+from ldh_jax.problem import Problem
+from ldh_jax.rollout import safe_control
+from ldh_jax.types import SteerFn
+
+TRUNCATE_GRID = 8  # a rejected edge's prefixes tried: dt * j / TRUNCATE_GRID, j = 1 .. TRUNCATE_GRID - 1
+
+# (x [N, 4], u [N, 2], dt [], t []) -> (x' [N, 4], ok []): one joint edge checked exactly, from time t.
+EdgeCheck = Callable[[jax.Array, jax.Array, jax.Array, jax.Array], tuple[jax.Array, jax.Array]]
+
+
+class Segment(NamedTuple):
+    """Up to L consecutive edges from one node; entries ``[0, length)`` are valid."""
+
+    states: jax.Array  # [L, N, 4] the state at the end of each edge
+    controls: jax.Array  # [L, N, 2]
+    durations: jax.Array  # [L] seconds
+    length: jax.Array  # [] int32 valid edges
+
+
+def single_segment(x1, u, dt, ok, length: int) -> Segment:
+    """One edge (x1 [N, 4], u [N, 2], dt [], ok []) as a segment of ``length`` entries."""
+    pad = lambda a: jnp.zeros((length,) + a.shape, a.dtype).at[0].set(a)
+    return Segment(pad(x1), pad(u), pad(jnp.asarray(dt, x1.dtype)), ok.astype(jnp.int32))
+
+
+def choose(pred, a: Segment, b: Segment) -> Segment:
+    """``a`` where pred [] holds, else ``b`` (small arrays: a select, not a copy of the tree)."""
+    return jax.tree.map(lambda p, q: jnp.where(pred, p, q), a, b)
+
+
+def truncate_edge(x0, u, dt, t0, check: EdgeCheck, config: PlannerConfig):
+    """The longest valid prefix of a rejected edge on the grid: (x1 [N, 4], dt' [], ok []).
+
+    ok is False when no grid prefix of at least ``dt_min`` is valid.
+    """
+    frac = jnp.arange(1, TRUNCATE_GRID, dtype=x0.dtype) / TRUNCATE_GRID  # [G - 1]
+    taus = dt * frac
+    x1s, oks = jax.vmap(lambda tau: check(x0, u, tau, t0))(taus)
+    oks = oks & (taus >= config.dt_min)
+    best = jnp.where(jnp.any(oks), jnp.argmax(jnp.where(oks, frac, -1.0)), 0)
+    return x1s[best], taus[best], jnp.any(oks)
+
+
+def _policy(steer_fn: SteerFn, x, x_rand, problem: Problem, obs_cfg) -> jax.Array:
+    """H_s of every robot at x [N, 4] toward x_rand: u [N, 2] (``steer_fn`` a pytree, e.g. a Partial).
+
+    Batched over maps it runs map by map (``sequential_vmap``): XLA:CPU's matrix products
+    round differently at other row counts, and a map's plan must not depend on its batch.
+    """
+    at = jax.custom_batching.sequential_vmap(lambda fn, x, g, p: fn(observe(x, g, p, obs_cfg)))
+    return at(steer_fn, x, x_rand, problem)
+
+
+def policy_extension(steer_fn: SteerFn, x0, t0, x_rand, is_goal, run, problem: Problem, config: PlannerConfig,
+                     check: EdgeCheck) -> Segment:
+    """Roll the policy from x0 [N, 4] (time t0) toward x_rand [N, 4] for up to L steps (see the module doc).
+
+    ``run`` []: whether to extend at all (False: an empty segment, and no work unbatched).
+    """
+    steps, dt = config.extend_steps, jnp.asarray(config.policy_dt, x0.dtype)
+    n = x0.shape[0]
+    radius = problem.goal_threshold / n  # each robot's own goal region, as in the closed loop
+
+    def arrived(x):
+        return goal_distance_sq(x, x_rand) <= radius  # [N]
+
+    def body(c):
+        i, x, going, seg = c
+        u = _policy(steer_fn, x, x_rand, problem, config.observation)
+        u = safe_control(x, u, config.policy_dt, problem)
+        brake = clip_norm(-x[:, 2:] / dt, problem.max_acceleration)
+        u = jnp.where((is_goal & arrived(x))[:, None], brake, u)  # parked robots hold still
+        x1, ok = check(x, u, dt, t0 + i.astype(x0.dtype) * dt)
+        seg = Segment(seg.states.at[i].set(x1), seg.controls.at[i].set(u), seg.durations.at[i].set(dt),
+                      seg.length + ok.astype(jnp.int32))
+        done = jnp.all(arrived(x1)) | in_goal(x1, problem)
+        return i + 1, x1, ok & ~done, seg
+
+    empty = Segment(jnp.zeros((steps, n, 4), x0.dtype), jnp.zeros((steps, n, 2), x0.dtype),
+                    jnp.zeros((steps,), x0.dtype), jnp.asarray(0, jnp.int32))
+    init = (jnp.asarray(0, jnp.int32), x0, jnp.asarray(run), empty)
+    _, _, _, seg = jax.lax.while_loop(lambda c: c[2] & (c[0] < steps), body, init)
+    return seg
+
+
+def insert_segment(tree: Tree, seg: Segment, parent, t0, cost0, encode: Optional[Callable] = None,
+                   goal: Optional[jax.Array] = None, config: Optional[PlannerConfig] = None):
+    """Write a segment's valid entries as a chain of nodes from ``parent`` (one map, node table kept).
+
+    Node j goes to slot ``count + j``; entries past ``seg.length`` or the capacity write to
+    slot C (dropped). ``encode``: states [L, N, 4] -> {cache field: [L, N, width]} or None.
+    ``goal`` and ``config``: keep the tree's goal list and norms where it has them. Returns
+    (tree with count advanced, states as written [L, N, 4], valid [L] bool, slots [L]).
+    """
+    cap, steps = tree.capacity, seg.durations.shape[0]
+    j = jnp.arange(steps, dtype=jnp.int32)
+    valid = j < jnp.minimum(seg.length, cap - tree.count)
+    slots = jnp.where(valid, tree.count + j, cap)
+    parents = jnp.concatenate([jnp.reshape(parent, (1,)).astype(jnp.int32), tree.count + j[:-1]])
+    times = t0 + jnp.cumsum(seg.durations)
+    costs = cost0 + jnp.cumsum(jnp.sum(seg.controls**2, axis=(-2, -1)) * seg.durations)
+    cols = jax.vmap(table_column)(seg.states, times, seg.controls, seg.durations, costs)  # [L, F]
+    table = tree.table.at[:, slots].set(cols.T, mode="drop")
+    # Every other buffer takes its values from the table read back (see insert in rrt.py).
+    fields = table_fields(table, jnp.minimum(slots, cap - 1), tree.num_robots)
+    out = {"table": table, "parents": tree.parents.at[slots].set(parents, mode="drop")}
+    out.update({name: getattr(tree, name).at[slots].set(value, mode="drop") for name, value in fields.items()})
+    if encode is not None:
+        rows = only_if(jnp.any(valid), encode, fields["states"])
+        out.update({name: getattr(tree, name).at[slots].set(row, mode="drop") for name, row in rows.items()})
+    tree = tree.replace(**out)
+    if tree.goal_near is not None or tree.norms is not None:
+        # The new nodes are consecutive columns: one slice of the table (clamped inside it).
+        start = jnp.minimum(tree.count, cap - steps)
+        fresh = start + j
+        live = (fresh >= tree.count) & (fresh < tree.count + jnp.sum(valid))
+        block = search_columns(tree, start, steps)  # [4N + 1, L]
+        if tree.norms is not None:
+            norms = nn_index.state_norms(block, config.velocity_weight)
+            tree = tree.replace(norms=tree.norms.at[jnp.where(live, fresh, cap)].set(norms, mode="drop"))
+        if tree.goal_near is not None:
+            d = nn_index.block_distance(block, goal, 0.0, 0.0, config.velocity_weight)
+            d = jnp.where(live, d, jnp.inf)
+            # The new slots are above every listed one and in slot order: top_k's ties go to lower slots.
+            dd, ss = jnp.concatenate([tree.goal_dist, d]), jnp.concatenate([tree.goal_near, fresh])
+            neg, pos = jax.lax.top_k(-dd, tree.goal_near.shape[-1])
+            tree = tree.replace(goal_dist=-neg, goal_near=ss[pos].astype(jnp.int32))
+    return tree.replace(count=tree.count + jnp.sum(valid).astype(jnp.int32)), fields["states"], valid, slots
