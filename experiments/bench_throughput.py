@@ -173,7 +173,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="runs/bench_throughput.json")
     ap.add_argument("--steps-per-call", type=int, default=None,
                     help=f"static steps per jitted call (default: the engine's for this backend, {steps_per_call()})")
-    ap.add_argument("--sections", default="plain,guided", help="comma list of: plain (NONE, small trees), guided")
+    ap.add_argument("--sections", default="plain,guided",
+                    help="comma list of: plain (NONE, small trees), guided, extend (policy extensions against the "
+                         "one-edge step, experiments.bench_extend)")
+    ap.add_argument("--extend-maps", type=int, default=4, help="extend: maps per robot count")
+    ap.add_argument("--extend-seconds", type=float, default=4.0, help="extend: seconds of each map's own share")
     ap.add_argument("--robots", type=ints, default=None, help="guided: robot counts (default 4,8,16; quick 4,8)")
     ap.add_argument("--live", type=ints, default=None, help="guided: live nodes (default 1000,10000,30000; quick 1000,30000)")
     ap.add_argument("--variants", default=None, help="guided: comma list (default all four; quick NONE,BOTH)")
@@ -218,6 +222,10 @@ def main(argv=None) -> int:
         result["guided_ratios"] = guided_ratios(result["guided"])
         for k, v in result["guided_ratios"].items():
             print(f"{k}: {v:.2f}")
+    if "extend" in sections:
+        from experiments.bench_extend import extend_rows
+
+        result["extend"] = extend_rows(args.robots, args.extend_maps, args.extend_seconds)
     write_json(args.out, result)
     if os.path.exists(args.out + ".partial.json"):
         os.remove(args.out + ".partial.json")

@@ -64,7 +64,8 @@ PAPER = {
     ("sequential BOTH vs NONE", "nodes"): 88.0, ("sequential BOTH vs NONE", "failure rate"): 93.0,
 }
 
-SECTION = re.compile(r"(<!-- (results|claims|sweep|bench|plain|ratios):begin (\S+) -->\n)(.*?)(<!-- \2:end -->)", re.S)
+SECTION = re.compile(r"(<!-- (results|claims|sweep|bench|plain|ratios|extend|policy):begin (\S+) -->\n)(.*?)(<!-- \2:end -->)",
+                     re.S)
 
 
 def load_rows(paths: Sequence[str]) -> list[dict]:
@@ -301,6 +302,15 @@ def render_readme(text: str, root: str) -> str:
             from experiments.bench_report import markdown_ratios
 
             return m.group(1) + markdown_ratios(os.path.join(root, directory)) + m.group(5)
+        if m.group(2) == "extend":  # a benchmark JSON (experiments.bench_throughput --sections extend)
+            from experiments.bench_extend import extend_markdown
+
+            with open(os.path.join(root, directory)) as fh:
+                return m.group(1) + extend_markdown(json.load(fh)) + m.group(5)
+        if m.group(2) == "policy":  # a run folder with POLICY cells: the planner beside the policy alone
+            from experiments.report import policy_table
+
+            return m.group(1) + policy_table(read_results(os.path.join(root, directory, "results.csv"))) + m.group(5)
         if m.group(2) == "plain":  # a benchmark JSON (experiments.bench_throughput --sections plain)
             from experiments.bench_report import markdown_plain
 

@@ -34,6 +34,7 @@ import dataclasses
 import os
 import sys
 import time
+from typing import Callable
 
 from ldh_jax.errors import InputError, cli_main
 from ldh_jax.generate import EVAL_SEED, generate_maps
@@ -51,7 +52,6 @@ MODIFIERS = {
     "safe": "the learned heads, with H_s behind the safety layer (ldh_jax.safety); POLICY-safe: the policy behind it",
     "truncate": "a rejected edge keeps its longest valid prefix (PlannerConfig.truncate)",
 }
-EXTEND_CHOICES = (10, 30, 100)  # "-L<n>": policy extensions of n steps instead of the default
 BASELINES = {"ompl-rrt": "rrt", "ompl-sst": "sst"}
 PLANNERS = ("joint", "sequential")
 
@@ -135,18 +135,21 @@ def plan_options(cfg: EvalConfig, progress: bool):
                        engine=EngineConfig(devices=cfg.devices, nn=cfg.nn))
 
 
-def parse_variant(variant: str) -> tuple[str, tuple[str, ...], int]:
-    """``"BOTH+-safe-L100"`` -> ("BOTH+", ("safe",), 100); raises InputError on an unknown name."""
+STEP_MODIFIERS = {"L": "extend_steps", "G": "extend_goal_steps"}  # "-L10", "-G300": extension lengths of a "+" variant
+
+
+def parse_variant(variant: str) -> tuple[str, tuple[str, ...], dict]:
+    """``"BOTH+-safe-L10"`` -> ("BOTH+", ("safe",), {"extend_steps": 10}); InputError on an unknown name."""
     base, *mods = variant.split("-")
-    steps = [int(m[1:]) for m in mods if m[:1] == "L" and m[1:].isdigit()]
-    mods = tuple(m for m in mods if not (m[:1] == "L" and m[1:].isdigit()))
+    numeric = {m[0]: int(m[1:]) for m in mods if m[:1] in STEP_MODIFIERS and m[1:].isdigit()}
+    mods = tuple(m for m in mods if not (m[:1] in STEP_MODIFIERS and m[1:].isdigit()))
     known = VARIANTS + EXTENDED + (POLICY,)
-    if (base not in known or any(m not in MODIFIERS for m in mods) or len(steps) > 1
-            or (steps and base not in EXTENDED) or (base == POLICY and set(mods) - {"safe"})):
+    if (base not in known or any(m not in MODIFIERS for m in mods) or (numeric and base not in EXTENDED)
+            or (base == POLICY and set(mods) - {"safe"})):
         raise InputError(None, "--variants", f"unknown variant {variant!r} (known: {', '.join(known)}, each optionally"
-                         f" with -{'/-'.join(MODIFIERS)}, and for {'/'.join(EXTENDED)} -L<steps>; POLICY takes -safe"
-                         " only)")
-    return base, mods, steps[0] if steps else 0
+                         f" with -{'/-'.join(MODIFIERS)}, and for {'/'.join(EXTENDED)} -L<steps> -G<goal steps>; "
+                         "POLICY takes -safe only)")
+    return base, mods, {STEP_MODIFIERS[k]: v for k, v in numeric.items()}
 
 
 def run_policy_cell(cfg: EvalConfig, insts: list[Instance], variant: str, out: str, cfgname: str,
@@ -185,10 +188,9 @@ def run_policy_cell(cfg: EvalConfig, insts: list[Instance], variant: str, out: s
     return rows
 
 
-def run_planner_cell(cfg: EvalConfig, insts: list[Instance], planner: str, variant: str, out: str, cfgname: str,
-                     cache: dict, progress: bool) -> list[dict]:
+def variant_binding(variant: str, capacity: int, learned: Callable[[], tuple]):
+    """The planner binding of a variant name (:func:`parse_variant`); ``learned()`` gives the learned heads."""
     from ldh_jax.planner import PlannerConfig, bind_variant
-    from ldh_jax.plan import result_rows
 
     base, mods, steps = parse_variant(variant)
     steer_fn = distance_fn = None
@@ -197,13 +199,20 @@ def run_planner_cell(cfg: EvalConfig, insts: list[Instance], planner: str, varia
 
         steer_fn, distance_fn = analytic_heuristics()
     elif base != "NONE":
-        steer_fn, distance_fn = _heads(cfg, cache)
+        steer_fn, distance_fn = learned()
         if "safe" in mods:
             from ldh_jax.safety import with_safety
 
             steer_fn = with_safety(steer_fn)
-    config = PlannerConfig(capacity=cfg.capacity, extend_steps=steps, truncate="truncate" in mods)
-    binding = bind_variant(base, config, steer_fn, distance_fn)
+    config = PlannerConfig(capacity=capacity, truncate="truncate" in mods, **steps)
+    return bind_variant(base, config, steer_fn, distance_fn)
+
+
+def run_planner_cell(cfg: EvalConfig, insts: list[Instance], planner: str, variant: str, out: str, cfgname: str,
+                     cache: dict, progress: bool) -> list[dict]:
+    from ldh_jax.plan import result_rows
+
+    binding = variant_binding(variant, cfg.capacity, lambda: _heads(cfg, cache))
     sol_dir = os.path.join(out, "solutions", planner, variant, cfgname)
     if planner == "sequential":
         from ldh_jax.sequential import plan_sequential as plan

@@ -115,3 +115,22 @@ def bar_charts(rows, path: str, title: str = "") -> None:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     save_figure(fig, path)
+
+
+def policy_table(rows) -> str:
+    """Solved maps per configuration: the steer policy alone in closed loop beside each planner variant.
+
+    One column per (planner, variant) of ``rows``, the closed-loop ``rollout`` cells first; a
+    cell reads ``solved/maps (mean time s)``, time being each map's own share (``map_seconds``).
+    """
+    stats = cells(rows)
+    cols = sorted({k[1:] for k in stats}, key=lambda c: (c[0] != "rollout", _order([c[1]]), c[1]))
+    head = "| config | " + " | ".join(f"{v} ({p})" for p, v in cols) + " |"
+    lines = [head, "|---|" + "---|" * len(cols)]
+    for cfg in sorted({k[0] for k in stats}, key=lambda c: (int(c[1:].split("_")[0]), c)):
+        cells_ = []
+        for p, v in cols:
+            s = stats.get((cfg, p, v))
+            cells_.append("–" if s is None else f"{s['solved']}/{s['maps']} ({s['time'][0]:.2g} s)")
+        lines.append(f"| {cfg} | " + " | ".join(cells_) + " |")
+    return "\n".join(lines) + "\n"

@@ -69,7 +69,7 @@ def test_extension_stops_at_the_first_rejected_step_and_parks_arrived_robots():
                          boxes=[(1.5, 0.5, 2.0, 1.5)])
     problem = to_problem(inst)
     push = Partial(lambda obs: jnp.broadcast_to(jnp.asarray([0.5, 0.0]), obs.goal.shape[:-1] + (2,)))
-    cfg = CONFIG.replace(extend_steps=40)
+    cfg = CONFIG.replace(extend_steps=40, park=True)
     seg = policy_extension(push, problem.start, 0.0, problem.goal, jnp.asarray(True), jnp.asarray(True), problem,
                            cfg, _check(problem))
     m = int(seg.length)
@@ -113,7 +113,7 @@ def test_inserted_segment_keeps_goal_list_and_norms_as_a_scan_gives_them(maps):
     for length in (5, 0, 7, 7):
         key, k = jax.random.split(key)
         states = problem.start + 0.3 * jax.random.normal(k, (7,) + problem.start.shape)
-        seg = Segment(states, jnp.zeros((7, 4, 2)), jnp.full((7,), 0.1), jnp.asarray(length, jnp.int32))
+        seg = Segment(states, jnp.zeros((7, 4, 2)), jnp.full((7,), 0.1), jnp.asarray(length, jnp.int32), jnp.asarray(False))
         count = int(tree.count)
         tree, written, valid, slots = insert_segment(tree, seg, count - 1, 0.0, 0.0, None, problem.goal, CONFIG)
         assert int(tree.count) == count + length
@@ -129,7 +129,7 @@ def test_inserted_segment_keeps_goal_list_and_norms_as_a_scan_gives_them(maps):
 def test_insert_segment_stops_at_the_capacity():
     problem = to_problem(make_instance([[1, 1, 0, 0]], [[3, 1, 0, 0]]))
     tree = init_tree(problem.start, 8)
-    seg = Segment(jnp.ones((10, 1, 4)), jnp.zeros((10, 1, 2)), jnp.full((10,), 0.1), jnp.asarray(10, jnp.int32))
+    seg = Segment(jnp.ones((10, 1, 4)), jnp.zeros((10, 1, 2)), jnp.full((10,), 0.1), jnp.asarray(10, jnp.int32), jnp.asarray(False))
     tree, _, valid, _ = insert_segment(tree, seg, 0, 0.0, 0.0)
     assert int(tree.count) == 8 and int(valid.sum()) == 7
 

@@ -127,7 +127,8 @@ def pass_rows(steps: int, goal_bias: float) -> int:
 
 def ahead_steps(trees: Tree, requested: int, nodes_per_step: int = 1) -> int:
     """The look-ahead a batch of trees can use: ``requested``, or 0 where the step cannot search ahead."""
-    usable = trees.table is not None and trees.nn_index is None and trees.capacity >= requested * nodes_per_step
+    usable = (trees.table is not None and trees.nn_index is None
+              and trees.capacity >= requested * min(nodes_per_step, WINDOW_PER_STEP))
     return requested if requested > 1 and usable else 0
 
 
@@ -179,12 +180,26 @@ def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConf
                  count=tree.count, draws=draws)
 
 
+WINDOW_PER_STEP = 32  # with several nodes per step, a pass's steps scan at most this many new nodes each
+
+
+def window_of(steps: int, config: PlannerConfig) -> int:
+    """The new nodes that the steps of a pass of ``steps`` scan (static): T of one node each, or T * min(L, 32)."""
+    return steps * min(config.nodes_per_step, WINDOW_PER_STEP)
+
+
+def window_exact(tree: Tree, ahead: Ahead, config: PlannerConfig) -> jax.Array:
+    """Whether the nodes added since the pass all lie in the window :func:`nearest_since` scans ([] bool)."""
+    return tree.count - ahead.count <= window_of(ahead.t_rand.shape[0], config)
+
+
 def nearest_since(tree: Tree, ahead: Ahead, j, x_rand, t_rand, lambda_t, config: PlannerConfig, k: int):
     """The k nearest from step j's look-ahead list and the nodes added since it was made.
 
-    The nodes added since are the T steps' at most (each adds up to ``config.nodes_per_step``).
+    The scan covers the first ``window_of(T, config)`` nodes added since; the step's list is
+    exact only if no more were added (:func:`window_exact`), else the step scans the tree.
     """
-    window = ahead.t_rand.shape[0] * config.nodes_per_step
+    window = window_of(ahead.t_rand.shape[0], config)
     start = jnp.minimum(ahead.count, tree.capacity - window)  # a static-size slice that stays in the buffer
     fresh = start + jnp.arange(window, dtype=jnp.int32)
     block = search_columns(tree, start, window)

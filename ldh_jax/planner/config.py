@@ -37,7 +37,10 @@ class PlannerConfig:
     tier_base: int = struct.field(pytree_node=False, default=1024)  # smallest nearest-neighbour prefix
     # Beside the paper (0 and False there): see ldh_jax.planner.extend.
     extend_steps: int = struct.field(pytree_node=False, default=0)  # L: an H_s pick rolls the policy out up to L steps
+    extend_goal_steps: int = struct.field(pytree_node=False, default=0)  # L_g: the same toward the goal (0: L)
+    stall_steps: int = 100  # an extension stops after this many steps without getting nearer its target
     truncate: bool = struct.field(pytree_node=False, default=False)  # a rejected edge keeps its longest valid prefix
+    park: bool = struct.field(pytree_node=False, default=False)  # in a goal extension, robots home brake to rest
     observation: ObservationConfig = struct.field(pytree_node=False, default_factory=ObservationConfig)
 
     def check(self) -> "PlannerConfig":
@@ -50,16 +53,19 @@ class PlannerConfig:
             raise ValueError(f"capacity {self.capacity} must be >= max(2, k_nearest={self.k_nearest})")
         if self.num_controls < 1 or self.k_nearest < 1:
             raise ValueError("num_controls and k_nearest must be >= 1")
-        if self.extend_steps < 0 or not self.policy_dt > 0.0:
-            raise ValueError(f"need extend_steps >= 0 and policy_dt > 0, got {self.extend_steps}, {self.policy_dt}")
+        if self.extend_steps < 0 or self.extend_goal_steps < 0 or not self.policy_dt > 0.0:
+            raise ValueError(f"need extend_steps, extend_goal_steps >= 0 and policy_dt > 0, got {self.extend_steps}, "
+                             f"{self.extend_goal_steps}, {self.policy_dt}")
+        if self.extend_goal_steps and not self.extend_steps:
+            raise ValueError("extend_goal_steps needs extend_steps > 0")
         if self.tier_base < self.k_nearest:
             raise ValueError(f"tier_base {self.tier_base} must be >= k_nearest={self.k_nearest}")
         return self
 
     @property
     def nodes_per_step(self) -> int:
-        """The most nodes one iteration can add (static): L with policy extensions, else 1."""
-        return max(1, self.extend_steps)
+        """The most nodes one iteration can add (static): max(L, L_g) with policy extensions, else 1."""
+        return max(1, self.extend_steps, self.extend_goal_steps)
 
 
 # Driver defaults per backend (jax.default_backend()), for the fields left at None.

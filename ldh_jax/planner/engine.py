@@ -302,8 +302,10 @@ def cache_plan(batch: int, num_robots: int, num_obstacles: int, config: PlannerC
     and ``log`` says so.
     """
     want = tuple(engine.node_cache and fn is not None and cacheable(fn) for fn in fns)
-    if config.extend_steps > 0:  # extensions run H_s on full observations: a steer cache would go unread
-        want = (False, want[1])
+    if config.extend_steps > 0:
+        # Extensions run H_s on full observations (a steer cache would go unread), and a distance
+        # cache would encode every node of every extension: about what the K candidates cost uncached.
+        want = (False, False)
     width = sum(fn.encoding_width for fn, on in zip(fns, want) if on)
     if not width:
         return (False, False)
@@ -356,6 +358,8 @@ def _open(instances, config: PlannerConfig, ledger: Ledger, options: PlanOptions
         trees = attach_caches(trees, problems, config, fns, cache)
     if goal_k is not None:
         trees = attach_goal_lists(trees, problems, config, goal_k)
+    if config.extend_steps > 0 and fns[0] is not None:  # which nodes' goal rollouts the tree holds (rrt._expand_segment)
+        trees = trees.replace(goal_rolled=jnp.zeros_like(trees.parents, dtype=bool))  # laid out as the trees
     zeros = np.zeros(size, np.int64)
     return Batch(trees, problems, keys, budgets, moving, slots, live, zeros, zeros), fns
 
@@ -411,7 +415,9 @@ def _schedule(batch: Batch, ledger: Ledger, step_time: dict, clock: Clock, optio
     steps = engine.steps_per_call
     live = np.flatnonzero(batch.live)
     most = int(batch.count[live].max())
-    grown = steps * config.nodes_per_step  # the most nodes one call can add
+    # The most nodes one call adds; with several per step (policy extensions), a guess past which
+    # a map waits for the next call (rrt.expand): one full iteration plus 16 nodes a step.
+    grown = steps if config.nodes_per_step == 1 else min(steps * config.nodes_per_step, config.nodes_per_step + 16 * steps)
     prefix = prefix_for(most + grown, config.capacity, config.tier_base)
     room = (prefix - most) // grown if prefix < config.capacity else INT32_MAX
     left = -(-int((ledger.iterations[batch.slots[live]] - batch.iters[live]).max()) // steps)

@@ -8,10 +8,15 @@ paper's variants (``PlannerConfig.extend_steps = 0``, ``truncate = False``):
   from x_near toward x_rand for up to ``L = extend_steps`` steps of ``policy_dt`` seconds,
   exactly as the closed loop (:mod:`ldh_jax.rollout`) runs it: each robot observes the
   scene with its target part of x_rand, the control is clipped to a_max and projected so
-  that the new speed stays within v_max, and a robot already inside its own goal region
-  (a goal target only) brakes to rest and stays parked. Every step's joint edge is checked
+  that the new speed stays within v_max; with ``park``, a robot already inside its own goal
+  region (a goal target only) brakes to rest and stays parked (off by default: the closed
+  loop does not park, and a parked robot leaves the safety layer's reciprocal avoidance
+  to the others alone). Every step's joint edge is checked
   exactly; the extension stops at the first rejected step (keeping the valid prefix), on
-  arrival (every robot inside its own target region), or when the joint goal set is reached.
+  arrival (every robot inside its own target region), when the joint goal set is reached, or
+  after ``stall_steps`` steps that came no nearer the target (a deadlock makes nodes that no
+  later extension needs). Toward the goal it may run longer (``extend_goal_steps``), so that the
+  first goal extension from the root is the closed loop's own rollout over that horizon.
   Every step becomes a node, so a path is a chain of ordinary one-control edges.
 * **Edge truncation**: a rejected single edge (ApproxSteer, or H_s in a step without
   extensions) keeps its longest valid prefix on a grid of ``TRUNCATE_GRID`` fractions of
@@ -56,12 +61,13 @@ class Segment(NamedTuple):
     controls: jax.Array  # [L, N, 2]
     durations: jax.Array  # [L] seconds
     length: jax.Array  # [] int32 valid edges
+    open_end: jax.Array  # [] bool: a rollout that only ran out of steps (from its last node it would go on)
 
 
 def single_segment(x1, u, dt, ok, length: int) -> Segment:
     """One edge (x1 [N, 4], u [N, 2], dt [], ok []) as a segment of ``length`` entries."""
     pad = lambda a: jnp.zeros((length,) + a.shape, a.dtype).at[0].set(a)
-    return Segment(pad(x1), pad(u), pad(jnp.asarray(dt, x1.dtype)), ok.astype(jnp.int32))
+    return Segment(pad(x1), pad(u), pad(jnp.asarray(dt, x1.dtype)), ok.astype(jnp.int32), jnp.asarray(False))
 
 
 def choose(pred, a: Segment, b: Segment) -> Segment:
@@ -98,30 +104,44 @@ def policy_extension(steer_fn: SteerFn, x0, t0, x_rand, is_goal, run, problem: P
 
     ``run`` []: whether to extend at all (False: an empty segment, and no work unbatched).
     """
-    steps, dt = config.extend_steps, jnp.asarray(config.policy_dt, x0.dtype)
+    size, dt = config.nodes_per_step, jnp.asarray(config.policy_dt, x0.dtype)
+    limit = jnp.where(is_goal, config.extend_goal_steps or config.extend_steps, config.extend_steps)
     n = x0.shape[0]
     radius = problem.goal_threshold / n  # each robot's own goal region, as in the closed loop
 
     def arrived(x):
         return goal_distance_sq(x, x_rand) <= radius  # [N]
 
-    def body(c):
-        i, x, going, seg = c
-        u = _policy(steer_fn, x, x_rand, problem, config.observation)
-        u = safe_control(x, u, config.policy_dt, problem)
-        brake = clip_norm(-x[:, 2:] / dt, problem.max_acceleration)
-        u = jnp.where((is_goal & arrived(x))[:, None], brake, u)  # parked robots hold still
-        x1, ok = check(x, u, dt, t0 + i.astype(x0.dtype) * dt)
-        seg = Segment(seg.states.at[i].set(x1), seg.controls.at[i].set(u), seg.durations.at[i].set(dt),
-                      seg.length + ok.astype(jnp.int32))
-        done = jnp.all(arrived(x1)) | in_goal(x1, problem)
-        return i + 1, x1, ok & ~done, seg
+    def body(c: _Rollout) -> _Rollout:
+        u = _policy(steer_fn, c.x, x_rand, problem, config.observation)
+        u = safe_control(c.x, u, config.policy_dt, problem)
+        if config.park:
+            brake = clip_norm(-c.x[:, 2:] / dt, problem.max_acceleration)
+            u = jnp.where((is_goal & arrived(c.x))[:, None], brake, u)  # parked robots hold still
+        x1, ok = check(c.x, u, dt, t0 + c.i.astype(x0.dtype) * dt)
+        d = jnp.sum(goal_distance_sq(x1, x_rand))
+        nearer = d < c.best
+        last = jnp.where(nearer, c.i, c.last)
+        done = jnp.all(arrived(x1)) | in_goal(x1, problem) | (c.i - last >= config.stall_steps)
+        going = ok & ~done
+        seg = Segment(c.seg.states.at[c.i].set(x1), c.seg.controls.at[c.i].set(u), c.seg.durations.at[c.i].set(dt),
+                      c.seg.length + ok.astype(jnp.int32), going & (c.i + 1 >= limit))
+        return _Rollout(c.i + 1, x1, going, seg, jnp.minimum(d, c.best), last)
 
-    empty = Segment(jnp.zeros((steps, n, 4), x0.dtype), jnp.zeros((steps, n, 2), x0.dtype),
-                    jnp.zeros((steps,), x0.dtype), jnp.asarray(0, jnp.int32))
-    init = (jnp.asarray(0, jnp.int32), x0, jnp.asarray(run), empty)
-    _, _, _, seg = jax.lax.while_loop(lambda c: c[2] & (c[0] < steps), body, init)
-    return seg
+    empty = Segment(jnp.zeros((size, n, 4), x0.dtype), jnp.zeros((size, n, 2), x0.dtype),
+                    jnp.zeros((size,), x0.dtype), jnp.asarray(0, jnp.int32), jnp.asarray(False))
+    zero = jnp.asarray(0, jnp.int32)
+    init = _Rollout(zero, x0, jnp.asarray(run), empty, jnp.sum(goal_distance_sq(x0, x_rand)), zero)
+    return jax.lax.while_loop(lambda c: c.going & (c.i < limit), body, init).seg
+
+
+class _Rollout(NamedTuple):
+    i: jax.Array  # [] int32 steps taken
+    x: jax.Array  # [N, 4] the state reached
+    going: jax.Array  # [] bool: the last step was valid and the rollout goes on
+    seg: Segment
+    best: jax.Array  # [] the least sum_i |x^i - x_rand^i|^2 so far
+    last: jax.Array  # [] int32 the step that reached it
 
 
 def insert_segment(tree: Tree, seg: Segment, parent, t0, cost0, encode: Optional[Callable] = None,

@@ -37,6 +37,7 @@ VARIANTS = ("NONE", "STEER", "DISTANCE", "BOTH")  # the paper's
 # for up to PlannerConfig.extend_steps steps (ldh_jax.planner.extend); EXTEND_STEPS when 0.
 EXTENDED_VARIANTS = ("STEER+", "BOTH+")
 EXTEND_STEPS = 30  # L of the "+" variants: 3 s of policy at 0.1 s a step
+EXTEND_GOAL_STEPS = 800  # L_g of the "+" variants, toward the goal: 80 s, the closed loop's horizon
 
 
 def pd_steer(obs: Observation, kp: float = 1.0, kd: float = 1.0) -> jax.Array:
@@ -75,13 +76,15 @@ def bind_variant(
     BOTH keeps ``config``'s betas (paper: beta_s = 0.5, beta_d = 1.0); STEER zeroes
     beta_d, DISTANCE zeroes beta_s, NONE zeroes both. A function whose beta is zero is
     dropped, so its code path is not even compiled. ``STEER+`` and ``BOTH+`` bind STEER and
-    BOTH with policy extensions: ``config.extend_steps``, or :data:`EXTEND_STEPS` where it is 0.
-    The paper's four leave ``config`` as it is otherwise.
+    BOTH with policy extensions: ``config.extend_steps`` and ``extend_goal_steps``, or
+    :data:`EXTEND_STEPS` and :data:`EXTEND_GOAL_STEPS` where they are 0. The paper's four
+    leave ``config`` as it is otherwise.
     """
     if variant not in VARIANTS + EXTENDED_VARIANTS:
         raise ValueError(f"unknown variant {variant!r} (known: {', '.join(VARIANTS + EXTENDED_VARIANTS)})")
     if variant in EXTENDED_VARIANTS:
-        config = config.replace(extend_steps=config.extend_steps or EXTEND_STEPS)
+        config = config.replace(extend_steps=config.extend_steps or EXTEND_STEPS,
+                                extend_goal_steps=config.extend_goal_steps or EXTEND_GOAL_STEPS)
         variant = variant[:-1]
     use_s = variant in ("STEER", "BOTH")
     use_d = variant in ("DISTANCE", "BOTH")

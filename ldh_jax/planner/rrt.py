@@ -60,7 +60,7 @@ from ldh_jax.observation import goal_parts, observe
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner import nn_index
 from ldh_jax.planner.ahead import (
-    Ahead, add_norm, add_to_goal_list, ahead_steps, look_ahead, nearest_since, search_points,
+    Ahead, add_norm, add_to_goal_list, ahead_steps, look_ahead, nearest_since, search_points, window_exact,
 )
 from ldh_jax.planner.extend import choose, insert_segment, policy_extension, single_segment, truncate_edge
 from ldh_jax.planner.lazy import only_if
@@ -150,7 +150,7 @@ def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k:
         look, j = ahead
         kk = 1 if k is None else k
         nearest, cand = nearest_since(tree, look, j, x_rand, t_rand, lambda_t, config, kk)
-        exact = look.exact[j]
+        exact = look.exact[j] if config.nodes_per_step == 1 else look.exact[j] & window_exact(tree, look, config)
         scan = functools.partial(scan_nearest, config=config, k=kk, prefix=prefix)
         full = only_if(~exact, scan, tree, x_rand, t_rand, lambda_t)
         nearest = jnp.where(exact, nearest, full[0])
@@ -263,6 +263,10 @@ def expand(
     """
     capacity = tree.capacity
     active = (~tree.solved) & (tree.iterations < budget) & (tree.count < capacity)
+    if config.nodes_per_step > 1 and prefix < capacity:
+        # An iteration may add up to nodes_per_step nodes, all of which the search must see: a
+        # map without the room waits (no iteration, no draw) for the next call's larger prefix.
+        active = active & (tree.count + config.nodes_per_step <= prefix)
     # Alg. 1 (1): x_rand with goal bias mu; it and the step's other random numbers are drawn
     # ahead, from the same keys, when searching ahead.
     learned = (steer_fn is not None, distance_fn is not None)
@@ -351,6 +355,10 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
     use_h = jnp.asarray(False)
     if steer_fn is not None:
         use_h = draws["mix"] < config.beta_s
+        if tree.goal_rolled is not None:
+            # The policy is deterministic: from a node whose goal rollout the tree holds, it would
+            # only repeat it. ApproxSteer's random edge toward the goal starts a new one instead.
+            use_h = use_h & ~(is_goal & tree.goal_rolled[nearest])
         if config.extend_steps == 0:  # truncation alone: H_s's single edge, as in the paper's step
             u_h = learned_steer(tree, problem, nearest, x_rand, config, steer_fn)
             u = jnp.where(use_h, u_h, u)
@@ -369,6 +377,14 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
     encode = (jax.vmap(functools.partial(encode_node, tree, problem, config=config, steer_fn=steer_fn,
                                          distance_fn=distance_fn)) if cached else None)
     tree, states, valid, slots = insert_segment(tree, seg, nearest, t_near, cost_near, encode, problem.goal, config)
+    if tree.goal_rolled is not None:
+        # The start and the nodes of a goal extension: their rollouts are these nodes; but not the
+        # last one where the rollout only ran out of steps (the next goal extension goes on from it).
+        rolled = use_h & is_goal & active
+        last = jnp.arange(length) == seg.length - 1
+        keep = jnp.where(rolled & ~(seg.open_end & last), slots, tree.capacity)
+        marks = jnp.concatenate([jnp.where(rolled, nearest, tree.capacity)[None], keep])
+        tree = tree.replace(goal_rolled=tree.goal_rolled.at[marks].set(True, mode="drop"))
     reached = valid & jax.vmap(in_goal, in_axes=(0, None))(states, problem)  # [L]
     if moving is not None:
         times = t_near + jnp.cumsum(seg.durations)
@@ -416,7 +432,8 @@ def run_chunk(
       steer_fn, distance_fn: heuristics or None (pytrees: wrap in ``jax.tree_util.Partial``;
         a :class:`ldh_jax.types.SplitHead` runs from the trees' encoding cache if they have one).
       moving: batched :class:`ldh_jax.moving.MovingObstacles` ``[B, ...]`` or None.
-      prefix: static, >= count + num_steps * config.nodes_per_step for every map.
+      prefix: static, >= count + num_steps for every map (with several nodes per step, a map
+        whose count + nodes_per_step passes the prefix waits for a call with a larger one).
       num_steps: static steps per call.
       mesh: static; None runs on one device. Otherwise the batched arguments are laid out
         over the mesh's map axis (B a multiple of its size) and each device steps its own

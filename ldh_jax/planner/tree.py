@@ -61,6 +61,7 @@ class Tree:
     goal_near: Optional[jax.Array] = None  # [k] int32 the goal's k nearest live slots, by (distance, slot); None: not kept
     goal_dist: Optional[jax.Array] = None  # [k] their distances under the goal metric (+inf past the live nodes)
     norms: Optional[jax.Array] = None  # [C] nn_index.state_norms of the nodes' table columns; None: not kept
+    goal_rolled: Optional[jax.Array] = None  # [C] bool: the policy's rollout toward the goal from the node is in the tree
 
     ROOT_INDEX: ClassVar[int] = 0
     NO_PARENT: ClassVar[int] = -1
@@ -142,7 +143,7 @@ def table_fields(table: jax.Array, idx, num_robots: int) -> dict:
 def without_caches(tree: Tree) -> Tree:
     """The tree without its encoding caches, node table, index and goal list (what host copies and results carry)."""
     return tree.replace(steer_cache=None, distance_cache=None, nn_index=None, table=None, goal_near=None,
-                        goal_dist=None, norms=None)
+                        goal_dist=None, norms=None, goal_rolled=None)
 
 
 def tier_sizes(capacity: int, base: int) -> tuple[int, ...]:

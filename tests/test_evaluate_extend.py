@@ -1,0 +1,46 @@
+"""The evaluation's project variants: names, the closed-loop POLICY cells beside the planner, the table."""
+
+from __future__ import annotations
+
+import pytest
+
+from ldh_jax.heads import load_default_heads
+from ldh_jax.problem import load_instance
+from ldh_jax.solution import load_solution
+from ldh_jax.validate import validate
+
+from experiments import evaluate
+from experiments.report import policy_table
+
+
+def test_variant_names_parse_and_bad_ones_are_refused():
+    assert evaluate.parse_variant("BOTH") == ("BOTH", (), {})
+    assert evaluate.parse_variant("BOTH+-safe-L10-G100") == ("BOTH+", ("safe",),
+                                                             {"extend_steps": 10, "extend_goal_steps": 100})
+    assert evaluate.parse_variant("STEER-truncate") == ("STEER", ("truncate",), {})
+    assert evaluate.parse_variant("POLICY-safe") == ("POLICY", ("safe",), {})
+    for bad in ("BOTH++", "BOTH-L10", "POLICY-analytic", "BOTH+-fast", "NONE-x"):
+        with pytest.raises(evaluate.InputError, match="unknown variant"):
+            evaluate.parse_variant(bad)
+    b = evaluate.variant_binding("BOTH+-L10", 1024, load_default_heads)
+    assert (b.config.extend_steps, b.config.extend_goal_steps, b.config.beta_s) == (10, 800, 0.5)
+    paper = evaluate.variant_binding("BOTH", 1024, load_default_heads)
+    assert (paper.config.extend_steps, paper.config.extend_goal_steps, paper.config.truncate) == (0, 0, False)
+
+
+def test_policy_cells_run_beside_the_planner_on_the_same_maps(tmp_path):
+    # The shapes of tests/test_extend.py (4 robots, 20%, capacity 8192, B = 1, H_s behind the layer): no new compile.
+    cfg = evaluate.EvalConfig(robots=(4,), densities=(0.2,), maps=2, variants=("POLICY-safe", "BOTH+-safe"),
+                              time_limit=0, max_iterations=300, capacity=8192, batch=1)
+    rows = evaluate.evaluate(cfg, str(tmp_path), progress=False, log=lambda *_: None)
+    assert sorted({(r["planner"], r["variant"]) for r in rows}) == [("joint", "BOTH+-safe"), ("rollout", "POLICY-safe")]
+    maps = {v: [r["map"] for r in rows if r["variant"] == v] for v in ("POLICY-safe", "BOTH+-safe")}
+    assert maps["POLICY-safe"] == maps["BOTH+-safe"]
+    assert any(int(r["success"]) for r in rows if r["planner"] == "rollout")
+    for r in rows:
+        if int(r["success"]):
+            inst = load_instance(tmp_path / "maps" / r["config"] / f"{r['map']}.yaml")
+            assert validate(inst, load_solution(tmp_path / r["solution"])).valid
+    table = policy_table(rows)
+    assert table.splitlines()[0] == "| config | POLICY-safe (rollout) | BOTH+-safe (joint) |"
+    assert table.splitlines()[2].startswith("| n4_d20 | ")
