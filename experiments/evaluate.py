@@ -18,10 +18,12 @@ paper's claims.
 Protocols (explicit flags override them): ``paper`` is the paper's evaluation, 4, 8 and 16
 robots x 10% and 20% obstacles, 100 maps per configuration, 600 s per map, all four
 variants, and the sequential planner (NONE, BOTH) and the OMPL peers on the same maps with
-the same budget at 4 robots. ``cpu`` is the same design sized for a 2-core CPU: 25 maps per
-configuration and 8 s per map: at most about 2 hours on 2 cores (30 joint cells of 25 maps x
-8 s, the sequential and OMPL cells at 4 robots, and compilation), less as maps are solved early.
-Both protocols add BOTH-analytic, the trivial control (BOTH's mixing with the analytic heads).
+the same budget at 4 robots. ``cpu`` is the same design sized for a 2-core CPU, with 32 robots added:
+25 maps per configuration and 8 s per map: at most about 3 hours on 2 cores (48 joint cells of 25
+maps x 8 s, the sequential and OMPL cells at 4 robots, and compilation), less as maps are solved
+early. Both protocols add BOTH-analytic, the trivial control (BOTH's mixing with the analytic
+heads), and the project's own cells: BOTH+-safe (policy extensions, H_s behind the safety layer)
+and POLICY-safe (the steer head alone in closed loop on the same maps).
 
 Maps come from ``--seed`` (default :data:`ldh_jax.generate.EVAL_SEED`, a stream no training set
 draws from); the planner's RNG uses the same seed.
@@ -79,11 +81,12 @@ class EvalConfig:
 
 
 # Presets of --protocol; explicit flags override their fields.
+# Beside the paper's variants: the trivial control, the project's BOTH+ and the steer policy alone.
 SIDE_CELLS = dict(sequential=("NONE", "BOTH"), baselines=tuple(BASELINES), side_robots=(4,),
-                  variants=VARIANTS + ("BOTH-analytic",))
+                  variants=VARIANTS + ("BOTH-analytic", "BOTH+-safe", "POLICY-safe"))
 PROTOCOLS: dict[str, dict] = {
     "paper": dict(robots=(4, 8, 16), densities=(0.1, 0.2), maps=100, time_limit=600.0, **SIDE_CELLS),
-    "cpu": dict(robots=(4, 8, 16), densities=(0.1, 0.2), maps=25, time_limit=8.0, **SIDE_CELLS),
+    "cpu": dict(robots=(4, 8, 16, 32), densities=(0.1, 0.2), maps=25, time_limit=8.0, **SIDE_CELLS),
 }
 
 
@@ -372,14 +375,16 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
     """The config of ``--protocol`` (default: EvalConfig's fields) with the flags given on top."""
     ap = argparse.ArgumentParser(prog="python -m experiments.evaluate", description=__doc__.split("\n")[0])
     ap.add_argument("--protocol", choices=sorted(PROTOCOLS), default=None,
-                    help="preset: paper (6 configs, 100 maps, 600 s per map) or cpu (6 configs, 25 maps, 20 s per "
-                         "map); flags given explicitly override it")
+                    help="preset: paper (6 configs, 100 maps, 600 s per map) or cpu (8 configs with 32 robots, 25 "
+                         "maps, 8 s per map); flags given explicitly override it")
     ap.add_argument("--robots", type=int, nargs="+")
     ap.add_argument("--density", type=float, nargs="+", dest="densities")
     ap.add_argument("--maps", type=int, help="maps per config (paper: 100)")
     ap.add_argument("--variants", nargs="+",
-                    help="NONE STEER DISTANCE BOTH, each optionally with a modifier: -analytic (PD steer and metric"
-                         " distance as the heads, the control), -safe (H_s behind the safety layer)")
+                    help="NONE STEER DISTANCE BOTH (the paper's), STEER+ BOTH+ (with policy extensions; -L<n> -G<n> "
+                         "set their lengths), POLICY (the steer head alone in closed loop); modifiers: -analytic (PD "
+                         "steer and metric distance as the heads, the control), -safe (H_s behind the safety layer), "
+                         "-truncate (a rejected edge keeps its longest valid prefix)")
     ap.add_argument("--baselines", nargs="*", default=None,
                     help="ompl-rrt ompl-sst (needs pip install -e .[baselines]); default: the protocol's, else both "
                          "when the extra is installed and there is a --time-limit; give the flag with no names for none")

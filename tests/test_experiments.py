@@ -127,12 +127,13 @@ def test_protocols_set_the_papers_design_and_explicit_flags_override_them():
     cfg, _ = evaluate.parse_args(["--protocol", "paper"])
     assert (cfg.robots, cfg.densities, cfg.maps, cfg.time_limit) == ((4, 8, 16), (0.1, 0.2), 100, 600.0)
     cpu, _ = evaluate.parse_args(["--protocol", "cpu", "--maps", "30", "--baselines"])
-    assert (cpu.robots, cpu.maps, cpu.time_limit, cpu.baselines) == ((4, 8, 16), 30, 8.0, ())
+    assert (cpu.robots, cpu.maps, cpu.time_limit, cpu.baselines) == ((4, 8, 16, 32), 30, 8.0, ())
     assert cpu.seed == cfg.seed == EVAL_SEED  # evaluations default to maps no training set drew
     assert evaluate.PROTOCOLS["cpu"]["maps"] >= 25
     cfg = evaluate.EvalConfig(**{**cfg.__dict__, "baselines": ("ompl-rrt", "ompl-sst")})
     four = evaluate.cells_of(cfg, 4)
-    joint = [("joint", v) for v in evaluate.VARIANTS + ("BOTH-analytic",)]  # the trivial control rides along
+    # The trivial control rides along, and so do the project's BOTH+ and the policy alone (a closed-loop cell).
+    joint = [("joint", v) for v in evaluate.VARIANTS + ("BOTH-analytic", "BOTH+-safe")] + [("rollout", "POLICY-safe")]
     assert four == joint + [("sequential", "NONE"), ("sequential", "BOTH"),
                                                                  ("ompl", "ompl-rrt"), ("ompl", "ompl-sst")]
     assert evaluate.cells_of(cfg, 16) == joint
