@@ -115,8 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="heuristics bound to STEER/DISTANCE/BOTH (learned: the shipped heads, or --steer/--distance)")
     ap.add_argument("--steer", default=None, help="steer checkpoint for --heuristics learned (default: shipped)")
     ap.add_argument("--distance", default=None, help="distance checkpoint for --heuristics learned (default: shipped)")
-    ap.add_argument("--steer-safety", default="off", choices=("off", "on"),
-                    help="put H_s behind the safety layer (ldh_jax.safety); every edge is still checked exactly")
+    ap.add_argument("--steer-safety", default=None, choices=("off", "on"),
+                    help="put H_s behind the safety layer (ldh_jax.safety); every edge is still checked exactly "
+                         "(default: on for STEER+/BOTH+, measured better at every team size; off for the paper's)")
     ap.add_argument("--time-limit", type=float, default=60.0,
                     help="seconds of its own share of the machine per map (map_seconds; 0: none); machine-dependent")
     ap.add_argument("--batch-time-limit", type=float, default=0.0,
@@ -171,6 +172,8 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
     for flag, value in (("--time-limit", args.time_limit), ("--batch-time-limit", args.batch_time_limit)):
         if value < 0:
             raise InputError(None, flag, f"must be >= 0, got {value}")
+    if args.steer_safety is None:
+        args.steer_safety = "on" if args.variant in EXTENDED_VARIANTS else "off"
     if args.variant != "NONE" and heuristics is None:
         heuristics = HEURISTICS[args.heuristics](args.steer, args.distance)
     steer_fn, distance_fn = heuristics or (None, None)

@@ -173,3 +173,35 @@ def test_truncation_ablation_plans_validate(maps, heads):
     # A truncated edge is shorter than dt_min nowhere and longer than dt_max nowhere.
     d = np.asarray(r.tree.durations)[1:]
     assert np.all((d >= 0.1 - 1e-6) & (d <= 0.75 + 1e-6))
+
+
+def test_plan_cli_runs_both_plus_behind_the_layer_by_default(both_plus, maps, tmp_path):
+    import json
+
+    from ldh_jax import plan
+    from ldh_jax.problem import save_instance
+    from ldh_jax.results import read_results
+
+    files = []
+    for inst in maps:
+        files.append(str(tmp_path / f"{inst.name}.yaml"))
+        save_instance(inst, files[-1])
+    out = tmp_path / "out"
+    assert plan.main([*files, "--variant", "BOTH+", "--max-iterations", "300", "--capacity", "8192", "--batch", "1",
+                      "--time-limit", "0", "--out", str(out), "--no-progress"]) == 0
+    settings = json.loads((out / "settings.json").read_text())
+    assert (settings["steer_safety"], settings["variant"], settings["extend_steps"]) == ("on", "BOTH+", 0)
+    rows = {r["map"]: r for r in read_results(str(out / "results.csv"))}
+    for r in both_plus:  # the same plans as the library call in a batch of 3
+        assert (int(rows[r.name]["iterations"]), int(rows[r.name]["nodes"])) == (r.iterations, r.nodes)
+        assert (str(rows[r.name]["success"]) in ("True", "1")) == r.success
+
+
+def test_the_first_iteration_is_the_closed_loop_rollout_from_the_root(both_plus, maps, heads):
+    tree = both_plus[0].tree
+    steps = 20
+    np.testing.assert_array_equal(np.asarray(tree.parents[1:steps + 1]), np.arange(steps))  # a chain from the root
+    ref = jax.jit(lambda p: rollout(heads[0], p, RolloutConfig(max_steps=steps, safety=SafetyConfig())))(
+        to_problem(maps[0]))
+    # The planner clips to bounds shrunk by 2e-5 (rrt.planning_problem): the same rollout up to that.
+    np.testing.assert_allclose(np.asarray(tree.states[1:steps + 1]), np.asarray(ref.states[1:]), atol=1e-4)

@@ -23,7 +23,7 @@ ITERATIONS = 40
 # One prefix tier (the capacity) keeps this to one compiled kernel at 16 robots; the first
 # goal extension (800 steps) fits in it.
 CONFIG = PlannerConfig(capacity=2048, tier_base=2048)
-FLOOR = 5  # measured with the shipped heads: 5 of these 6 maps within 40 iterations (the policy alone: 5)
+FLOOR = 5  # measured with the shipped heads: 5 of these 6 maps, each at its first iteration (the policy alone: 5)
 
 
 def test_both_plus_solves_fixed_16_robot_maps_at_least_as_often_as_its_policy():

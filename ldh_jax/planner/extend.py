@@ -15,8 +15,9 @@ paper's variants (``PlannerConfig.extend_steps = 0``, ``truncate = False``):
   exactly; the extension stops at the first rejected step (keeping the valid prefix), on
   arrival (every robot inside its own target region), when the joint goal set is reached, or
   after ``stall_steps`` steps that came no nearer the target (a deadlock makes nodes that no
-  later extension needs). Toward the goal it may run longer (``extend_goal_steps``), so that the
-  first goal extension from the root is the closed loop's own rollout over that horizon.
+  later extension needs). Toward the goal it may run longer (``extend_goal_steps``). A map's
+  first iteration is the goal rollout from the root, without the stall stop: the tree starts
+  from the closed loop's own rollout over that horizon.
   Every step becomes a node, so a path is a chain of ordinary one-control edges.
 * **Edge truncation**: a rejected single edge (ApproxSteer, or H_s in a step without
   extensions) keeps its longest valid prefix on a grid of ``TRUNCATE_GRID`` fractions of
@@ -99,10 +100,11 @@ def _policy(steer_fn: SteerFn, x, x_rand, problem: Problem, obs_cfg) -> jax.Arra
 
 
 def policy_extension(steer_fn: SteerFn, x0, t0, x_rand, is_goal, run, problem: Problem, config: PlannerConfig,
-                     check: EdgeCheck) -> Segment:
+                     check: EdgeCheck, stall=True) -> Segment:
     """Roll the policy from x0 [N, 4] (time t0) toward x_rand [N, 4] for up to L steps (see the module doc).
 
     ``run`` []: whether to extend at all (False: an empty segment, and no work unbatched).
+    ``stall`` []: whether the stall stop applies (the root's goal rollout runs as the closed loop does).
     """
     size, dt = config.nodes_per_step, jnp.asarray(config.policy_dt, x0.dtype)
     limit = jnp.where(is_goal, config.extend_goal_steps or config.extend_steps, config.extend_steps)
@@ -122,7 +124,7 @@ def policy_extension(steer_fn: SteerFn, x0, t0, x_rand, is_goal, run, problem: P
         d = jnp.sum(goal_distance_sq(x1, x_rand))
         nearer = d < c.best
         last = jnp.where(nearer, c.i, c.last)
-        done = jnp.all(arrived(x1)) | in_goal(x1, problem) | (c.i - last >= config.stall_steps)
+        done = jnp.all(arrived(x1)) | in_goal(x1, problem) | (stall & (c.i - last >= config.stall_steps))
         going = ok & ~done
         seg = Segment(c.seg.states.at[c.i].set(x1), c.seg.controls.at[c.i].set(u), c.seg.durations.at[c.i].set(dt),
                       c.seg.length + ok.astype(jnp.int32), going & (c.i + 1 >= limit))

@@ -353,8 +353,14 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
 
     length = config.nodes_per_step
     use_h = jnp.asarray(False)
+    first = jnp.asarray(False)
     if steer_fn is not None:
         use_h = draws["mix"] < config.beta_s
+        if config.extend_steps > 0:
+            # Iteration 0 (the root is the only node) is the policy's goal rollout: the tree then
+            # holds the closed loop's own rollout over L_g steps, whatever the draws.
+            first = tree.iterations == 0
+            x_rand, is_goal, use_h = jnp.where(first, problem.goal, x_rand), is_goal | first, use_h | first
         if tree.goal_rolled is not None:
             # The policy is deterministic: from a node whose goal rollout the tree holds, it would
             # only repeat it. ApproxSteer's random edge toward the goal starts a new one instead.
@@ -370,7 +376,8 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
         x1, dt, ok = jnp.where(ok, x1, xt), jnp.where(ok, dt, dtt), ok | okt
     seg = single_segment(x1, u, dt, ok & active, length)
     if config.extend_steps > 0 and steer_fn is not None:
-        ext = policy_extension(steer_fn, x_near, t_near, x_rand, is_goal, active & use_h, problem, config, check)
+        ext = policy_extension(steer_fn, x_near, t_near, x_rand, is_goal, active & use_h, problem, config, check,
+                               stall=~first)
         seg = choose(use_h, ext, seg)
     seg = seg._replace(length=jnp.where(active, seg.length, 0))
     cached = tree.steer_cache is not None or tree.distance_cache is not None
