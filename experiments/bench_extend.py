@@ -57,9 +57,12 @@ def extend_markdown(result: dict) -> str:
     rows = result["extend"]
     lines = [f"Same {rows[0]['maps']} held-out maps per robot count (10% obstacles), B = 1, "
              f"{rows[0]['seconds_per_map']:g} s of each map's own share; {result['machine']}.", "",
-             "| robots | variant | ms per iteration | nodes per iteration | solved | map-seconds | solved per map-second |",
-             "|---|---|---|---|---|---|---|"]
+             "| robots | variant | ms per iteration | nodes per iteration | ms per node | solved | map-seconds | "
+             "solved per map-second |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        per_node = 1e3 * r["map_seconds"] / max(r["nodes"], 1)
         lines.append(f"| {r['N']} | {r['variant']} | {r['ms_per_iteration']:.3f} | {r['nodes_per_iteration']:.2f} | "
+                     f"{per_node:.3f} | "
                      f"{r['solved']}/{r['maps']} | {r['map_seconds']:.1f} | {r['solved_per_map_second']:.3f} |")
     return "\n".join(lines) + "\n"

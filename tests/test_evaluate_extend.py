@@ -44,3 +44,13 @@ def test_policy_cells_run_beside_the_planner_on_the_same_maps(tmp_path):
     table = policy_table(rows)
     assert table.splitlines()[0] == "| config | POLICY-safe (rollout) | BOTH+-safe (joint) |"
     assert table.splitlines()[2].startswith("| n4_d20 | ")
+
+
+def test_extension_benchmark_table_is_rendered_from_its_rows():
+    from experiments.bench_extend import extend_markdown
+
+    row = dict(N=16, variant="BOTH+-safe", maps=4, solved=3, iterations=100, nodes=2000, map_seconds=2.0,
+               ms_per_iteration=20.0, nodes_per_iteration=20.0, solved_per_map_second=1.5, seconds_per_map=4.0)
+    text = extend_markdown({"machine": "cpu:test", "extend": [row]})
+    assert text.splitlines()[-1] == "| 16 | BOTH+-safe | 20.000 | 20.00 | 1.000 | 3/4 | 2.0 | 1.500 |"
+    assert "4 s of each map's own share; cpu:test" in text
