@@ -398,12 +398,11 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
         parked = jax.vmap(lambda x, t: jnp.min(jax.vmap(moving_clearance, in_axes=(0, 0, None, None, 0, None))(
             x[:, :2], jnp.zeros_like(x[:, 2:]), t, PARKED_UNTIL, problem.radius, moving)))(states, times)
         reached = reached & (parked >= config.edge_margin)
-    first = jnp.argmax(reached)
     hit = jnp.any(reached)
     return tree.replace(
         iterations=tree.iterations + active.astype(jnp.int32),
         solved=tree.solved | hit,
-        goal_node=jnp.where(hit, slots[first], tree.goal_node).astype(jnp.int32),
+        goal_node=jnp.where(hit, slots[jnp.argmax(reached)], tree.goal_node).astype(jnp.int32),
     )
 
 
