@@ -43,7 +43,7 @@ from ldh_jax.observation import observe
 from ldh_jax.planner import nn_index
 from ldh_jax.planner.ahead import search_columns
 from ldh_jax.planner.config import PlannerConfig
-from ldh_jax.planner.lazy import only_if
+from ldh_jax.planner.lazy import only_if, varying
 from ldh_jax.planner.tree import Tree, table_column, table_fields
 from ldh_jax.problem import Problem
 from ldh_jax.rollout import safe_control
@@ -133,7 +133,7 @@ def policy_extension(steer_fn: SteerFn, x0, t0, x_rand, is_goal, run, problem: P
     empty = Segment(jnp.zeros((size, n, 4), x0.dtype), jnp.zeros((size, n, 2), x0.dtype),
                     jnp.zeros((size,), x0.dtype), jnp.asarray(0, jnp.int32), jnp.asarray(False))
     zero = jnp.asarray(0, jnp.int32)
-    init = _Rollout(zero, x0, jnp.asarray(run), empty, jnp.sum(goal_distance_sq(x0, x_rand)), zero)
+    init = _Rollout(zero, x0, jnp.asarray(run), varying(empty), jnp.sum(goal_distance_sq(x0, x_rand)), varying(zero))
     return jax.lax.while_loop(lambda c: c.going & (c.i < limit), body, init).seg
 
 

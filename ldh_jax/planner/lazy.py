@@ -15,6 +15,7 @@ def only_if(pred, fn, *operands):
     where ``pred`` holds, such as the encodings of a node whose write is dropped.
     """
     zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *operands))
+    zeros = varying(zeros)
 
     def body(c):
         # Tied to the loop's predicate, the work is not loop-invariant: XLA would otherwise
@@ -24,3 +25,22 @@ def only_if(pred, fn, *operands):
 
     _, out = jax.lax.while_loop(lambda c: c[0], body, (pred, zeros))
     return out
+
+
+
+
+def varying(tree):
+    """``tree``'s arrays typed as varying over the map axis when traced inside ``shard_map``.
+
+    Under ``shard_map`` (:mod:`ldh_jax.distributed`) a ``while_loop`` needs its carry's input and
+    output of one type; fresh constants (zeros, counters) do not vary over the mesh axis, while
+    what the body makes from the maps' data does. Outside ``shard_map`` the axis is not bound
+    and ``tree`` comes back as it is.
+    """
+    from ldh_jax.distributed import AXIS
+
+    try:
+        jax.lax.axis_size(AXIS)
+    except NameError:
+        return tree
+    return jax.tree.map(lambda z: jax.lax.pcast(z, (AXIS,), to="varying"), tree)
