@@ -77,6 +77,10 @@ BOUND_SHRINK = 2e-5  # relative, on max_velocity and max_acceleration
 GOAL_SHRINK = 1e-4  # relative, on the goal threshold
 
 
+# Every robot's least gap to the moving obstacles along its edge: (p0 [N, 2], v [N, 2], t0, dt, radius [N], moving) -> [N].
+robot_clearances = jax.vmap(moving_clearance, in_axes=(0, 0, None, None, 0, None))
+
+
 def planning_problem(problem: Problem) -> Problem:
     """The problem with bounds and goal threshold tightened (works batched or not)."""
     return problem.replace(
@@ -303,7 +307,7 @@ def expand(
     # Alg. 1 (4) and (5): propagate x_new and check the whole edge exactly.
     x_new, ok = edge_check(x_near, u, dt, problem, margin=config.edge_margin)
     if moving is not None:
-        clearance = jax.vmap(moving_clearance, in_axes=(0, 0, None, None, 0, None))
+        clearance = robot_clearances
         gap = clearance(x_near[:, :2], x_near[:, 2:], t_near, dt, problem.radius, moving)
         ok = ok & (jnp.min(gap) >= config.edge_margin)
     ok = ok & active
@@ -346,8 +350,7 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
     def check(x, uu, tau, t):
         x1, ok = edge_check(x, uu, tau, problem, margin=config.edge_margin)
         if moving is not None:
-            gap = jax.vmap(moving_clearance, in_axes=(0, 0, None, None, 0, None))(
-                x[:, :2], x[:, 2:], t, tau, problem.radius, moving)
+            gap = robot_clearances(x[:, :2], x[:, 2:], t, tau, problem.radius, moving)
             ok = ok & (jnp.min(gap) >= config.edge_margin)
         return x1, ok
 
@@ -395,7 +398,7 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
     reached = valid & jax.vmap(in_goal, in_axes=(0, None))(states, problem)  # [L]
     if moving is not None:
         times = t_near + jnp.cumsum(seg.durations)
-        parked = jax.vmap(lambda x, t: jnp.min(jax.vmap(moving_clearance, in_axes=(0, 0, None, None, 0, None))(
+        parked = jax.vmap(lambda x, t: jnp.min(robot_clearances(
             x[:, :2], jnp.zeros_like(x[:, 2:]), t, PARKED_UNTIL, problem.radius, moving)))(states, times)
         reached = reached & (parked >= config.edge_margin)
     hit = jnp.any(reached)
