@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import os
+import signal
 import sys
+import threading
 from typing import Callable
 
 
@@ -31,25 +35,95 @@ def report_input_error(err: BaseException) -> int:
 INTERRUPTED = 130  # exit status after Ctrl-C, as a shell reports it (128 + SIGINT)
 
 
+_interrupted = [False]  # set by the handler cli_main installs; read by check_interrupt
+
+
+def _on_sigint(signum, frame) -> None:
+    _interrupted[0] = True
+    raise KeyboardInterrupt
+
+
+def check_interrupt() -> None:
+    """Raise KeyboardInterrupt if Ctrl-C came during this command and was swallowed.
+
+    Python runs a signal's handler wherever the interpreter is, a garbage-collection
+    callback included, and an exception raised there is printed and dropped ("Exception
+    ignored in ..."). Long loops (the planner's chunks) call this so that such a Ctrl-C
+    still ends the command. Outside :func:`cli_main` it does nothing.
+    """
+    if _interrupted[0]:
+        raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _sigint_noted():
+    """For the block: Ctrl-C raises KeyboardInterrupt as usual and is also noted (check_interrupt).
+
+    Left alone where SIGINT is not Python's default (ignored, as in a background job, or
+    handled by the caller) and outside the main thread.
+    """
+    _interrupted[0] = False
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield
+        return
+    signal.signal(signal.SIGINT, _on_sigint)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        _interrupted[0] = False
+
+
 def cli_main(*extra: type[BaseException]) -> Callable[[Callable[..., int]], Callable[..., int]]:
     """Decorate a CLI's ``main(argv)``: an :class:`InputError` (or one of ``extra``) raised
     anywhere inside becomes one line ``error: ...`` on stderr and exit status 2; Ctrl-C
-    becomes the line ``interrupted`` and status 130, without a traceback."""
+    becomes the line ``interrupted`` and status 130, without a traceback (run as a program,
+    the process then ends at once: :func:`exit_now`). Before ``main``
+    runs, JAX's persistent compilation cache is configured from the environment
+    (:mod:`ldh_jax.compile_cache`), so every command reuses the shapes compiled before."""
 
     def wrap(main: Callable[..., int]) -> Callable[..., int]:
         @functools.wraps(main)
         def run(*args, **kwargs) -> int:
+            from ldh_jax import compile_cache
+
             try:
-                return main(*args, **kwargs)
+                with _sigint_noted():
+                    compile_cache.configure()
+                    status = main(*args, **kwargs)
             except (InputError, *extra) as err:
                 return report_input_error(err)
             except KeyboardInterrupt:
                 print("interrupted", file=sys.stderr)
-                return INTERRUPTED
+                status = INTERRUPTED
+            if status == INTERRUPTED and main.__module__ == "__main__":
+                exit_now(status)
+            return status
 
         return run
 
     return wrap
+
+
+def exit_now(status: int) -> None:
+    """End the program with ``status`` once the exit handlers have run, skipping the interpreter's
+    teardown of its objects.
+
+    After Ctrl-C lands inside a JAX compilation, the teardown can crash (a segmentation
+    fault, exit 139 instead of 130: XLA objects of the cut-off compilation are destroyed
+    out of order). Every file is whole by then (writes are atomic and held against Ctrl-C),
+    so nothing is lost by not tearing down.
+    """
+    import atexit
+
+    atexit._run_exitfuncs()  # multiprocessing pools, logging, Orbax: what a normal exit runs
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(status)
 
 
 def check_finite(values, source: str | None, field: str) -> None:

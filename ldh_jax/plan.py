@@ -27,22 +27,19 @@ them into ``results.csv`` and ``summary.json``.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import glob
 import json
 import os
-import signal
 import sys
-import threading
 import time
 from typing import Callable, Optional, Sequence
 
 import jax
 
-from ldh_jax import distributed
+from ldh_jax import compile_cache, distributed
 from ldh_jax.errors import InputError, cli_main
-from ldh_jax.fileio import atomic_write_text
+from ldh_jax.fileio import atomic_write_text, deferred_interrupt
 from ldh_jax.planner import (
     EXTENDED_VARIANTS, NN_SEARCHES, VARIANTS, EngineConfig, MapResult, PlannerConfig, PlanOptions, analytic_heuristics, bind_variant, plan_instances,
 )
@@ -126,36 +123,22 @@ def build_parser() -> argparse.ArgumentParser:
                     help="expansions per map (results identical for a seed on any batch or device count)")
     ap.add_argument("--batch", type=int, default=100, help="maps per batch")
     ap.add_argument("--capacity", type=int, default=PlannerConfig.capacity, help="tree nodes per map")
-    ap.add_argument("--memory-limit-gb", type=float, default=EngineConfig.memory_limit_gb)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--memory-limit-gb", type=float, default=EngineConfig.memory_limit_gb,
+                    help="refuse a batch whose estimated footprint exceeds this")
+    ap.add_argument("--seed", type=int, default=0, help="planner RNG seed")
     ap.add_argument("--devices", type=int, default=None, help="local devices to shard maps over (default: all)")
     ap.add_argument("--nn", default=None, choices=NN_SEARCHES,
                     help="nearest-node search: brute-force scan, the scan of several steps at once (ahead) or the exact "
                          "index; same plans (default: per backend)")
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--out", required=True, help="output folder")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    compile_cache.add_argument(ap)
     return ap
 
 
 # Arguments that decide what a finished row holds: a rerun into the same folder must repeat them.
 SETTINGS = ("variant", "heuristics", "steer", "distance", "steer_safety", "seed", "time_limit", "batch_time_limit",
             "max_iterations", "capacity", "extend_steps", "truncate")
-
-
-@contextlib.contextmanager
-def no_interrupt():
-    """Hold Ctrl-C (SIGINT) until the block is done, so a write is never cut in half."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught = []
-    previous = signal.signal(signal.SIGINT, lambda *sig: caught.append(sig))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-        if caught:
-            raise KeyboardInterrupt
 
 
 def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
@@ -202,6 +185,9 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
     rows = read_results(results_path) if os.path.exists(results_path) else []
     done = {r["map"] for r in rows}
     todo = [inst for inst in instances if inst.name not in done]
+    if done:  # before any compilation or progress bar: the first line a rerun prints
+        print(f"resuming: {len(done)} of {len(instances)} maps kept from an earlier run in {results_path}"
+              f" ({len(todo)} to plan)", file=sys.stderr, flush=True)
 
     t0 = time.perf_counter()
 
@@ -221,7 +207,7 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
         return summary
 
     def finished(i: int, result: MapResult) -> None:
-        with no_interrupt():  # the solution file, its row and the summary, all or none
+        with deferred_interrupt():  # the solution file, its row and the summary, all or none
             rows.extend(result_rows([todo[i]], [result], os.path.join(args.out, "solutions"), args.out,
                                     variant=args.variant, seed=args.seed))
             save(rows)
@@ -233,7 +219,7 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
     if todo:
         plan_instances(todo, binding.config, options, steer_fn=binding.steer_fn, distance_fn=binding.distance_fn,
                        on_result=finished)
-    with no_interrupt():
+    with deferred_interrupt():
         return save(rows)
 
 
@@ -259,6 +245,7 @@ def check_devices(devices: Optional[int]) -> None:
 @cli_main()
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    compile_cache.configure(args.compile_cache)
     distributed.initialize()  # several processes: before any backend starts
     part = distributed.part_suffix()
     try:

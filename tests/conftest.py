@@ -5,13 +5,21 @@ bare ``@pytest.mark.skip``, an ``importorskip`` of a module nobody declared) fai
 with exit status 1, after the normal report. ``LDH_FORBID_SKIPS`` (comma-separated reason
 prefixes) turns declared skips into failures too: CI installs the ``baselines`` extra and
 forbids its skip, so a green CI run shows that the OMPL tests ran.
+
+The run shares one persistent compilation cache (:mod:`ldh_jax.compile_cache`), empty at
+its start: a command-line test's subprocess loads the kernels that earlier tests compiled
+instead of compiling them again. ``LDH_JAX_COMPILE_CACHE`` set by the caller is kept.
 """
 
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 
 import pytest
+
+from ldh_jax import compile_cache
 
 # Reason prefix -> what is missing and how to get it.
 DECLARED_SKIPS = {
@@ -21,6 +29,19 @@ DECLARED_SKIPS = {
 }
 
 _skips: list[tuple[str, str]] = []  # (test id, reason)
+_own_cache: list[str] = []  # the run's cache folder, when this run made it
+
+
+def pytest_configure(config):
+    if not os.environ.get(compile_cache.ENV):
+        _own_cache.append(tempfile.mkdtemp(prefix="ldh_jax_xla_"))
+        os.environ[compile_cache.ENV] = _own_cache[0]  # for the subprocesses too
+    compile_cache.configure()
+
+
+def pytest_unconfigure(config):
+    for folder in _own_cache:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _reason(report) -> str:

@@ -131,10 +131,64 @@ def test_ctrl_c_keeps_every_finished_map_and_a_rerun_resumes(tmp_path, capsys):
     # Changed settings are refused; the same command plans only the map that is left.
     assert "seed" in _bad(tmp_path, capsys, *args[:-5], "--seed", "4", "--out", str(out))
     assert main(args) == 0
-    assert "solved 3/4 maps (3 from an earlier run)" in capsys.readouterr().out
+    printed = capsys.readouterr()
+    assert "solved 3/4 maps (3 from an earlier run)" in printed.out
+    assert printed.err.splitlines()[0].startswith("resuming: 3 of 4 maps kept from an earlier run"), printed.err
     rows = list(csv.DictReader(open(out / "results.csv")))
     assert [r["map"] for r in rows] == [f"easy_{k}" for k in range(3)] + [hard.name]
     assert rows[-1]["reason"] == "capacity" and float(rows[-1]["map_seconds"]) > 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["maps"] == 4 and summary["resumed"] == 3
     assert (out / "solutions" / "easy_0.yaml").read_text() == before
+
+
+def test_ctrl_c_during_a_compilation_exits_130_and_keeps_the_finished_maps(tmp_path):
+    """SIGINT while XLA compiles the second batch's kernel (a new robot count, a cold cache)."""
+    import signal
+    import threading
+    import time
+
+    from ldh_jax.generate import generate_maps
+
+    maps = tmp_path / "maps"
+    for k in range(2):  # the first batch: 2 robots, solved in its first chunk
+        save_instance(easy_instance(f"easy_{k}"), maps / f"easy_{k}.yaml")
+    hard = generate_maps(4, 0.1, 1, 0)[0]  # the second batch: 4 robots, a kernel of its own
+    save_instance(hard, maps / f"{hard.name}.yaml")
+    out = tmp_path / "out"
+    env = {**os.environ, "JAX_LOG_COMPILES": "1", "LDH_JAX_COMPILE_CACHE": str(tmp_path / "cold")}
+    cmd = [sys.executable, "-m", "ldh_jax.plan", str(maps), "--capacity", "2048", "--max-iterations", "100000",
+           "--time-limit", "0", "--seed", "3", "--out", str(out), "--no-progress"]
+    outer = signal.signal(signal.SIGINT, signal.default_int_handler)  # see the test above
+    try:
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    finally:
+        signal.signal(signal.SIGINT, outer)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
+    reader.start()
+
+    def rows() -> int:
+        path = out / "results.csv"
+        return len(list(csv.DictReader(open(path)))) if path.exists() else 0
+
+    deadline = time.monotonic() + 300
+    seen = None
+    while time.monotonic() < deadline and proc.poll() is None:
+        if seen is None and rows() == 2:
+            seen = len(lines)  # the first batch is written; the next compilation is the second batch's
+        if seen is not None and any("Compiling jit(run_chunk)" in line for line in lines[seen:]):
+            break
+        time.sleep(0.02)
+    assert proc.poll() is None and seen is not None, "".join(lines[-50:])
+    time.sleep(0.5)  # past the lowering (0.3 s here), inside XLA's compile (1.5 s here)
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=120)
+    reader.join(timeout=10)
+    err = "".join(lines)
+    assert proc.returncode == 130, (proc.returncode, err[-3000:])
+    assert "Traceback" not in err and "interrupted" in lines[-1], err[-3000:]
+    kept = list(csv.DictReader(open(out / "results.csv")))
+    assert [r["map"] for r in kept] == ["easy_0", "easy_1"] and all(r["success"] == "1" for r in kept)
+    assert sorted(os.listdir(out / "solutions")) == ["easy_0.yaml", "easy_1.yaml"]
+    assert not [f for f in os.listdir(out) if ".tmp" in f]

@@ -70,7 +70,7 @@ from tqdm.auto import tqdm
 from ldh_jax.distributed import (
     batch_sharding, gather_batch, local_mesh, num_shards, pad_batch, padded_size, replicate, shard_batch, slot_block,
 )
-from ldh_jax.errors import InputError
+from ldh_jax.errors import InputError, check_interrupt
 from ldh_jax.planner.config import EngineConfig, PlannerConfig, PlanOptions, plan_options
 from ldh_jax.planner import nn_index
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
@@ -373,7 +373,7 @@ def _collect(batch: Batch, instances, ledger: Ledger, config: PlannerConfig, opt
     out_of_time = options.batch_time_limit is not None and elapsed >= options.batch_time_limit
     done = batch.live & (solved | (iters >= ledger.iterations[maps]) | (count >= config.capacity)
                          | (ledger.spent[maps] >= ledger.seconds[maps]) | out_of_time)
-    prefix = prefix_for(int(count.max()), config.capacity, config.tier_base)
+    prefix = prefix_for(int(count.max()), config.capacity, config.tier_base, config.tier_growth)
     finished = []
     for s in np.flatnonzero(done):
         trees = without_caches(batch.trees)  # the caches are the planner's, not part of a result
@@ -418,7 +418,7 @@ def _schedule(batch: Batch, ledger: Ledger, step_time: dict, clock: Clock, optio
     # The most nodes one call adds; with several per step (policy extensions), a guess past which
     # a map waits for the next call (rrt.expand): one full iteration plus 16 nodes a step.
     grown = steps if config.nodes_per_step == 1 else min(steps * config.nodes_per_step, config.nodes_per_step + 16 * steps)
-    prefix = prefix_for(most + grown, config.capacity, config.tier_base)
+    prefix = prefix_for(most + grown, config.capacity, config.tier_base, config.tier_growth)
     room = (prefix - most) // grown if prefix < config.capacity else INT32_MAX
     left = -(-int((ledger.iterations[batch.slots[live]] - batch.iters[live]).max()) // steps)
     calls = min(room, left, engine.max_chunk_steps // steps)
@@ -517,6 +517,7 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
     bar = tqdm(total=len(instances), desc=f"N={instances[0].num_robots}", unit="map", disable=not options.progress,
                file=sys.stderr)
     while True:
+        check_interrupt()  # a Ctrl-C that a callback swallowed still ends the call here
         batch, finished = _collect(batch, instances, ledger, config, options, clock, mesh)
         for m, res in finished:
             results[m] = res

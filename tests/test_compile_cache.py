@@ -1,0 +1,62 @@
+"""The persistent compilation cache: where it lives, how to move or disable it, and that a
+second process loads the planner's kernels from it instead of compiling them again."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+
+from ldh_jax import compile_cache
+from ldh_jax.problem import save_instance
+from planner_cases import easy_instance
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def test_the_setting_the_environment_and_the_default_in_that_order(monkeypatch, tmp_path):
+    monkeypatch.delenv(compile_cache.ENV, raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    default = compile_cache.resolve()
+    assert default == os.path.join(str(tmp_path / "xdg"), "ldh_jax", "xla", compile_cache.machine_tag())
+    assert "jax" in compile_cache.machine_tag() and compile_cache.machine_tag() == compile_cache.machine_tag()
+    monkeypatch.setenv(compile_cache.ENV, str(tmp_path / "env"))
+    assert compile_cache.resolve() == str(tmp_path / "env")
+    assert compile_cache.resolve(str(tmp_path / "flag")) == str(tmp_path / "flag")  # the flag wins
+    assert compile_cache.resolve("off") is None and compile_cache.resolve("OFF") is None
+    monkeypatch.setenv(compile_cache.ENV, "off")
+    assert compile_cache.resolve() is None
+    assert compile_cache.resolve(str(tmp_path / "flag")) == str(tmp_path / "flag")
+
+
+def _plan(maps: str, out: str, *extra: str, env: dict) -> list[dict]:
+    cmd = [sys.executable, "-m", "ldh_jax.plan", maps, "--capacity", "256", "--max-iterations", "300", "--seed", "1",
+           "--time-limit", "0", "--batch", "2", "--out", out, "--no-progress", *extra]
+    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    with open(os.path.join(out, "results.csv")) as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_a_second_run_loads_every_kernel_from_the_cache_and_plans_the_same(tmp_path):
+    maps = tmp_path / "maps"
+    for k in range(2):
+        save_instance(easy_instance(f"easy_{k}"), maps / f"easy_{k}.yaml")
+    cache = tmp_path / "cache"
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", compile_cache.ENV: str(cache)}
+    first = _plan(str(maps), str(tmp_path / "a"), env=env)
+    entries = compile_cache.entries(str(cache))
+    assert any(name.startswith("jit_run_chunk") for name in entries), entries  # the planner's kernel is kept
+    second = _plan(str(maps), str(tmp_path / "b"), env=env)
+    assert compile_cache.entries(str(cache)) == entries  # nothing compiled anew: every kernel came from the cache
+    same = ("map", "success", "iterations", "nodes", "cost")
+    assert [[r[k] for k in same] for r in second] == [[r[k] for k in same] for r in first]
+    # The flag moves the cache, and "off" keeps every folder untouched.
+    moved = tmp_path / "moved"
+    _plan(str(maps), str(tmp_path / "c"), "--compile-cache", str(moved), env=env)
+    assert compile_cache.entries(str(moved)) and compile_cache.entries(str(cache)) == entries
+    bare = {k: v for k, v in env.items() if k != compile_cache.ENV}
+    _plan(str(maps), str(tmp_path / "d"), "--compile-cache", "off", env={**bare, "XDG_CACHE_HOME": str(tmp_path / "x")})
+    assert compile_cache.entries(str(cache)) == entries
+    assert not (tmp_path / "x").exists()  # the default folder is never made
