@@ -9,8 +9,10 @@ chunk's time over the maps live in it; compilation apart), so a map's budget doe
 depend on the batch it shares; an OMPL map runs alone in its worker process for the same
 time. Time budgets depend on the machine; ``--max-iterations`` budgets do not. Every
 solution is validated before it is written, and each cell's rows go to
-``OUT/cells/<planner>_<config>_<variant>.csv``. A rerun skips cells whose file exists, so an
-interrupted evaluation resumes where it stopped (changed settings are refused). At the end
+``OUT/cells/<planner>_<config>_<variant>.csv``; while a planner cell runs, each map's row goes
+to the cell's ``.partial.csv`` as the map finishes. A rerun skips cells whose file exists and
+plans only the maps a partial cell lacks, so an interrupted evaluation resumes where it
+stopped, its first line says what it kept, and changed settings are refused. At the end
 ``OUT/results.csv``, ``OUT/summary.md`` and ``OUT/fig3.png`` are (re)built from all cells,
 and the summary table is printed; ``python -m experiments.claims OUT`` sets them beside the
 paper's claims.
@@ -33,12 +35,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import glob
 import os
 import sys
 import time
 from typing import Callable
 
+from ldh_jax import compile_cache
 from ldh_jax.errors import InputError, cli_main
+from ldh_jax.fileio import deferred_interrupt
 from ldh_jax.generate import EVAL_SEED, generate_maps
 from ldh_jax.problem import Instance, save_instance
 from ldh_jax.results import guard_settings, read_results, write_results
@@ -58,17 +63,23 @@ BASELINES = {"ompl-rrt": "rrt", "ompl-sst": "sst"}
 PLANNERS = ("joint", "sequential")
 
 
+# The defaults are the README's main job, a first run in minutes: the paper's headline pair (NONE, BOTH),
+# the trivial control (BOTH-analytic), the project's BOTH+-safe and the policy alone (POLICY-safe); the
+# paper's STEER and DISTANCE ablations are in both protocols.
+MAIN_JOB_VARIANTS = ("NONE", "BOTH", "BOTH-analytic", "BOTH+-safe", "POLICY-safe")
+
+
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
     robots: tuple[int, ...] = (4, 8)
     densities: tuple[float, ...] = (0.1,)
     maps: int = 3  # per config
-    variants: tuple[str, ...] = VARIANTS  # variants of ``planner``
+    variants: tuple[str, ...] = MAIN_JOB_VARIANTS  # variants of ``planner``
     baselines: tuple[str, ...] = ()  # OMPL peers, at the ``side_robots`` counts
     planner: str = "joint"
     sequential: tuple[str, ...] = ()  # sequential-planner variants run beside the joint ones, at ``side_robots``
     side_robots: tuple[int, ...] | None = None  # robot counts of the sequential and OMPL cells; None: all
-    time_limit: float = 15.0  # seconds of its own share of the machine per map (map_seconds)
+    time_limit: float = 3.0  # seconds of its own share of the machine per map (map_seconds)
     max_iterations: int | None = None
     seed: int = EVAL_SEED  # of the maps and of the planner's RNG
     batch: int = 100
@@ -212,7 +223,8 @@ def variant_binding(variant: str, capacity: int, learned: Callable[[], tuple]):
 
 
 def run_planner_cell(cfg: EvalConfig, insts: list[Instance], planner: str, variant: str, out: str, cfgname: str,
-                     cache: dict, progress: bool) -> list[dict]:
+                     cache: dict, progress: bool, partial: str) -> list[dict]:
+    """The cell's rows; ``partial`` holds the finished maps' rows while it runs (:func:`partial_path`)."""
     from ldh_jax.plan import result_rows
 
     binding = variant_binding(variant, cfg.capacity, lambda: _heads(cfg, cache))
@@ -221,12 +233,37 @@ def run_planner_cell(cfg: EvalConfig, insts: list[Instance], planner: str, varia
         from ldh_jax.sequential import plan_sequential as plan
     else:
         from ldh_jax.planner import plan_instances as plan
-    results = plan(insts, binding.config, plan_options(cfg, progress), steer_fn=binding.steer_fn,
-                   distance_fn=binding.distance_fn)
-    rows = result_rows(insts, results, sol_dir, out, variant=variant, seed=cfg.seed, planner=planner)
-    for r in rows:
-        r["config"] = cfgname
-    return rows
+    # Each finished map's row goes to the cell's partial file at once, so an interrupted cell
+    # keeps its finished maps and a rerun plans only the others.
+    rows = read_results(partial) if os.path.exists(partial) else []
+    kept = {r["map"] for r in rows}
+    todo = [inst for inst in insts if inst.name not in kept]
+    if kept:
+        print(f"[resume] {planner} {cfgname} {variant}: {len(kept)} of {len(insts)} maps kept from an earlier run",
+              file=sys.stderr, flush=True)
+
+    def finished(i: int, result) -> None:
+        with deferred_interrupt():  # the solution and the row that names it, both or neither
+            row, = result_rows([todo[i]], [result], sol_dir, out, variant=variant, seed=cfg.seed, planner=planner)
+            rows.append({**row, "config": cfgname})
+            write_results(partial, rows)
+
+    if todo:
+        if planner == "sequential":  # it reports every map at the end of its call
+            results = plan(todo, binding.config, plan_options(cfg, progress), steer_fn=binding.steer_fn,
+                           distance_fn=binding.distance_fn)
+            for i, result in enumerate(results):
+                finished(i, result)
+        else:
+            plan(todo, binding.config, plan_options(cfg, progress), steer_fn=binding.steer_fn,
+                 distance_fn=binding.distance_fn, on_result=finished)
+    order = {inst.name: i for i, inst in enumerate(insts)}
+    return sorted(rows, key=lambda r: order[r["map"]])
+
+
+def partial_path(cell: str) -> str:
+    """Where a planner cell keeps the rows of its finished maps until the cell is whole."""
+    return cell[:-4] + ".partial.csv"
 
 
 def run_baseline_cell(cfg: EvalConfig, paths: list[str], name: str, out: str, cfgname: str) -> list[dict]:
@@ -270,6 +307,11 @@ def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=
 
         ompl.require_ompl()
     check_settings(cfg, out)
+    kept = folder_rows(out)
+    partial = sorted(glob.glob(os.path.join(out, "cells", "*.partial.csv")))
+    if kept or partial:  # the first line of a rerun
+        log(f"resuming: {len(kept)} rows of finished cells and {sum(len(read_results(p)) for p in partial)} of "
+            f"unfinished ones kept from an earlier run in {out}")
     import jax
 
     from ldh_jax import distributed
@@ -304,8 +346,11 @@ def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=
                 elif planner == "rollout":
                     rows = run_policy_cell(cfg, insts, variant, out, cfgname, cache)
                 else:
-                    rows = run_planner_cell(cfg, insts, planner, variant, out, cfgname, cache, progress)
+                    rows = run_planner_cell(cfg, insts, planner, variant, out, cfgname, cache, progress,
+                                            partial_path(path))
                 write_results(path, rows)
+                if os.path.exists(partial_path(path)):
+                    os.remove(partial_path(path))
                 solved = sum(int(r["success"]) for r in rows)
                 log(f"[done] {planner} {cfgname} {label}: {solved}/{len(rows)} solved in {time.perf_counter() - t0:.1f}s")
                 all_rows += read_results(path)
@@ -329,17 +374,16 @@ def budget_line(cfg: EvalConfig) -> str:
 
 
 def folder_rows(out: str) -> list[dict]:
-    import glob
     import re
 
     part = re.compile(r"\.\d+of\d+\.csv$")  # a multi-host part, merged into its cell file
-    paths = [p for p in sorted(glob.glob(os.path.join(out, "cells", "*.csv"))) if not part.search(p)]
+    paths = [p for p in sorted(glob.glob(os.path.join(out, "cells", "*.csv")))
+             if not part.search(p) and not p.endswith(".partial.csv")]  # unfinished cells wait for a rerun
     return [r for p in paths for r in read_results(p)]
 
 
 def merged_parts(path: str) -> list[dict] | None:
     """The rows of a cell that P processes planned in parts (``X.<p>ofP.csv``), once all exist."""
-    import glob
 
     parts = glob.glob(glob.escape(path[:-4]) + ".*of*.csv")
     if not parts:
@@ -377,8 +421,8 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
     ap.add_argument("--protocol", choices=sorted(PROTOCOLS), default=None,
                     help="preset: paper (6 configs, 100 maps, 600 s per map) or cpu (8 configs with 32 robots, 25 "
                          "maps, 8 s per map); flags given explicitly override it")
-    ap.add_argument("--robots", type=int, nargs="+")
-    ap.add_argument("--density", type=float, nargs="+", dest="densities")
+    ap.add_argument("--robots", type=int, nargs="+", help="robot counts")
+    ap.add_argument("--density", type=float, nargs="+", dest="densities", help="obstacle densities")
     ap.add_argument("--maps", type=int, help="maps per config (paper: 100)")
     ap.add_argument("--variants", nargs="+",
                     help="NONE STEER DISTANCE BOTH (the paper's), STEER+ BOTH+ (with policy extensions; -L<n> -G<n> "
@@ -388,7 +432,7 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
     ap.add_argument("--baselines", nargs="*", default=None,
                     help="ompl-rrt ompl-sst (needs pip install -e .[baselines]); default: the protocol's, else both "
                          "when the extra is installed and there is a --time-limit; give the flag with no names for none")
-    ap.add_argument("--planner", choices=PLANNERS)
+    ap.add_argument("--planner", choices=PLANNERS, help="joint (the batched RRT) or sequential (robot by robot)")
     ap.add_argument("--sequential", nargs="*", default=None,
                     help="sequential-planner variants run beside the joint ones (paper/cpu: NONE BOTH)")
     ap.add_argument("--side-robots", type=int, nargs="+",
@@ -396,18 +440,20 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
     ap.add_argument("--time-limit", type=float,
                     help="seconds of its own share of the machine per map (map_seconds; paper: 600); "
                          "machine-dependent, unlike --max-iterations")
-    ap.add_argument("--max-iterations", type=int)
+    ap.add_argument("--max-iterations", type=int,
+                    help="expansions per map (results identical for a seed on any batch or device count)")
     ap.add_argument("--seed", type=int, help=f"maps and planner RNG (default {EVAL_SEED}, held out from training)")
     ap.add_argument("--batch", type=int, help="maps per batched call (does not change a map's budget)")
-    ap.add_argument("--capacity", type=int)
+    ap.add_argument("--capacity", type=int, help="tree nodes per map")
     ap.add_argument("--steer", default=None, help="steer checkpoint (default: the shipped head)")
     ap.add_argument("--distance", default=None, help="distance checkpoint (default: the shipped head)")
     ap.add_argument("--workers", type=int, help="OMPL worker processes (default: one per core)")
     ap.add_argument("--devices", type=int, default=None, help="local devices to shard maps over (default: all)")
     ap.add_argument("--nn", default=None, choices=("brute", "ahead", "index"),
                     help="nearest-node search (same plans; default: per backend)")
-    ap.add_argument("--out", default="runs/eval")
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--out", default="runs/eval", help="output folder (resumable)")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bars")
+    compile_cache.add_argument(ap)
     a = ap.parse_args(argv)
     fields = {f.name for f in dataclasses.fields(EvalConfig)}
     given = {k: tuple(v) if isinstance(v, list) else v for k, v in vars(a).items() if k in fields and v is not None}
@@ -423,6 +469,8 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
 def main(argv=None) -> int:
     cfg, a = parse_args(argv)
     from ldh_jax import distributed
+
+    compile_cache.configure(a.compile_cache)
     from ldh_jax.plan import check_devices
 
     distributed.initialize()  # several processes (Slurm, mpirun, JAX_* variables): before any backend

@@ -1,6 +1,7 @@
 """Tiny end-to-end runs of the evaluation and the beta sweep (analytic heuristics)."""
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -40,12 +41,47 @@ def test_evaluate_is_resumable_and_validates(tmp_path, heads):
     # A rerun skips every finished cell and gives the same table.
     logs.clear()
     again = evaluate.evaluate(cfg, str(tmp_path), progress=False, log=logs.append, heads=heads)
-    assert all(line.startswith("[skip]") for line in logs)
+    assert logs[0] == f"resuming: 6 rows of finished cells and 0 of unfinished ones kept from an earlier run in {tmp_path}"
+    assert all(line.startswith("[skip]") for line in logs[1:])
     assert [r["nodes"] for r in again] == [r["nodes"] for r in rows]
     # ... but refuses to mix cells made under another time limit.
     with pytest.raises(evaluate.InputError, match="time_limit"):
         evaluate.evaluate(evaluate.EvalConfig(**{**cfg.__dict__, "time_limit": 10}), str(tmp_path),
                           progress=False, log=logs.append, heads=heads)
+
+
+def test_an_interrupted_cell_keeps_its_finished_maps_and_a_rerun_plans_only_the_others(tmp_path, heads, monkeypatch,
+                                                                                       capsys):
+    import ldh_jax.plan
+
+    cfg = evaluate.EvalConfig(robots=(2,), densities=(0.1,), maps=2, variants=("BOTH",), time_limit=0,
+                              max_iterations=300, capacity=2048, seed=0)
+    whole = evaluate.evaluate(cfg, str(tmp_path / "whole"), progress=False, log=lambda _: None, heads=heads)
+    real, calls = ldh_jax.plan.result_rows, []
+
+    def interrupted_after_one(*args, **kwargs):  # Ctrl-C as the second map finishes
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(ldh_jax.plan, "result_rows", interrupted_after_one)
+    out = tmp_path / "cut"
+    with pytest.raises(KeyboardInterrupt):
+        evaluate.evaluate(cfg, str(out), progress=False, log=lambda _: None, heads=heads)
+    partial = evaluate.partial_path(evaluate.cell_path(str(out), "joint", "n2_d10", "BOTH"))
+    kept = [r["map"] for r in evaluate.read_results(partial)]
+    assert len(kept) == 1 and not os.path.exists(partial[:-len(".partial.csv")] + ".csv")
+    assert not (out / "results.csv").exists()  # an unfinished cell is not a result yet
+    monkeypatch.setattr(ldh_jax.plan, "result_rows", real)
+    capsys.readouterr()
+    logs = []
+    rows = evaluate.evaluate(cfg, str(out), progress=False, log=logs.append, heads=heads)
+    assert logs[0] == f"resuming: 0 rows of finished cells and 1 of unfinished ones kept from an earlier run in {out}"
+    assert "[resume] joint n2_d10 BOTH: 1 of 2 maps kept from an earlier run" in capsys.readouterr().err
+    assert not os.path.exists(partial)
+    same = ("map", "success", "iterations", "nodes", "cost")
+    assert [[r[k] for k in same] for r in rows] == [[r[k] for k in same] for r in whole]
 
 
 def test_an_iteration_budget_runs_no_ompl_peers_by_default_and_refuses_them_up_front(tmp_path, monkeypatch):
@@ -137,9 +173,10 @@ def test_protocols_set_the_papers_design_and_explicit_flags_override_them():
     assert four == joint + [("sequential", "NONE"), ("sequential", "BOTH"),
                                                                  ("ompl", "ompl-rrt"), ("ompl", "ompl-sst")]
     assert evaluate.cells_of(cfg, 16) == joint
-    plain, _ = evaluate.parse_args(["--robots", "2", "--baselines"])  # no protocol: the old defaults
-    assert (plain.robots, plain.densities, plain.maps, plain.time_limit, plain.sequential) == ((2,), (0.1,), 3, 15.0, ())
-    assert evaluate.cells_of(plain, 2) == [("joint", v) for v in evaluate.VARIANTS]
+    plain, _ = evaluate.parse_args(["--robots", "2", "--baselines"])  # no protocol: the main job's defaults
+    assert (plain.robots, plain.densities, plain.maps, plain.time_limit, plain.sequential) == ((2,), (0.1,), 3, 3.0, ())
+    assert evaluate.cells_of(plain, 2) == [("joint", "NONE"), ("joint", "BOTH"), ("joint", "BOTH-analytic"),
+                                           ("joint", "BOTH+-safe"), ("rollout", "POLICY-safe")]
 
 
 def test_evaluate_refuses_a_folder_made_under_the_batch_clock(tmp_path):
