@@ -1,8 +1,10 @@
 """Runs in a subprocess with 2 forced CPU devices: plans at a capacity past the search-ahead threshold.
 
 ``python tests/sharding_extend_worker.py OUT.json`` (XLA_FLAGS must force >= 2 host devices before
-JAX starts). For BOTH+ (analytic heads, policy extensions) and the paper's NONE, the same maps on
-1 and 2 devices: writes each map's (success, iterations, nodes, tree digest) per device count.
+JAX starts). The same maps on 1 and 2 devices: BOTH+ (analytic heads, policy extensions) at
+capacity 4096, and the paper's NONE and BOTH (the shipped heads) at the default capacity, where the
+search-ahead pass and the heads' encoding cache run. Writes each map's (success, iterations,
+nodes, tree digest) per device count, and whether the learned trees held encoding caches.
 """
 
 from __future__ import annotations
@@ -15,8 +17,10 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jax  # noqa: E402
 
+from ldh_jax import heads  # noqa: E402
 from ldh_jax.generate import generate_maps  # noqa: E402
 from ldh_jax.planner import EngineConfig, PlannerConfig, analytic_heuristics, bind_variant, plan_instances  # noqa: E402
+from ldh_jax.planner.rrt import cacheable  # noqa: E402
 from paper_golden import tree_digest  # noqa: E402
 
 
@@ -25,12 +29,19 @@ def main(path: str) -> None:
     steer, dist = analytic_heuristics()
     maps = generate_maps(4, 0.1, 3, 0)
     out = {}
-    for variant, iterations in (("BOTH+", 200), ("NONE", 2400)):
-        b = bind_variant(variant, PlannerConfig(capacity=4096), steer, dist)
+    cases = [("BOTH+", 200, PlannerConfig(capacity=4096), (steer, dist), maps),
+             ("NONE", 2400, PlannerConfig(), (None, None), maps),
+             ("BOTH", 3200, PlannerConfig(), (heads.load_steer(), heads.load_distance()), generate_maps(8, 0.2, 2, 0))]
+    for variant, iterations, config, (s, h), instances in cases:
+        b = bind_variant(variant, config, s, h)
         for d in (1, 2):
-            res = plan_instances(maps, b.config, max_iterations=iterations, progress=False,
-                                 engine=EngineConfig(devices=d), steer_fn=b.steer_fn, distance_fn=b.distance_fn)
+            cached = []
+            res = plan_instances(instances, b.config, max_iterations=iterations, progress=False,
+                                 engine=EngineConfig(devices=d), steer_fn=b.steer_fn, distance_fn=b.distance_fn,
+                                 log=cached.append)
             out[f"{variant}/{d}"] = [[r.success, r.iterations, r.nodes, tree_digest(r.tree)] for r in res]
+            out[f"{variant}/{d}/log"] = cached
+        out[f"{variant}/cacheable"] = [s is not None and cacheable(s), h is not None and cacheable(h)]
     with open(path, "w") as fh:
         json.dump(out, fh)
 

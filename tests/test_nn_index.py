@@ -263,12 +263,15 @@ def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, b
         monkeypatch.setattr(nn_index, "ahead_slack", lambda n: 1e6)
     if tile is not None:
         monkeypatch.setattr(nn_index, "AHEAD_TILE", tile)
-    jax.clear_caches()  # a kernel compiled with the other bound or tile must not be reused
+    patched = bound == "useless" or tile is not None
+    if patched:
+        jax.clear_caches()  # a kernel compiled with the other bound or tile must not be reused
     maps, config, kw = _seed_run(variant)
     plain = _brute_plans(variant)
     ahead = plan_instances(maps, config, engine=EngineConfig(nn="ahead", ahead_steps=16, ahead_min_prefix=0,
                                                            ahead_rows=rows, steps_per_call=40), **kw)
-    jax.clear_caches()
+    if patched:
+        jax.clear_caches()  # nor may a later test reuse this one's
     assert max(r.nodes for r in plain) > 256, "the trees should pass a tier change"
     _same_plans(plain, ahead)
 

@@ -119,13 +119,14 @@ def share_maps():
 
 def test_a_map_gets_the_same_share_alone_and_in_a_batch_of_8(share_maps):
     cfg = bind_variant("NONE", SHARE).config
-    # 6144 expansions: enough chunk time that the host's fixed work per call (about 0.1-0.5 s,
-    # more on a loaded machine) cannot outweigh it now that a step takes ~0.05 ms.
-    kw = dict(seed=0, max_iterations=6144, progress=False)
+    # 16384 expansions: enough chunk time that the host's fixed work per call (about 0.1-0.5 s,
+    # more on a loaded machine, as under the suite's two workers) cannot outweigh it now that a
+    # step takes ~0.05 ms.
+    kw = dict(seed=0, max_iterations=16384, progress=False)
     t0 = time.perf_counter()
     batch = plan_instances(share_maps, cfg, **kw)
     wall = time.perf_counter() - t0
-    assert all(r.reason == "max_iterations" and r.iterations == 6144 for r in batch)  # lock-step to the end
+    assert all(r.reason == "max_iterations" and r.iterations == 16384 for r in batch)  # lock-step to the end
     (alone,) = plan_instances(share_maps[:1], cfg, **kw)
     _same(alone, batch[0])
     # Batching does not speed up a CPU, so the same work costs about the same share (loose:

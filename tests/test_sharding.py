@@ -161,9 +161,11 @@ def test_two_processes_plan_their_own_maps_and_merge_to_the_single_process_resul
     from ldh_jax.plan import main as plan_main
 
     maps = tmp_path / "maps"
-    for inst in [easy_instance(f"easy_{k}") for k in range(2)] + generate_maps(2, 0.1, 1, 0):
+    for inst in [easy_instance(f"easy_{k}") for k in range(2)] + generate_maps(4, 0.1, 1, 0):
         save_instance(inst, maps / f"{inst.name}.yaml")
-    args = [str(maps), "--max-iterations", "120", "--capacity", "256", "--no-progress"]
+    # The default capacity, and a 4-robot map that plain RRT does not solve in 3,000 iterations:
+    # its tree passes the search-ahead threshold, the path users reach at real sizes.
+    args = [str(maps), "--max-iterations", "3000", "--no-progress"]
     codes, logs = run_processes("ldh_jax.plan", args, tmp_path / "multi")
     assert codes == [0, 0], logs
     assert "process 1 of 2" in logs[1]
@@ -174,6 +176,7 @@ def test_two_processes_plan_their_own_maps_and_merge_to_the_single_process_resul
     multi, single = (read_results(tmp_path / d / "results.csv") for d in ("multi", "single"))
     keys = ("map", "success", "reason", "iterations", "nodes", "cost", "solution")
     assert [[r[k] for k in keys] for r in multi] == [[r[k] for k in keys] for r in single]
+    assert int(multi[-1]["nodes"]) > 1024 and multi[-1]["reason"] == "max_iterations"  # a search prefix of 2048
     summary = json.loads((tmp_path / "multi" / "summary.json").read_text())
     assert summary["processes"] == 2 and summary["maps"] == 3
     assert summary["map_seconds"] == pytest.approx(sum(float(r["map_seconds"]) for r in multi), rel=1e-3, abs=1e-5)

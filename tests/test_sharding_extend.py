@@ -1,4 +1,4 @@
-"""Two forced CPU devices at sizes where the search-ahead path and the policy extensions run.
+"""Two forced CPU devices at sizes where the search-ahead path, the encoding cache and the policy extensions run.
 
 Before ``lazy.varying``, a ``while_loop`` whose initial carry held fresh zeros (``only_if``,
 the extension's rollout) failed to trace under ``shard_map``: its carry types did not match.
@@ -14,7 +14,7 @@ import sys
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
-def test_both_plus_and_none_plan_the_same_on_two_devices_past_the_ahead_threshold(tmp_path):
+def test_both_plus_none_and_learned_both_plan_the_same_on_two_devices_past_the_ahead_threshold(tmp_path):
     out = tmp_path / "out.json"
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()
@@ -22,7 +22,12 @@ def test_both_plus_and_none_plan_the_same_on_two_devices_past_the_ahead_threshol
                           cwd=os.path.dirname(HERE), env=env, capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.loads(out.read_text())
-    for variant in ("BOTH+", "NONE"):
+    for variant in ("BOTH+", "NONE", "BOTH"):
         assert res[f"{variant}/1"] == res[f"{variant}/2"], variant
+    # BOTH with the shipped heads at the default capacity: split heads, so each tree keeps their
+    # node encodings (the engine logs when it turns that cache off), and trees past the ahead threshold.
+    assert res["BOTH/cacheable"] == [True, True]
+    assert not any("cache off" in line for d in (1, 2) for line in res[f"BOTH/{d}/log"])
+    assert max(r[2] for r in res["BOTH/1"]) > 1024
     assert max(r[2] for r in res["BOTH+/1"]) > 1024 - 64  # trees past the first tier: the ahead pass ran
     assert max(r[2] for r in res["NONE/1"]) > 1024  # a prefix of 2048: the search-ahead path

@@ -35,12 +35,18 @@ class PlannerConfig:
     num_controls: int = struct.field(pytree_node=False, default=10)  # M, ApproxSteer candidates
     edge_margin: float = struct.field(pytree_node=False, default=1e-4)  # clearance [m] so the validator agrees
     tier_base: int = struct.field(pytree_node=False, default=1024)  # smallest nearest-neighbour prefix
+    # Each prefix tier this many times the last: 4 compiles about a third fewer kernels than 2 at the same step
+    # time (experiments.bench_compile, docs/results/bench/compile.json).
+    tier_growth: int = struct.field(pytree_node=False, default=4)
     # Beside the paper (0 and False there): see ldh_jax.planner.extend.
     extend_steps: int = struct.field(pytree_node=False, default=0)  # L: an H_s pick rolls the policy out up to L steps
     extend_goal_steps: int = struct.field(pytree_node=False, default=0)  # L_g: the same toward the goal (0: L)
     stall_steps: int = 100  # an extension stops after this many steps without getting nearer its target
     truncate: bool = struct.field(pytree_node=False, default=False)  # a rejected edge keeps its longest valid prefix
     park: bool = struct.field(pytree_node=False, default=False)  # in a goal extension, robots home brake to rest
+    # Heads evaluated map by map (rrt.head_call): plans independent of batch size and device count, at some
+    # cost in speed; False: one batched product per call (last-bit differences between batch sizes).
+    invariant_heads: bool = struct.field(pytree_node=False, default=True)
     observation: ObservationConfig = struct.field(pytree_node=False, default_factory=ObservationConfig)
 
     def check(self) -> "PlannerConfig":
@@ -58,6 +64,8 @@ class PlannerConfig:
                              f"{self.extend_goal_steps}, {self.policy_dt}")
         if self.extend_goal_steps and not self.extend_steps:
             raise ValueError("extend_goal_steps needs extend_steps > 0")
+        if self.tier_growth < 2:
+            raise ValueError(f"tier_growth must be >= 2, got {self.tier_growth}")
         if self.tier_base < self.k_nearest:
             raise ValueError(f"tier_base {self.tier_base} must be >= k_nearest={self.k_nearest}")
         return self

@@ -43,6 +43,7 @@ from ldh_jax.observation import observe
 from ldh_jax.planner import nn_index
 from ldh_jax.planner.ahead import search_columns
 from ldh_jax.planner.config import PlannerConfig
+from ldh_jax.planner.heuristics import head_call
 from ldh_jax.planner.lazy import only_if, varying
 from ldh_jax.planner.tree import Tree, table_column, table_fields
 from ldh_jax.problem import Problem
@@ -89,14 +90,11 @@ def truncate_edge(x0, u, dt, t0, check: EdgeCheck, config: PlannerConfig):
     return x1s[best], taus[best], jnp.any(oks)
 
 
-def _policy(steer_fn: SteerFn, x, x_rand, problem: Problem, obs_cfg) -> jax.Array:
-    """H_s of every robot at x [N, 4] toward x_rand: u [N, 2] (``steer_fn`` a pytree, e.g. a Partial).
-
-    Batched over maps it runs map by map (``sequential_vmap``): XLA:CPU's matrix products
-    round differently at other row counts, and a map's plan must not depend on its batch.
-    """
-    at = jax.custom_batching.sequential_vmap(lambda fn, x, g, p: fn(observe(x, g, p, obs_cfg)))
-    return at(steer_fn, x, x_rand, problem)
+def _policy(steer_fn: SteerFn, x, x_rand, problem: Problem, config: PlannerConfig) -> jax.Array:
+    """H_s of every robot at x [N, 4] toward x_rand: u [N, 2] (``steer_fn`` a pytree, e.g. a Partial);
+    map by map when batched (:func:`ldh_jax.planner.heuristics.head_call`)."""
+    obs_cfg = config.observation
+    return head_call(config, lambda fn, x, g, p: fn(observe(x, g, p, obs_cfg)), steer_fn, x, x_rand, problem)
 
 
 def policy_extension(steer_fn: SteerFn, x0, t0, x_rand, is_goal, run, problem: Problem, config: PlannerConfig,
@@ -115,7 +113,7 @@ def policy_extension(steer_fn: SteerFn, x0, t0, x_rand, is_goal, run, problem: P
         return goal_distance_sq(x, x_rand) <= radius  # [N]
 
     def body(c: _Rollout) -> _Rollout:
-        u = _policy(steer_fn, c.x, x_rand, problem, config.observation)
+        u = _policy(steer_fn, c.x, x_rand, problem, config)
         u = safe_control(c.x, u, config.policy_dt, problem)
         if config.park:
             brake = clip_norm(-c.x[:, 2:] / dt, problem.max_acceleration)

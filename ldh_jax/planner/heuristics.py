@@ -94,3 +94,14 @@ def bind_variant(
             raise ValueError(f"variant {variant} needs a {role}")
     return Binding(cfg, steer_fn if use_s and cfg.beta_s > 0 else None,
                    distance_fn if use_d and cfg.beta_d > 0 else None)
+
+
+def head_call(config: PlannerConfig, call, *args):
+    """``call(fn, *args)``, a head's evaluation; with ``config.invariant_heads``, map by map when
+    batched over maps (``sequential_vmap``).
+
+    XLA:CPU's matrix products round differently at other row counts, so a head evaluated on
+    a batch of maps at once gives a map other last bits than it gets alone, and its tree can
+    then differ. Map by map, a plan does not depend on the batch size or the device count.
+    """
+    return (jax.custom_batching.sequential_vmap(call) if config.invariant_heads else call)(*args)

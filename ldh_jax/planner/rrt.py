@@ -64,7 +64,7 @@ from ldh_jax.planner.ahead import (
 )
 from ldh_jax.planner.extend import choose, insert_segment, policy_extension, single_segment, truncate_edge
 from ldh_jax.planner.lazy import only_if
-from ldh_jax.planner.heuristics import DistanceFn, SteerFn
+from ldh_jax.planner.heuristics import DistanceFn, SteerFn, head_call
 from ldh_jax.planner.nn_index import state_distance
 from ldh_jax.planner.sampling import iteration_keys, sample_target, step_draws, uniform_disc
 from ldh_jax.planner.tree import Tree, table_column, table_fields
@@ -110,6 +110,18 @@ def steer_among(u: jax.Array, x_near, x_rand, dt, problem: Problem, config: Plan
     return u[jnp.argmin(d)]
 
 
+def _encode(fn, obs):
+    return fn.encode(obs)
+
+
+def _psi(fn, cache, goal, v):
+    return fn.psi(cache, goal, v)
+
+
+def _head(fn, obs):
+    return fn(obs)
+
+
 def cacheable(fn) -> bool:
     """Whether the planner can cache ``fn``'s set encodings per node (a :class:`SplitHead`)."""
     return isinstance(fn, SplitHead)
@@ -117,7 +129,7 @@ def cacheable(fn) -> bool:
 
 def node_encodings(fn: SplitHead, x: jax.Array, problem: Problem, config: PlannerConfig) -> jax.Array:
     """Every robot's set encodings at joint state x [N, 4]: [N, width] (the goal is unused)."""
-    return fn.encode(observe(x, x, problem, config.observation))
+    return head_call(config, _encode, fn, observe(x, x, problem, config.observation))
 
 
 def with_caches(tree: Tree, problem: Problem, config: PlannerConfig, steer_fn=None, distance_fn=None) -> Tree:
@@ -137,7 +149,7 @@ def with_caches(tree: Tree, problem: Problem, config: PlannerConfig, steer_fn=No
 def _psi_at(fn: SplitHead, cache: jax.Array, x: jax.Array, x_rand: jax.Array, config: PlannerConfig) -> jax.Array:
     """The head at node states x [..., N, 4] toward x_rand [N, 4] from their cached encodings."""
     goal = jnp.vectorize(lambda xi: goal_parts(xi, x_rand, config.observation), signature="(n,d)->(n,d)")(x)
-    return fn.psi(cache, goal, x[..., 2:])
+    return head_call(config, _psi, fn, cache, goal, x[..., 2:])
 
 
 def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k: Optional[int], *, prefix: int,
@@ -196,7 +208,7 @@ def distance_pick(tree: Tree, problem: Problem, cand, x_rand, t_rand, lambda_t, 
         h = _psi_at(distance_fn, tree.distance_cache[cand], x, x_rand, config)  # [K, N]
     else:
         obs = jax.vmap(observe, in_axes=(0, None, None, None))(x, x_rand, problem, config.observation)
-        h = distance_fn(obs)
+        h = head_call(config, _head, distance_fn, obs)
     h = jnp.sum(h, axis=-1) + lambda_t * jnp.abs(t - t_rand)  # [K]
     h = jnp.where(cand < tree.count, h, jnp.inf)
     return cand[jnp.argmin(h)]
@@ -208,7 +220,7 @@ def learned_steer(tree: Tree, problem: Problem, nearest, x_rand, config: Planner
     if tree.steer_cache is not None:
         u = _psi_at(steer_fn, tree.steer_cache[nearest], x, x_rand, config)
     else:
-        u = steer_fn(observe(x, x_rand, problem, config.observation))
+        u = head_call(config, _head, steer_fn, observe(x, x_rand, problem, config.observation))
     return clip_norm(u, problem.max_acceleration)
 
 
@@ -219,7 +231,7 @@ def encode_node(tree: Tree, problem: Problem, x_new, config: PlannerConfig, stee
     if not heads:
         return {}
     obs = observe(x_new, x_new, problem, config.observation)  # the sets only: the goal is unused
-    return {name: fn.encode(obs) for name, fn in heads.items()}
+    return {name: head_call(config, _encode, fn, obs) for name, fn in heads.items()}
 
 
 def insert(tree: Tree, slot, x_new, t_new, parent, u, dt, cost, encode=None) -> tuple[Tree, jax.Array]:

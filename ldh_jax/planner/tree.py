@@ -28,8 +28,8 @@ nearest-node index (``nn_index``, :mod:`ldh_jax.planner.nn_index`), which the en
 rebuilds between chunks when ``EngineConfig.nn`` is "index".
 
 Nearest-neighbour search reads only a static prefix ``[0, P)`` of the buffers, with P
-taken from :func:`tier_sizes` (1k, 2k, 4k, ... then C), so a step costs O(live nodes)
-and not O(C); each tier is one compiled version of the kernel.
+taken from :func:`tier_sizes` (1k, 4k, 16k, ... then C, by ``PlannerConfig.tier_growth``), so a step
+costs O(live nodes) and not O(C); each tier is one compiled version of the kernel.
 """
 
 from __future__ import annotations
@@ -146,19 +146,20 @@ def without_caches(tree: Tree) -> Tree:
                         goal_dist=None, norms=None, goal_rolled=None)
 
 
-def tier_sizes(capacity: int, base: int) -> tuple[int, ...]:
-    """Prefix lengths base, 2*base, 4*base, ... below capacity, then capacity itself."""
+def tier_sizes(capacity: int, base: int, growth: int = 2) -> tuple[int, ...]:
+    """Prefix lengths base, g*base, g^2*base, ... below capacity, then capacity itself (g = ``growth``;
+    the engine passes ``PlannerConfig.tier_growth``)."""
     tiers, p = [], base
     while p < capacity:
         tiers.append(p)
-        p *= 2
+        p *= growth
     return tuple(tiers) + (capacity,)
 
 
-def prefix_for(needed: int, capacity: int, base: int) -> int:
+def prefix_for(needed: int, capacity: int, base: int, growth: int = 2) -> int:
     """The smallest tier that covers ``needed`` slots (capped at capacity)."""
     needed = min(needed, capacity)
-    return next(p for p in tier_sizes(capacity, base) if p >= needed)
+    return next(p for p in tier_sizes(capacity, base, growth) if p >= needed)
 
 
 def path_to(tree: Tree, node: int) -> np.ndarray:
