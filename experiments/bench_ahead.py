@@ -58,13 +58,14 @@ def certified_share(n: int, live: int, variant: str, passes: int, steps: int, ca
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--robots", type=ints, default=[4, 8])
-    ap.add_argument("--live", type=ints, default=[10000, 30000])
-    ap.add_argument("--passes", type=int, default=40)
+    ap.add_argument("--robots", type=ints, default=[4, 8], help="robot counts (comma-separated)")
+    ap.add_argument("--live", type=ints, default=[10000, 30000], help="live nodes per tree (comma-separated)")
+    ap.add_argument("--passes", type=int, default=40, help="timed passes per point")
     ap.add_argument("--steps", type=int, default=EngineConfig().ahead_steps, help="targets per pass")
     ap.add_argument("--tree-cache", default="runs/bench_trees", help="folder of grown trees (bench_throughput's)")
-    ap.add_argument("--trees", default="grown", choices=("grown", "synthetic"))
-    ap.add_argument("--out", default="runs/bench_ahead.json")
+    ap.add_argument("--trees", default="grown", choices=("grown", "synthetic"),
+                    help="trees grown by the planner or synthetic")
+    ap.add_argument("--out", default="runs/bench_ahead.json", help="JSON file to write")
     args = ap.parse_args(argv)
     heads = (load_steer(None), load_distance(None))
     rows = []

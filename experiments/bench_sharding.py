@@ -63,10 +63,10 @@ def _run(batches, devices, robots, force: int | None) -> list[dict]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.bench_sharding", description=__doc__.split("\n")[0])
-    ap.add_argument("--batches", type=int, nargs="+", default=[16, 64])
-    ap.add_argument("--devices", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--robots", type=int, default=4)
-    ap.add_argument("--out", default="runs/bench_sharding.json")
+    ap.add_argument("--batches", type=int, nargs="+", default=[16, 64], help="batch sizes")
+    ap.add_argument("--devices", type=int, nargs="+", default=[1, 2], help="device counts")
+    ap.add_argument("--robots", type=int, default=4, help="robot count")
+    ap.add_argument("--out", default="runs/bench_sharding.json", help="JSON file to write")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:

@@ -169,8 +169,9 @@ def ints(text: str) -> list[int]:
 def main(argv=None) -> int:
     global STEPS
     ap = argparse.ArgumentParser(prog="python -m experiments.bench_throughput", description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="plain: B in {1, 16}, N = 4; guided: N = 4, 8, 1k and 30k nodes, NONE and BOTH, B = 1")
-    ap.add_argument("--out", default="runs/bench_throughput.json")
+    ap.add_argument("--quick", action="store_true",
+                    help="plain: B in {1, 16}, N = 4; guided: N = 4, 8, 1k and 30k nodes, NONE and BOTH, B = 1")
+    ap.add_argument("--out", default="runs/bench_throughput.json", help="JSON file to write")
     ap.add_argument("--steps-per-call", type=int, default=None,
                     help=f"static steps per jitted call (default: the engine's for this backend, {steps_per_call()})")
     ap.add_argument("--sections", default="plain,guided",
@@ -179,9 +180,11 @@ def main(argv=None) -> int:
     ap.add_argument("--extend-maps", type=int, default=4, help="extend: maps per robot count")
     ap.add_argument("--extend-seconds", type=float, default=4.0, help="extend: seconds of each map's own share")
     ap.add_argument("--robots", type=ints, default=None, help="guided: robot counts (default 4,8,16; quick 4,8)")
-    ap.add_argument("--live", type=ints, default=None, help="guided: live nodes (default 1000,10000,30000; quick 1000,30000)")
+    ap.add_argument("--live", type=ints, default=None,
+                    help="guided: live nodes (default 1000,10000,30000; quick 1000,30000)")
     ap.add_argument("--variants", default=None, help="guided: comma list (default all four; quick NONE,BOTH)")
-    ap.add_argument("--batches", type=ints, default=None, help="guided: B values (default 1 and the plain table's best B)")
+    ap.add_argument("--batches", type=ints, default=None,
+                    help="guided: B values (default 1 and the plain table's best B)")
     ap.add_argument("--max-batch", type=int, default=16, help="guided: cap on the best B (memory)")
     ap.add_argument("--paths", default="old,new,ahead,index",
                     help="guided: comma list of old (no encoding cache, row-major brute-force scan), new (cache, "

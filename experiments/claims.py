@@ -28,6 +28,7 @@ read off the interval: **matches** (the interval lies above 0 and holds the pape
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import math
 import os
@@ -64,7 +65,8 @@ PAPER = {
     ("sequential BOTH vs NONE", "nodes"): 88.0, ("sequential BOTH vs NONE", "failure rate"): 93.0,
 }
 
-SECTION = re.compile(r"(<!-- (results|claims|sweep|bench|plain|ratios|extend|policy):begin (\S+) -->\n)(.*?)(<!-- \2:end -->)",
+SECTION = re.compile(r"(<!-- (results|claims|sweep|bench|plain|ratios|extend|compile|mainjob|policy):begin (\S+) -->\n)"
+                     r"(.*?)(<!-- \2:end -->)",
                      re.S)
 
 
@@ -284,6 +286,14 @@ def claims_markdown(paths: Sequence[str]) -> str:
             f"## Every comparison\n\n{comparison_table(rows)}")
 
 
+# Marker kinds that name one benchmark JSON -> (module, function rendering it as markdown).
+JSON_SECTIONS = {
+    "extend": ("experiments.bench_extend", "extend_markdown"),  # bench_throughput --sections extend
+    "compile": ("experiments.bench_compile", "compile_markdown"),
+    "mainjob": ("experiments.bench_main_job", "main_job_markdown"),  # OUT/timing.json
+}
+
+
 def render_readme(text: str, root: str) -> str:
     """``text`` with every marked section regenerated from the folder it names (relative to ``root``)."""
     cache: dict[str, dict] = {}
@@ -302,11 +312,11 @@ def render_readme(text: str, root: str) -> str:
             from experiments.bench_report import markdown_ratios
 
             return m.group(1) + markdown_ratios(os.path.join(root, directory)) + m.group(5)
-        if m.group(2) == "extend":  # a benchmark JSON (experiments.bench_throughput --sections extend)
-            from experiments.bench_extend import extend_markdown
-
+        if m.group(2) in JSON_SECTIONS:  # a benchmark JSON, rendered by its benchmark's own function
+            module, name = JSON_SECTIONS[m.group(2)]
+            render = getattr(importlib.import_module(module), name)
             with open(os.path.join(root, directory)) as fh:
-                return m.group(1) + extend_markdown(json.load(fh)) + m.group(5)
+                return m.group(1) + render(json.load(fh)) + m.group(5)
         if m.group(2) == "policy":  # a run folder with POLICY cells: the planner beside the policy alone
             from experiments.report import policy_table
 

@@ -144,17 +144,19 @@ def closed_loop_table(out: str, policies, safety, robots, densities, maps: int, 
 @cli_main()
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.closed_loop", description=__doc__.split("\n")[0])
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--out", required=True, help="output folder (resumable)")
     ap.add_argument("--maps", type=int, default=100, help="held-out maps per (robots, density)")
-    ap.add_argument("--robots", type=int, nargs="+", default=[4, 8, 16])
-    ap.add_argument("--density", type=float, nargs="+", default=[0.1, 0.2])
-    ap.add_argument("--policies", nargs="+", default=list(POLICIES), choices=POLICIES)
-    ap.add_argument("--safety", nargs="+", default=["off", "on"], choices=("off", "on"))
+    ap.add_argument("--robots", type=int, nargs="+", default=[4, 8, 16], help="robot counts")
+    ap.add_argument("--density", type=float, nargs="+", default=[0.1, 0.2],
+                    help="obstacle densities (share of the 1 m cells)")
+    ap.add_argument("--policies", nargs="+", default=list(POLICIES), choices=POLICIES, help="controls to roll out")
+    ap.add_argument("--safety", nargs="+", default=["off", "on"], choices=("off", "on"),
+                    help="safety-layer settings to run")
     ap.add_argument("--steer", default=None, help="steer checkpoint or workdir (default: the shipped head)")
     ap.add_argument("--seed", type=int, default=EVAL_SEED,
                     help=f"map seed (default {EVAL_SEED}, the reported table's; choose heads on another, e.g. "
                          f"{VALIDATION_SEED}, so that the reported maps play no part in the choice)")
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     if args.maps < 1:
         raise InputError(None, "--maps", f"must be >= 1, got {args.maps}")

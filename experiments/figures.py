@@ -65,14 +65,16 @@ def make_figures(inst, out: str, variants=VARIANTS, seed: int = 0, time_limit: f
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.figures", description=__doc__.split("\n")[0])
     ap.add_argument("map", nargs="?", help="an instance file (default: a generated map)")
-    ap.add_argument("--robots", type=int, default=4)
-    ap.add_argument("--density", type=float, default=0.1)
+    ap.add_argument("--robots", type=int, default=4, help="robot count of the map")
+    ap.add_argument("--density", type=float, default=0.1, help="obstacle density of the map")
     ap.add_argument("--index", type=int, default=0, help="which generated map of the config")
-    ap.add_argument("--variants", nargs="+", default=list(VARIANTS))
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--time-limit", type=float, default=30.0)
-    ap.add_argument("--max-iterations", type=int, default=None)
-    ap.add_argument("--out", default="runs/figures")
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS), help="planner variants, one panel each")
+    ap.add_argument("--seed", type=int, default=0, help="map and planner seed")
+    ap.add_argument("--time-limit", type=float, default=30.0,
+                    help="seconds of its own share of the machine per map (machine-dependent)")
+    ap.add_argument("--max-iterations", type=int, default=None,
+                    help="expansions per map (results identical for a seed on any batch or device count)")
+    ap.add_argument("--out", default="runs/figures", help="output folder")
     a = ap.parse_args(argv)
     if a.map:
         inst = load_instance(a.map)

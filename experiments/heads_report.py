@@ -16,22 +16,17 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import os
 import sys
 
 from ldh_jax.errors import InputError, cli_main
-from ldh_jax.fileio import atomic_write_text
+from ldh_jax.fileio import atomic_write_text, read_json
 
 BEGIN, END = "<!-- heads:begin -->", "<!-- heads:end -->"
 
 
 def _json(path: str) -> dict:
-    try:
-        with open(path) as fh:
-            return json.load(fh)
-    except (OSError, json.JSONDecodeError) as err:
-        raise InputError(path, None, f"missing or unreadable ({type(err).__name__})") from None
+    return read_json(path, "file")
 
 
 def _csv(path: str) -> list[dict]:
@@ -207,8 +202,8 @@ def replace_section(text: str, body: str) -> str:
 @cli_main()
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.heads_report", description=__doc__.split("\n")[0])
-    ap.add_argument("--heads", default="docs/results/heads")
-    ap.add_argument("--closed-loop", default="docs/results/closed_loop")
+    ap.add_argument("--heads", default="docs/results/heads", help="folder of the heads' training records")
+    ap.add_argument("--closed-loop", default="docs/results/closed_loop", help="folder of the closed-loop results")
     ap.add_argument("--readme", default=None, help="also regenerate this README's heads section")
     ap.add_argument("--card", default=None, help="also regenerate the heads section of this CARD.md")
     args = ap.parse_args(argv)

@@ -92,11 +92,12 @@ def table(rows: list[dict]) -> str:
 @cli_main()
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.swap", description=__doc__.split("\n")[0])
-    ap.add_argument("--variant", default="NONE", choices=("NONE", "STEER", "DISTANCE", "BOTH"))
-    ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--time-limit", type=float, default=120.0)
-    ap.add_argument("--max-iterations", type=int, default=600_000)
-    ap.add_argument("--out", default="runs/swap")
+    ap.add_argument("--variant", default="NONE", choices=("NONE", "STEER", "DISTANCE", "BOTH"),
+                    help="joint planner variant")
+    ap.add_argument("--seed", type=int, default=1, help="planner seed")
+    ap.add_argument("--time-limit", type=float, default=120.0, help="seconds per planner")
+    ap.add_argument("--max-iterations", type=int, default=600_000, help="expansions per planner")
+    ap.add_argument("--out", default="runs/swap", help="output folder")
     a = ap.parse_args(argv)
     rows = run_swap(a.out, a.variant, a.seed, a.time_limit, a.max_iterations, progress=True)
     print(table(rows))

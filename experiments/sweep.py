@@ -153,21 +153,24 @@ def heatmaps(rows, beta_s, beta_d, path: str, title: str = "") -> None:
 @cli_main(ImportError)
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__.split("\n")[0])
-    ap.add_argument("--beta-s", type=float, nargs="+", default=[0, 0.25, 0.5, 0.75, 1])
-    ap.add_argument("--beta-d", type=float, nargs="+", default=[0, 0.5, 1])
-    ap.add_argument("--robots", type=int, default=4)
-    ap.add_argument("--density", type=float, default=0.1)
-    ap.add_argument("--maps", type=int, default=5)
+    ap.add_argument("--beta-s", type=float, nargs="+", default=[0, 0.25, 0.5, 0.75, 1],
+                    help="beta_s values of the grid")
+    ap.add_argument("--beta-d", type=float, nargs="+", default=[0, 0.5, 1], help="beta_d values of the grid")
+    ap.add_argument("--robots", type=int, default=4, help="robot count")
+    ap.add_argument("--density", type=float, default=0.1, help="obstacle density")
+    ap.add_argument("--maps", type=int, default=5, help="held-out maps per cell")
     ap.add_argument("--time-limit", type=float, default=30.0,
                     help="seconds of its own share of the machine per map (map_seconds), as in experiments.evaluate")
-    ap.add_argument("--max-iterations", type=int, default=None)
-    ap.add_argument("--seed", type=int, default=EVAL_SEED, help="maps and planner RNG (default: held out from training)")
-    ap.add_argument("--capacity", type=int, default=50_000)
-    ap.add_argument("--steer", default=None)
-    ap.add_argument("--distance", default=None)
+    ap.add_argument("--max-iterations", type=int, default=None,
+                    help="expansions per map (results identical for a seed on any batch or device count)")
+    ap.add_argument("--seed", type=int, default=EVAL_SEED,
+                    help="maps and planner RNG (default: held out from training)")
+    ap.add_argument("--capacity", type=int, default=50_000, help="tree nodes per map")
+    ap.add_argument("--steer", default=None, help="steer checkpoint (default: the shipped head)")
+    ap.add_argument("--distance", default=None, help="distance checkpoint (default: the shipped head)")
     ap.add_argument("--devices", type=int, default=None, help="local devices to shard maps over (default: all)")
-    ap.add_argument("--out", default="runs/sweep")
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--out", default="runs/sweep", help="output folder (resumable)")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = ap.parse_args(argv)
     cfg = EvalConfig(robots=(a.robots,), densities=(a.density,), maps=a.maps, time_limit=a.time_limit,
                      max_iterations=a.max_iterations, seed=a.seed, capacity=a.capacity, steer=a.steer,

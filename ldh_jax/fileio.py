@@ -108,3 +108,14 @@ def atomic_save_npz(path: str | os.PathLike, **arrays) -> None:
     import numpy as np
 
     atomic_write_with(path, lambda tmp: np.savez_compressed(tmp, **arrays))
+
+
+def read_json(path: str | os.PathLike, what: str = "file") -> Any:
+    """The JSON document at ``path``; a missing or malformed one is an InputError naming it (``what`` it is)."""
+    from ldh_jax.errors import InputError
+
+    try:
+        with open(path) as fh:
+            return json.load(fh)
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise InputError(os.fspath(path), None, f"missing or unreadable {what} ({type(err).__name__})") from None

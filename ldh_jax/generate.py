@@ -131,12 +131,16 @@ def generate_maps(num_robots: int, density: float, count: int, seed: int, robot_
 @cli_main(ValueError)
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m ldh_jax.generate", description="Generate the paper's random maps.")
-    ap.add_argument("--robots", type=int, nargs="+", default=[4])
-    ap.add_argument("--density", type=float, nargs="+", default=[0.1])
-    ap.add_argument("--count", type=int, default=10)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--robot-type", default="double_integrator", choices=sorted(ROBOT_TYPES))
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--robots", type=int, nargs="+", default=[4],
+                    help="robot counts (one set of maps per count and density)")
+    ap.add_argument("--density", type=float, nargs="+", default=[0.1],
+                    help="obstacle densities (share of the 1 m cells)")
+    ap.add_argument("--count", type=int, default=10, help="maps per (robot count, density)")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="random seed of the maps (evaluation: 7919, held out from training)")
+    ap.add_argument("--robot-type", default="double_integrator", choices=sorted(ROBOT_TYPES),
+                    help="robot type of every robot")
+    ap.add_argument("--out", required=True, help="output folder")
     args = ap.parse_args(argv)
     for n in args.robots:
         for d in args.density:

@@ -189,8 +189,8 @@ def validate_files(instance_path: str, solution_path: str) -> Report:
 @cli_main()
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m ldh_jax.validate", description=__doc__.split("\n")[0])
-    ap.add_argument("instance")
-    ap.add_argument("solution")
+    ap.add_argument("instance", help="instance file (db-CBS YAML)")
+    ap.add_argument("solution", help="solution file")
     ap.add_argument("--all", action="store_true", help="list every problem found, not only the first")
     args = ap.parse_args(argv)
     report = validate_files(args.instance, args.solution)

@@ -78,13 +78,13 @@ def test_the_readmes_generated_sections_agree_with_the_committed_results():
     with open(os.path.join(ROOT, "README.md")) as fh:
         text = fh.read()
     marked = claims.SECTION.findall(text)
-    kinds = {"results", "claims", "sweep", "bench", "plain", "ratios", "extend", "policy"}
+    kinds = {"results", "claims", "sweep", "bench", "plain", "ratios", "extend", "compile", "mainjob", "policy"}
     assert {m[1] for m in marked} == kinds, "README lost its generated sections"
     for _, kind, directory, _, _ in marked:  # a bench or plain marker names its JSON file, ratios a folder of them
         if kind == "ratios":
             assert any(f.endswith(".json") for f in os.listdir(os.path.join(ROOT, directory))), directory
             continue
-        path = os.path.join(ROOT, directory) if kind in ("bench", "plain", "extend") else os.path.join(
+        path = os.path.join(ROOT, directory) if kind in ("bench", "plain", "extend", "compile", "mainjob") else os.path.join(
             ROOT, directory, "sweep.csv" if kind == "sweep" else "results.csv")
         assert os.path.isfile(path), directory
     assert claims.render_readme(text, ROOT) == text, "run python -m experiments.claims --readme README.md"

@@ -6,6 +6,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from ldh_jax.generate import generate_maps
 from ldh_jax.heads import save_head
@@ -132,3 +133,29 @@ def test_rollout_cli_defaults_to_the_shipped_head(tmp_path):
     assert rollout_cli.main([str(tmp_path / "m.yaml"), "--out", str(tmp_path / "out"), "--max-steps", "50"]) == 0
     row = read_results(tmp_path / "out" / "results.csv")[0]
     assert validate(inst, load_solution(tmp_path / "out" / row["solution"])).valid
+
+
+@pytest.mark.parametrize("safety", ["on", "off"])
+def test_rollout_cli_safety_matches_the_closed_loop_table(tmp_path, safety):
+    """``train.rollout --safety on|off`` rolls out as ``experiments.closed_loop`` does on the same maps."""
+    from experiments.closed_loop import policy_fn, run_cell
+    from ldh_jax.heads import load_head, pretrained_dir
+
+    insts = generate_maps(4, 0.1, 3, seed=5)
+    paths = []
+    for inst in insts:
+        path = tmp_path / "maps" / f"{inst.name}.yaml"
+        save_instance(inst, path)
+        paths.append(str(path))
+    out = tmp_path / safety
+    assert rollout_cli.main([*paths, "--out", str(out), "--safety", safety]) == 0
+    rows = read_results(out / "results.csv")
+    cfg = RolloutConfig(obs=load_head(pretrained_dir("steer"), "steer").obs_cfg)
+    cell = run_cell(policy_fn("learned", None), 4, 0.1, 3, safety == "on", cfg, seed=5)
+    assert cell["success"] == sum(r["success"] == "1" for r in rows)
+    assert cell["collision"] == sum(r["reason"] == "collision" for r in rows)
+    assert cell["timeout"] == sum(r["reason"] == "timeout" for r in rows)
+    for row, path in zip(rows, paths):
+        sol = load_solution(out / row["solution"])
+        assert sol.meta["safety"] == (safety == "on")
+        assert validate(load_instance(path), sol).valid

@@ -22,13 +22,12 @@ interrupt continues where it stopped:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
 
 from ldh_jax.errors import InputError, cli_main
-from ldh_jax.fileio import atomic_write_json, atomic_write_text
+from ldh_jax.fileio import atomic_write_json, atomic_write_text, read_json
 from ldh_jax.generate import generate_maps
 from ldh_jax.heads import export_head
 from ldh_jax.problem import save_instance
@@ -217,29 +216,25 @@ def card_text(steer: dict, dist: dict, models: dict | None = None) -> str:
 
 
 def _summary(workdir: str) -> dict:
-    path = os.path.join(workdir, "summary.json")
-    try:
-        with open(path) as fh:
-            return json.load(fh)
-    except (OSError, json.JSONDecodeError) as err:
-        raise InputError(path, None, f"missing or unreadable training summary ({type(err).__name__})") from None
+    return read_json(os.path.join(workdir, "summary.json"), "training summary")
 
 
 @cli_main()
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.all", description=__doc__.split("\n")[0])
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--out", required=True, help="output folder of every stage (resumable)")
     ap.add_argument("--data", default=None, help="existing expert shards (skips the data stage)")
-    ap.add_argument("--robots", type=int, nargs="+", default=[4, 8])
-    ap.add_argument("--density", type=float, nargs="+", default=[0.1, 0.2])
+    ap.add_argument("--robots", type=int, nargs="+", default=[4, 8], help="robot counts of the data")
+    ap.add_argument("--density", type=float, nargs="+", default=[0.1, 0.2], help="obstacle densities of the data")
     ap.add_argument("--maps", type=int, default=50, help="expert maps per (robots, density)")
-    ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--config", default="small", choices=sorted(CONFIGS))
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=1, help="expert worker processes")
+    ap.add_argument("--config", default="small", choices=sorted(CONFIGS), help="model and training preset")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the data and training")
     ap.add_argument("--epochs", type=int, default=None, help="override both heads' epoch counts")
     ap.add_argument("--eval-maps", type=int, default=20, help="held-out maps per config for closed loop")
     ap.add_argument("--distance-maps", type=int, default=200, help="rollout maps per config for distance labels")
-    ap.add_argument("--heldout-maps", type=int, default=40)
+    ap.add_argument("--heldout-maps", type=int, default=40,
+                    help="held-out maps per configuration of the final evaluation")
     ap.add_argument("--dagger-rounds", type=int, default=0, help="DAgger rounds after the first steer head")
     ap.add_argument("--dagger-maps", type=int, default=250, help="policy rollout maps per config per round")
     ap.add_argument("--export", default=None, help="write the heads and CARD.md here (e.g. ldh_jax/pretrained)")

@@ -174,9 +174,11 @@ def build_dagger(steer: str, out_dir: str, cfg: DaggerConfig, workers: int = 1, 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.dagger", description=__doc__.split("\n")[0])
     ap.add_argument("--steer", required=True, help="steer workdir or checkpoint whose states are labelled")
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--robots", type=int, nargs="+", default=list(DaggerConfig.robots))
-    ap.add_argument("--density", type=float, nargs="+", default=list(DaggerConfig.densities))
+    ap.add_argument("--out", required=True, help="output folder of the relabelled shards")
+    ap.add_argument("--robots", type=int, nargs="+", default=list(DaggerConfig.robots),
+                    help="robot counts of the rollout maps")
+    ap.add_argument("--density", type=float, nargs="+", default=list(DaggerConfig.densities),
+                    help="obstacle densities of the rollout maps")
     ap.add_argument("--maps", type=int, default=DaggerConfig.maps, help="rollout maps per (robots, density)")
     ap.add_argument("--uniform-states", type=int, default=DaggerConfig.uniform_states,
                     help="visited states per rollout at uniform steps")
@@ -187,9 +189,9 @@ def main(argv=None) -> int:
                     help="label only failed rollouts (the states where the policy stalls or is about to crash)")
     ap.add_argument("--before-end", type=float, nargs=2, default=list(DaggerConfig.before_end), metavar=("LO", "HI"),
                     help="seconds before a rollout's end of the end states")
-    ap.add_argument("--seed", type=int, default=DaggerConfig.seed)
+    ap.add_argument("--seed", type=int, default=DaggerConfig.seed, help="seed of the rollout maps")
     ap.add_argument("--workers", type=int, default=1, help="expert worker processes (0: in this process)")
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     if args.maps < 1:
         raise InputError(None, "--maps", f"must be >= 1, got {args.maps}")

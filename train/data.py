@@ -428,19 +428,20 @@ def report(manifest: dict) -> str:
 @cli_main(ValueError)
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.data", description=__doc__.split("\n")[0])
-    ap.add_argument("--robots", type=int, nargs="+", default=list(DataConfig.robots))
-    ap.add_argument("--density", type=float, nargs="+", default=list(DataConfig.densities))
+    ap.add_argument("--robots", type=int, nargs="+", default=list(DataConfig.robots), help="robot counts of the maps")
+    ap.add_argument("--density", type=float, nargs="+", default=list(DataConfig.densities),
+                    help="obstacle densities of the maps")
     ap.add_argument("--maps", type=int, default=DataConfig.maps, help="maps per (robots, density)")
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", required=True, help="output folder of the shards (resumable)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the maps")
     ap.add_argument("--workers", type=int, default=1, help="expert worker processes (0: in this process)")
     ap.add_argument("--shard", default="0/1", help="i/n: this job's share of the shards")
-    ap.add_argument("--maps-per-shard", type=int, default=DataConfig.maps_per_shard)
+    ap.add_argument("--maps-per-shard", type=int, default=DataConfig.maps_per_shard, help="maps per shard file")
     ap.add_argument("--sample-period", type=float, default=DataConfig.sample_period,
                     help="seconds between samples (each label is the 0.1 s action held from there)")
     ap.add_argument("--noise-copies", type=int, default=DataConfig.noise_copies,
                     help="DART-style perturbed copies of each sample (tracking labels)")
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     shard = parse_shard(args.shard)
     if args.sample_period <= 0:

@@ -206,14 +206,16 @@ def train_distance(steer: str, workdir: str, config: str = "small", seed: int = 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.distance", description="Train the distance head.")
     ap.add_argument("--steer", required=True, help="steer workdir or checkpoint")
-    ap.add_argument("--workdir", required=True)
-    ap.add_argument("--config", default="small", choices=sorted(CONFIGS))
+    ap.add_argument("--workdir", required=True, help="training folder (checkpoints, metrics; a rerun resumes)")
+    ap.add_argument("--config", default="small", choices=sorted(CONFIGS), help="model and training preset")
     ap.add_argument("--seed", type=int, default=0, help="training-map seed and training seed")
     ap.add_argument("--maps", type=int, default=200, help="training maps per (robots, density)")
     ap.add_argument("--heldout-maps", type=int, default=40, help="held-out maps per (robots, density)")
-    ap.add_argument("--epochs", type=int, default=None)
-    ap.add_argument("--robots", type=int, nargs="+", default=sorted({n for n, _ in EVAL_CONFIGS}))
-    ap.add_argument("--density", type=float, nargs="+", default=sorted({d for _, d in EVAL_CONFIGS}))
+    ap.add_argument("--epochs", type=int, default=None, help="override the config's epoch count")
+    ap.add_argument("--robots", type=int, nargs="+", default=sorted({n for n, _ in EVAL_CONFIGS}),
+                    help="robot counts of the rollout maps")
+    ap.add_argument("--density", type=float, nargs="+", default=sorted({d for _, d in EVAL_CONFIGS}),
+                    help="obstacle densities of the rollout maps")
     ap.add_argument("--safety", action="store_true", help="roll the steer policy out behind the safety layer")
     args = ap.parse_args(argv)
     over = {} if args.epochs is None else {"epochs": args.epochs}

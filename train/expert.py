@@ -79,10 +79,10 @@ def summary(rows: list[dict]) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.expert", description=__doc__.split("\n")[0])
     ap.add_argument("maps", nargs="+", help="instance files or folders of *.yaml")
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--out", required=True, help="output folder (solutions, results.csv)")
     ap.add_argument("--step-time", type=float, default=ExpertConfig.step_time, help="seconds per discrete step")
     ap.add_argument("--time-limit", type=float, default=ExpertConfig.cbs_time_limit, help="CBS seconds per map")
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     if args.step_time <= 0 or args.time_limit <= 0:
         raise InputError(None, "--step-time" if args.step_time <= 0 else "--time-limit", "must be positive")

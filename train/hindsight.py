@@ -120,12 +120,12 @@ def relabel_shard(path: str, out_path: str, taus, fraction: float, seed: int) ->
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.hindsight", description=__doc__.split("\n")[0])
     ap.add_argument("--data", required=True, help="expert data folder (train.data output)")
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--out", required=True, help="output folder of the hindsight shards")
     ap.add_argument("--tau", type=float, nargs="+", default=[0.2, 0.4, 0.6],
                     help="seconds ahead (multiples of the data's sample period)")
     ap.add_argument("--fraction", type=float, default=0.3, help="share of the pairs of each tau kept")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the kept pairs")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = ap.parse_args(argv)
     if not 0 < a.fraction <= 1:
         raise InputError(None, "--fraction", f"must be in (0, 1], got {a.fraction}")

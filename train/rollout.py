@@ -25,6 +25,7 @@ from ldh_jax.heads import load_head, pretrained_dir
 from ldh_jax.problem import Instance, load_instance, stack_problems
 from ldh_jax.results import write_results
 from ldh_jax.rollout import REASONS, RolloutConfig, RolloutResult, make_rollout_fn
+from ldh_jax.safety import SafetyConfig
 from ldh_jax.solution import Solution, save_solution
 
 EVAL_CONFIGS = ((4, 0.1), (4, 0.2), (8, 0.1), (8, 0.2))
@@ -70,7 +71,8 @@ def run_files(paths: Sequence[str], out_dir: str, steer: str | None, cfg: Rollou
     results = rollout_instances(head.fn, instances, cfg)
     rows = []
     for inst, (res, seconds) in zip(instances, results):
-        sol = to_solution(res, cfg, {"planner": "rollout", "variant": "STEER", "steer": head.path, "dt": cfg.dt})
+        sol = to_solution(res, cfg, {"planner": "rollout", "variant": "STEER", "steer": head.path, "dt": cfg.dt,
+                                     "safety": cfg.safety is not None})
         rel = os.path.join("solutions", f"{inst.name}.yaml")
         save_solution(sol, os.path.join(out_dir, rel))
         rows.append({
@@ -111,17 +113,21 @@ def format_eval(table: dict) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.rollout", description="Closed-loop steer-policy rollouts.")
     ap.add_argument("maps", nargs="+", help="instance files")
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--out", required=True, help="output folder (solutions, results.csv)")
     ap.add_argument("--steer", default=None, help="steer checkpoint or workdir (default: the shipped head)")
-    ap.add_argument("--dt", type=float, default=RolloutConfig.dt)
-    ap.add_argument("--max-steps", type=int, default=RolloutConfig.max_steps)
+    ap.add_argument("--dt", type=float, default=RolloutConfig.dt, help="control period [s]")
+    ap.add_argument("--max-steps", type=int, default=RolloutConfig.max_steps, help="steps before a rollout times out")
     ap.add_argument("--seed", type=int, default=0, help="recorded in results.csv (rollouts are deterministic)")
+    ap.add_argument("--safety", default="on", choices=("on", "off"),
+                    help="the safety layer between the head and the robots (ldh_jax.safety), as experiments.closed_loop "
+                         "runs it (default on: it solves more held-out maps at every team size measured)")
     args = ap.parse_args(argv)
     if args.dt <= 0 or args.max_steps < 1:
         raise InputError(None, "--dt/--max-steps", "must be positive")
     head_dir = args.steer or pretrained_dir("steer")
     obs_cfg = load_head(head_dir, "steer").obs_cfg
-    cfg = RolloutConfig(dt=args.dt, max_steps=args.max_steps, obs=obs_cfg)
+    cfg = RolloutConfig(dt=args.dt, max_steps=args.max_steps, obs=obs_cfg,
+                        safety=SafetyConfig() if args.safety == "on" else None)
     rows = run_files(args.maps, args.out, head_dir, cfg, args.seed)
     ok = sum(r["success"] for r in rows)
     print(f"{ok}/{len(rows)} maps reached the goal; wrote {args.out}/results.csv")

@@ -69,9 +69,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.steer", description="Train the steer head (Deep Sets).")
     ap.add_argument("--data", required=True, nargs="+",
                     help="directories of expert shards (train.data, train.dagger), trained on together")
-    ap.add_argument("--workdir", required=True)
-    ap.add_argument("--config", default="small", choices=sorted(CONFIGS))
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--workdir", required=True, help="training folder (checkpoints, metrics; a rerun resumes)")
+    ap.add_argument("--config", default="small", choices=sorted(CONFIGS), help="model and training preset")
+    ap.add_argument("--seed", type=int, default=0, help="initialization and shuffling seed")
     ap.add_argument("--epochs", type=int, default=None, help="override the config's epoch count")
     ap.add_argument("--eval-maps", type=int, default=20, help="held-out maps per (robots, density); 0 skips")
     ap.add_argument("--modes", type=int, default=1,

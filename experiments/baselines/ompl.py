@@ -394,10 +394,10 @@ def run_baseline(paths: Sequence[str], planner: str = "rrt", time_limit: float =
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.baselines.ompl", description=__doc__.split("\n")[0])
     ap.add_argument("maps", nargs="+", help="instance files (db-CBS YAML)")
-    ap.add_argument("--planner", choices=sorted(PLANNERS), default="rrt")
+    ap.add_argument("--planner", choices=sorted(PLANNERS), default="rrt", help="OMPL planner")
     ap.add_argument("--time-limit", type=float, default=30.0, help="seconds per map (default 30)")
     ap.add_argument("--out", required=True, help="output directory")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="OMPL's RNG seed")
     ap.add_argument("--workers", type=int, default=None, help="parallel worker processes (default: one per core)")
     args = ap.parse_args(argv)
     rows = run_baseline(args.maps, args.planner, args.time_limit, args.out, args.workers, args.seed)
