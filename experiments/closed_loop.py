@@ -33,7 +33,7 @@ from jax.tree_util import Partial
 from tqdm import tqdm
 
 from ldh_jax.errors import InputError, cli_main
-from ldh_jax.generate import VALIDATION_SEED, generate_maps
+from ldh_jax.generate import PLACEMENTS, VALIDATION_SEED, generate_maps
 from ldh_jax.heads import load_head, pretrained_dir
 from ldh_jax.planner.heuristics import pd_steer
 from ldh_jax.fileio import atomic_write_csv, atomic_write_text
@@ -41,7 +41,7 @@ from ldh_jax.rollout import REASONS, RolloutConfig
 from ldh_jax.safety import SafetyConfig
 from train.rollout import EVAL_SEED, rollout_instances
 
-FIELDS = ("policy", "safety", "robots", "density", "maps", "success", "success_rate", "ci_low", "ci_high",
+FIELDS = ("policy", "safety", "placement", "robots", "density", "maps", "success", "success_rate", "ci_low", "ci_high",
           "collision", "timeout", "mean_time_to_goal")
 POLICIES = ("learned", "pd", "zero")
 
@@ -71,15 +71,15 @@ def policy_fn(name: str, steer: str | None):
 
 
 def run_cell(policy, robots: int, density: float, maps: int, safety: bool, cfg: RolloutConfig,
-             seed: int = EVAL_SEED) -> dict:
-    insts = generate_maps(robots, density, maps, seed)
+             seed: int = EVAL_SEED, placement: str = "cells") -> dict:
+    insts = generate_maps(robots, density, maps, seed, placement=placement)
     rcfg = RolloutConfig(dt=cfg.dt, max_steps=cfg.max_steps, obs=cfg.obs, safety=SafetyConfig() if safety else None)
     res = [r for r, _ in rollout_instances(policy, insts, rcfg)]
     ok = np.array([bool(r.success) for r in res], float)
     reasons = [REASONS[int(r.reason)] for r in res]
     lo, hi = bootstrap_ci(ok)
     times = [int(r.num_steps) * rcfg.dt for r in res if bool(r.success)]
-    return {"robots": robots, "density": density, "maps": maps, "success": int(ok.sum()),
+    return {"placement": placement, "robots": robots, "density": density, "maps": maps, "success": int(ok.sum()),
             "success_rate": float(ok.mean()), "ci_low": lo, "ci_high": hi,
             "collision": reasons.count("collision"), "timeout": reasons.count("timeout"),
             "mean_time_to_goal": float(np.mean(times)) if times else float("nan")}
@@ -89,7 +89,8 @@ def _read(path: str) -> list[dict]:
     if not os.path.exists(path):
         return []
     with open(path) as fh:
-        return list(csv.DictReader(fh))
+        # Rows written before the placement column are of cell-centre maps.
+        return [{**r, "placement": r.get("placement") or "cells"} for r in csv.DictReader(fh)]
 
 
 def _write(path: str, rows: list[dict]) -> None:
@@ -97,18 +98,22 @@ def _write(path: str, rows: list[dict]) -> None:
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| robots | density | policy | safety layer | maps | success [95% CI] | collisions | timeouts |",
-             "|---|---|---|---|---|---|---|---|"]
-    key = lambda r: (int(r["robots"]), float(r["density"]), POLICIES.index(r["policy"]), r["safety"])  # noqa: E731
+    placed = any(r.get("placement", "cells") != "cells" for r in rows)  # a placement column only when it varies
+    lines = ["| robots | density | " + ("placement | " if placed else "") +
+             "policy | safety layer | maps | success [95% CI] | collisions | timeouts |",
+             "|---|---|" + ("---|" if placed else "") + "---|---|---|---|---|---|"]
+    key = lambda r: (int(r["robots"]), float(r["density"]), r.get("placement", "cells"),  # noqa: E731
+                     POLICIES.index(r["policy"]), r["safety"])
     for r in sorted(rows, key=key):
-        lines.append(f"| {r['robots']} | {float(r['density']):.0%} | {r['policy']} | {r['safety']} | {r['maps']} |"
-                     f" {float(r['success_rate']):.0%} [{float(r['ci_low']):.0%}, {float(r['ci_high']):.0%}] |"
-                     f" {r['collision']} | {r['timeout']} |")
+        where = f" {r.get('placement', 'cells')} |" if placed else ""
+        lines.append(f"| {r['robots']} | {float(r['density']):.0%} |{where} {r['policy']} | {r['safety']} | "
+                     f"{r['maps']} | {float(r['success_rate']):.0%} [{float(r['ci_low']):.0%}, "
+                     f"{float(r['ci_high']):.0%}] | {r['collision']} | {r['timeout']} |")
     return "\n".join(lines)
 
 
 def closed_loop_table(out: str, policies, safety, robots, densities, maps: int, steer: str | None = None,
-                      progress: bool = True, seed: int = EVAL_SEED) -> list[dict]:
+                      progress: bool = True, seed: int = EVAL_SEED, placements=("cells",)) -> list[dict]:
     """Run every missing cell into ``out`` (resumable); return all rows."""
     os.makedirs(out, exist_ok=True)
     head_dir = steer or pretrained_dir("steer")
@@ -125,16 +130,16 @@ def closed_loop_table(out: str, policies, safety, robots, densities, maps: int, 
         atomic_write_text(spath, json.dumps(settings, indent=1))
     csv_path = os.path.join(out, "closed_loop.csv")
     rows = _read(csv_path)
-    done = {(r["policy"], r["safety"], int(r["robots"]), float(r["density"])) for r in rows}
-    cells = [(p, s, n, d) for n in robots for d in densities for p in policies for s in safety
-             if (p, s, n, d) not in done]
+    done = {(r["policy"], r["safety"], int(r["robots"]), float(r["density"]), r["placement"]) for r in rows}
+    cells = [(p, s, n, d, w) for n in robots for d in densities for w in placements for p in policies for s in safety
+             if (p, s, n, d, w) not in done]
     obs_cfg = load_head(head_dir, "steer").obs_cfg
     cfg = RolloutConfig(obs=obs_cfg)
     fns: dict = {}
-    for p, s, n, d in tqdm(cells, desc="closed-loop cells", disable=not progress):
+    for p, s, n, d, w in tqdm(cells, desc="closed-loop cells", disable=not progress):
         if p not in fns:
             fns[p] = policy_fn(p, steer)
-        row = {"policy": p, "safety": s, **run_cell(fns[p], n, d, maps, s == "on", cfg, seed)}
+        row = {"policy": p, "safety": s, **run_cell(fns[p], n, d, maps, s == "on", cfg, seed, w)}
         rows.append({k: row[k] for k in FIELDS})
         _write(csv_path, rows)  # after every cell: an interrupt loses at most the cell it was in
     atomic_write_text(os.path.join(out, "closed_loop.md"), table(rows) + "\n")
@@ -152,6 +157,8 @@ def main(argv=None) -> int:
     ap.add_argument("--policies", nargs="+", default=list(POLICIES), choices=POLICIES, help="controls to roll out")
     ap.add_argument("--safety", nargs="+", default=["off", "on"], choices=("off", "on"),
                     help="safety-layer settings to run")
+    ap.add_argument("--placement", nargs="+", default=["cells"], choices=PLACEMENTS,
+                    help="starts and goals at free-cell centres (cells) or anywhere in free space (free)")
     ap.add_argument("--steer", default=None, help="steer checkpoint or workdir (default: the shipped head)")
     ap.add_argument("--seed", type=int, default=EVAL_SEED,
                     help=f"map seed (default {EVAL_SEED}, the reported table's; choose heads on another, e.g. "
@@ -161,7 +168,7 @@ def main(argv=None) -> int:
     if args.maps < 1:
         raise InputError(None, "--maps", f"must be >= 1, got {args.maps}")
     rows = closed_loop_table(args.out, args.policies, args.safety, args.robots, args.density, args.maps,
-                             args.steer, progress=not args.no_progress, seed=args.seed)
+                             args.steer, progress=not args.no_progress, seed=args.seed, placements=args.placement)
     print(table(rows))
     return 0
 

@@ -28,7 +28,9 @@ heads), and the project's own cells: BOTH+-safe (policy extensions, H_s behind t
 and POLICY-safe (the steer head alone in closed loop on the same maps).
 
 Maps come from ``--seed`` (default :data:`ldh_jax.generate.EVAL_SEED`, a stream no training set
-draws from); the planner's RNG uses the same seed.
+draws from); the planner's RNG uses the same seed. ``--placement cells free`` adds, beside each
+configuration of cell-centre maps, one whose starts and goals lie anywhere in free space
+(:mod:`ldh_jax.generate`; config ``n4_d10_free``).
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ from typing import Callable
 from ldh_jax import compile_cache
 from ldh_jax.errors import InputError, cli_main
 from ldh_jax.fileio import deferred_interrupt
-from ldh_jax.generate import EVAL_SEED, generate_maps
+from ldh_jax.generate import EVAL_SEED, PLACEMENTS, generate_maps
 from ldh_jax.problem import Instance, save_instance
 from ldh_jax.results import guard_settings, read_results, write_results
 
@@ -73,6 +75,7 @@ MAIN_JOB_VARIANTS = ("NONE", "BOTH", "BOTH-analytic", "BOTH+-safe", "POLICY-safe
 class EvalConfig:
     robots: tuple[int, ...] = (4, 8)
     densities: tuple[float, ...] = (0.1,)
+    placements: tuple[str, ...] = ("cells",)  # of the starts and goals (ldh_jax.generate.PLACEMENTS)
     maps: int = 3  # per config
     variants: tuple[str, ...] = MAIN_JOB_VARIANTS  # variants of ``planner``
     baselines: tuple[str, ...] = ()  # OMPL peers, at the ``side_robots`` counts
@@ -111,18 +114,20 @@ def ompl_installed() -> bool:
     return True
 
 
-def config_name(n: int, density: float) -> str:
-    return f"n{n}_d{int(round(density * 100)):02d}"
+def config_name(n: int, density: float, placement: str = "cells") -> str:
+    """``n4_d10`` (cell-centre maps), ``n4_d10_free`` (starts and goals anywhere in free space)."""
+    return f"n{n}_d{int(round(density * 100)):02d}" + ("" if placement == "cells" else f"_{placement}")
 
 
 def cell_path(out: str, planner: str, cfg: str, variant: str) -> str:
     return os.path.join(out, "cells", f"{planner}_{cfg}_{variant}.csv")
 
 
-def maps_for(cfg: EvalConfig, out: str, n: int, density: float) -> tuple[list[Instance], list[str]]:
+def maps_for(cfg: EvalConfig, out: str, n: int, density: float,
+             placement: str = "cells") -> tuple[list[Instance], list[str]]:
     """The config's maps, generated from the seed and written once to OUT/maps/<config>/."""
-    directory = os.path.join(out, "maps", config_name(n, density))
-    insts = generate_maps(n, density, cfg.maps, cfg.seed)
+    directory = os.path.join(out, "maps", config_name(n, density, placement))
+    insts = generate_maps(n, density, cfg.maps, cfg.seed, placement=placement)
     paths = []
     for inst in insts:
         path = os.path.join(directory, inst.name + ".yaml")
@@ -319,41 +324,40 @@ def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=
     procs, me = jax.process_count(), jax.process_index()
     cache: dict = {} if heads is None else {"heads": heads}
     all_rows: list[dict] = []
-    for n in cfg.robots:
-        for d in cfg.densities:
-            cfgname = config_name(n, d)
-            insts, paths = maps_for(cfg, out, n, d)
-            if procs > 1:  # several hosts: this process plans every P-th map of each cell
-                mine = distributed.host_slice(len(insts))
-                insts, paths = [insts[i] for i in mine], [paths[i] for i in mine]
-            for planner, variant in cells_of(cfg, n):
-                label = variant if planner != "ompl" else variant.upper()
-                path = cell_path(out, planner, cfgname, label)
-                if procs > 1:
-                    path = path[:-4] + f".{me}of{procs}.csv"
-                if not os.path.exists(path) and procs == 1:
-                    merged = merged_parts(path)
-                    if merged is not None:
-                        write_results(path, merged)
-                        log(f"[merge] {planner} {cfgname} {label}: joined the parts of a multi-host run")
-                if os.path.exists(path):
-                    log(f"[skip] {planner} {cfgname} {label}: done ({path})")
-                    all_rows += read_results(path)
-                    continue
-                t0 = time.perf_counter()
-                if planner == "ompl":
-                    rows = run_baseline_cell(cfg, paths, variant, out, cfgname)
-                elif planner == "rollout":
-                    rows = run_policy_cell(cfg, insts, variant, out, cfgname, cache)
-                else:
-                    rows = run_planner_cell(cfg, insts, planner, variant, out, cfgname, cache, progress,
-                                            partial_path(path))
-                write_results(path, rows)
-                if os.path.exists(partial_path(path)):
-                    os.remove(partial_path(path))
-                solved = sum(int(r["success"]) for r in rows)
-                log(f"[done] {planner} {cfgname} {label}: {solved}/{len(rows)} solved in {time.perf_counter() - t0:.1f}s")
+    for n, d, placement in [(n, d, p) for n in cfg.robots for d in cfg.densities for p in cfg.placements]:
+        cfgname = config_name(n, d, placement)
+        insts, paths = maps_for(cfg, out, n, d, placement)
+        if procs > 1:  # several hosts: this process plans every P-th map of each cell
+            mine = distributed.host_slice(len(insts))
+            insts, paths = [insts[i] for i in mine], [paths[i] for i in mine]
+        for planner, variant in cells_of(cfg, n):
+            label = variant if planner != "ompl" else variant.upper()
+            path = cell_path(out, planner, cfgname, label)
+            if procs > 1:
+                path = path[:-4] + f".{me}of{procs}.csv"
+            if not os.path.exists(path) and procs == 1:
+                merged = merged_parts(path)
+                if merged is not None:
+                    write_results(path, merged)
+                    log(f"[merge] {planner} {cfgname} {label}: joined the parts of a multi-host run")
+            if os.path.exists(path):
+                log(f"[skip] {planner} {cfgname} {label}: done ({path})")
                 all_rows += read_results(path)
+                continue
+            t0 = time.perf_counter()
+            if planner == "ompl":
+                rows = run_baseline_cell(cfg, paths, variant, out, cfgname)
+            elif planner == "rollout":
+                rows = run_policy_cell(cfg, insts, variant, out, cfgname, cache)
+            else:
+                rows = run_planner_cell(cfg, insts, planner, variant, out, cfgname, cache, progress,
+                                        partial_path(path))
+            write_results(path, rows)
+            if os.path.exists(partial_path(path)):
+                os.remove(partial_path(path))
+            solved = sum(int(r["success"]) for r in rows)
+            log(f"[done] {planner} {cfgname} {label}: {solved}/{len(rows)} solved in {time.perf_counter() - t0:.1f}s")
+            all_rows += read_results(path)
     if procs > 1:
         log(f"process {me}/{procs}: cells written; rerun the same command as one process to merge them")
         return all_rows
@@ -423,6 +427,8 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
                          "maps, 8 s per map); flags given explicitly override it")
     ap.add_argument("--robots", type=int, nargs="+", help="robot counts")
     ap.add_argument("--density", type=float, nargs="+", dest="densities", help="obstacle densities")
+    ap.add_argument("--placement", nargs="+", dest="placements", choices=PLACEMENTS,
+                    help="starts and goals at free-cell centres (cells, the paper's) or anywhere in free space (free)")
     ap.add_argument("--maps", type=int, help="maps per config (paper: 100)")
     ap.add_argument("--variants", nargs="+",
                     help="NONE STEER DISTANCE BOTH (the paper's), STEER+ BOTH+ (with policy extensions; -L<n> -G<n> "

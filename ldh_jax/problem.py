@@ -46,6 +46,7 @@ class Instance:
     goal_radius: float = DEFAULT_GOAL_RADIUS  # per-robot squared-distance tolerance
     name: str = "instance"
     parameters: dict = dataclasses.field(default_factory=dict)  # the file's overrides
+    meta: dict = dataclasses.field(default_factory=dict)  # the file's ``meta:`` block (e.g. how it was generated)
 
     @property
     def num_robots(self) -> int:
@@ -162,9 +163,19 @@ def instance_from_dict(data: Any, source: str = "<dict>", name: str | None = Non
         goal_radius=over.get("goal_radius", DEFAULT_GOAL_RADIUS),
         name=name or "instance",
         parameters=dict(over),
+        meta=_meta(data.get("meta"), source),
     )
     check_endpoints(inst, source)
     return inst
+
+
+def _meta(value: Any, source: str) -> dict:
+    """The optional ``meta:`` block: a mapping of names to scalars (kept as read, never interpreted)."""
+    if value is None:
+        return {}
+    if not isinstance(value, dict) or not all(isinstance(v, (str, int, float, bool)) for v in value.values()):
+        raise InputError(source, "meta", "expected a mapping of names to numbers or strings")
+    return {str(k): v for k, v in value.items()}
 
 
 def check_endpoints(inst: Instance, source: str | None = None) -> None:
@@ -230,6 +241,8 @@ def instance_to_dict(inst: Instance) -> dict:
     }
     if inst.parameters:
         out["parameters"] = {k: float(v) for k, v in inst.parameters.items()}
+    if inst.meta:
+        out["meta"] = dict(inst.meta)
     return out
 
 

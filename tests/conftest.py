@@ -32,6 +32,18 @@ _skips: list[tuple[str, str]] = []  # (test id, reason)
 _own_cache: list[str] = []  # the run's cache folder, when this run made it
 
 
+# The slowest modules (pytest --durations), started first so that the suite's workers finish
+# together rather than one of them running a long test alone at the end.
+SLOW_FIRST = ("test_sharding_extend.py", "test_sharding.py", "test_paper_frozen.py", "test_sequential.py",
+              "test_nn_index.py", "test_evaluate_extend.py", "test_training.py", "test_extend_floor.py",
+              "test_compile_cache.py", "test_extend.py", "test_experiments.py", "test_planner_engine.py")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(SLOW_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each module keeps its order
+
+
 def pytest_configure(config):
     if not os.environ.get(compile_cache.ENV):
         _own_cache.append(tempfile.mkdtemp(prefix="ldh_jax_xla_"))

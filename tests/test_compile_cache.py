@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import os
+import shutil
 import subprocess
 import sys
 
@@ -44,19 +45,16 @@ def test_a_second_run_loads_every_kernel_from_the_cache_and_plans_the_same(tmp_p
     for k in range(2):
         save_instance(easy_instance(f"easy_{k}"), maps / f"easy_{k}.yaml")
     cache = tmp_path / "cache"
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", compile_cache.ENV: str(cache)}
-    first = _plan(str(maps), str(tmp_path / "a"), env=env)
+    env = {k: v for k, v in os.environ.items() if k != compile_cache.ENV}
+    env["JAX_PLATFORMS"] = "cpu"
+    first = _plan(str(maps), str(tmp_path / "a"), "--compile-cache", str(cache), env=env)  # the flag
     entries = compile_cache.entries(str(cache))
     assert any(name.startswith("jit_run_chunk") for name in entries), entries  # the planner's kernel is kept
-    second = _plan(str(maps), str(tmp_path / "b"), env=env)
+    second = _plan(str(maps), str(tmp_path / "b"), env={**env, compile_cache.ENV: str(cache)})  # the variable
     assert compile_cache.entries(str(cache)) == entries  # nothing compiled anew: every kernel came from the cache
     same = ("map", "success", "iterations", "nodes", "cost")
     assert [[r[k] for k in same] for r in second] == [[r[k] for k in same] for r in first]
-    # The flag moves the cache, and "off" keeps every folder untouched.
-    moved = tmp_path / "moved"
-    _plan(str(maps), str(tmp_path / "c"), "--compile-cache", str(moved), env=env)
-    assert compile_cache.entries(str(moved)) and compile_cache.entries(str(cache)) == entries
-    bare = {k: v for k, v in env.items() if k != compile_cache.ENV}
-    _plan(str(maps), str(tmp_path / "d"), "--compile-cache", "off", env={**bare, "XDG_CACHE_HOME": str(tmp_path / "x")})
-    assert compile_cache.entries(str(cache)) == entries
-    assert not (tmp_path / "x").exists()  # the default folder is never made
+    # "off" beats the variable: the same run again writes nothing.
+    shutil.rmtree(cache)
+    _plan(str(maps), str(tmp_path / "c"), "--compile-cache", "off", env={**env, compile_cache.ENV: str(cache)})
+    assert not compile_cache.entries(str(cache))

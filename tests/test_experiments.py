@@ -50,6 +50,20 @@ def test_evaluate_is_resumable_and_validates(tmp_path, heads):
                           progress=False, log=logs.append, heads=heads)
 
 
+def test_free_placement_configs_run_beside_the_cell_maps(tmp_path, heads):
+    cfg = evaluate.EvalConfig(robots=(2,), densities=(0.1,), placements=("cells", "free"), maps=2, variants=("NONE",),
+                              time_limit=0, max_iterations=300, capacity=2048, seed=0)
+    rows = evaluate.evaluate(cfg, str(tmp_path), progress=False, log=lambda _: None, heads=heads)
+    assert sorted({r["config"] for r in rows}) == ["n2_d10", "n2_d10_free"]
+    for r in rows:
+        inst = load_instance(tmp_path / "maps" / r["config"] / f"{r['map']}.yaml")
+        assert inst.meta["placement"] == ("free" if r["config"].endswith("_free") else "cells")
+        if int(r["success"]):
+            assert validate(inst, load_solution(tmp_path / r["solution"])).valid
+    free = [r["map"] for r in rows if r["config"] == "n2_d10_free"]
+    assert free == ["n2_d10_s0_free_0000", "n2_d10_s0_free_0001"]
+
+
 def test_an_interrupted_cell_keeps_its_finished_maps_and_a_rerun_plans_only_the_others(tmp_path, heads, monkeypatch,
                                                                                        capsys):
     import ldh_jax.plan
@@ -216,3 +230,9 @@ def test_closed_loop_table_is_resumable_and_keeps_the_controls(tmp_path, capsys)
     assert closed_loop.main(argv) == 0 and (tmp_path / "closed_loop.csv").read_text() == before  # all cells skipped
     assert closed_loop.main(argv[:3] + ["3"] + argv[4:]) == 2  # other settings on the same folder
     assert "settings.json" in capsys.readouterr().err
+    # Free placement adds its own cells to the same folder, and the table a placement column.
+    assert closed_loop.main(argv + ["--placement", "cells", "free", "--safety", "on"]) == 0
+    rows = read_results(tmp_path / "closed_loop.csv")
+    assert sorted((r["placement"], r["policy"], r["safety"]) for r in rows if r["placement"] == "free") == [
+        ("free", "pd", "on"), ("free", "zero", "on")]
+    assert len(rows) == 6 and "| placement |" in (tmp_path / "closed_loop.md").read_text()
