@@ -16,6 +16,7 @@ out by default because the engine searches step by step under ``ahead_min_prefix
 from __future__ import annotations
 
 import argparse
+import sys
 import functools
 
 import jax
@@ -24,6 +25,7 @@ import numpy as np
 
 from experiments.bench_guided import synthetic_trees
 from experiments.bench_throughput import ints, machine_description, write_json
+from ldh_jax.errors import cli_main
 from ldh_jax.generate import generate_maps
 from ldh_jax.heads import load_distance, load_steer
 from ldh_jax.planner import PlannerConfig, bind_variant
@@ -56,7 +58,8 @@ def certified_share(n: int, live: int, variant: str, passes: int, steps: int, ca
             "certified_non_goal": float(exact[~goal].mean()) if (~goal).any() else None}
 
 
-def main(argv=None) -> None:
+@cli_main()
+def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robots", type=ints, default=[4, 8], help="robot counts (comma-separated)")
     ap.add_argument("--live", type=ints, default=[10000, 30000], help="live nodes per tree (comma-separated)")
@@ -80,7 +83,8 @@ def main(argv=None) -> None:
                       f"{r['certified_non_goal']:>21.4f}", flush=True)
     write_json(args.out, {"machine": machine_description(), "jax": jax.__version__, "steps": args.steps,
                           "passes": args.passes, "rows": rows})
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

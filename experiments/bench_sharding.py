@@ -22,6 +22,8 @@ import platform
 import subprocess
 import sys
 
+from ldh_jax.errors import cli_main
+
 
 def child(batches: list[int], devices: list[int], robots: int) -> list[dict]:
     """Runs in the measuring process (XLA_FLAGS already set by the parent)."""
@@ -61,6 +63,7 @@ def _run(batches, devices, robots, force: int | None) -> list[dict]:
     return rows
 
 
+@cli_main()
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.bench_sharding", description=__doc__.split("\n")[0])
     ap.add_argument("--batches", type=int, nargs="+", default=[16, 64], help="batch sizes")
@@ -104,4 +107,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(main())

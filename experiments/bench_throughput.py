@@ -18,6 +18,7 @@ Prints and writes:
 from __future__ import annotations
 
 import argparse
+import sys
 import os
 import platform
 import resource
@@ -26,6 +27,7 @@ import time
 import jax
 import jax.numpy as jnp
 
+from ldh_jax.errors import cli_main
 from ldh_jax.distributed import shard_batch
 from ldh_jax.fileio import atomic_write_json
 from ldh_jax.generate import generate_maps
@@ -166,6 +168,7 @@ def ints(text: str) -> list[int]:
     return [int(v) for v in text.split(",")]
 
 
+@cli_main()
 def main(argv=None) -> int:
     global STEPS
     ap = argparse.ArgumentParser(prog="python -m experiments.bench_throughput", description=__doc__.split("\n")[0])
@@ -236,4 +239,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.exit(main())

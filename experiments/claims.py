@@ -40,7 +40,7 @@ from typing import Callable, Optional, Sequence
 import numpy as np
 
 from experiments.report import _num, map_time, markdown_table
-from ldh_jax.errors import InputError
+from ldh_jax.errors import InputError, cli_main
 from ldh_jax.results import read_results
 
 RESAMPLES = 2000
@@ -332,6 +332,7 @@ def render_readme(text: str, root: str) -> str:
     return SECTION.sub(fill, text)
 
 
+@cli_main(OSError)
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.claims", description=__doc__.split("\n")[0])
     ap.add_argument("runs", nargs="*", help="run folders (results.csv, settings.json) or results CSV files")
@@ -341,26 +342,22 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     from ldh_jax.fileio import atomic_write_text
 
-    try:
-        if a.readme:
-            with open(a.readme) as fh:
-                text = fh.read()
-            new = render_readme(text, os.path.dirname(os.path.abspath(a.readme)))
-            if a.check:
-                print("up to date" if new == text else f"{a.readme}: generated sections are out of date")
-                return 0 if new == text else 1
-            atomic_write_text(a.readme, new)
-            print(f"regenerated {len(SECTION.findall(text))} sections of {a.readme}")
-        if a.runs:
-            md = claims_markdown(a.runs)
-            out = a.out or os.path.join(a.runs[0] if os.path.isdir(a.runs[0]) else os.path.dirname(a.runs[0]),
-                                        "claims.md")
-            atomic_write_text(out, md)
-            print(md)
-            print(f"wrote {out}")
-    except InputError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    if a.readme:
+        with open(a.readme) as fh:
+            text = fh.read()
+        new = render_readme(text, os.path.dirname(os.path.abspath(a.readme)))
+        if a.check:
+            print("up to date" if new == text else f"{a.readme}: generated sections are out of date")
+            return 0 if new == text else 1
+        atomic_write_text(a.readme, new)
+        print(f"regenerated {len(SECTION.findall(text))} sections of {a.readme}")
+    if a.runs:
+        md = claims_markdown(a.runs)
+        out = a.out or os.path.join(a.runs[0] if os.path.isdir(a.runs[0]) else os.path.dirname(a.runs[0]),
+                                    "claims.md")
+        atomic_write_text(out, md)
+        print(md)
+        print(f"wrote {out}")
     return 0
 
 

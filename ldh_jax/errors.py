@@ -110,10 +110,10 @@ def exit_now(status: int) -> None:
     """End the program with ``status`` once the exit handlers have run, skipping the interpreter's
     teardown of its objects.
 
-    After Ctrl-C lands inside a JAX compilation, the teardown can crash (a segmentation
-    fault, exit 139 instead of 130: XLA objects of the cut-off compilation are destroyed
-    out of order). Every file is whole by then (writes are atomic and held against Ctrl-C),
-    so nothing is lost by not tearing down.
+    After Ctrl-C landed inside a JAX compilation, the teardown crashed (seen: a segmentation
+    fault with no Python frame, after the command had printed its last line, so exit 139
+    instead of 130). Every file is whole by then (writes are atomic and held against
+    Ctrl-C), so nothing is lost by not tearing down.
     """
     import atexit
 

@@ -35,8 +35,8 @@ class PlannerConfig:
     num_controls: int = struct.field(pytree_node=False, default=10)  # M, ApproxSteer candidates
     edge_margin: float = struct.field(pytree_node=False, default=1e-4)  # clearance [m] so the validator agrees
     tier_base: int = struct.field(pytree_node=False, default=1024)  # smallest nearest-neighbour prefix
-    # Each prefix tier this many times the last: 4 compiles about a third fewer kernels than 2 at the same step
-    # time (experiments.bench_compile, docs/results/bench/compile.json).
+    # Each prefix tier this many times the last: 4 compiled fewer kernels than 2 in every measured row with more
+    # than one, for a step time within 15% either way (experiments.bench_compile, docs/results/bench/compile.json).
     tier_growth: int = struct.field(pytree_node=False, default=4)
     # Beside the paper (0 and False there): see ldh_jax.planner.extend.
     extend_steps: int = struct.field(pytree_node=False, default=0)  # L: an H_s pick rolls the policy out up to L steps
