@@ -57,7 +57,8 @@ def check_interrupt() -> None:
 
 @contextlib.contextmanager
 def _sigint_noted():
-    """For the block: Ctrl-C raises KeyboardInterrupt as usual and is also noted (check_interrupt).
+    """For the block: Ctrl-C raises KeyboardInterrupt as usual and is also noted (check_interrupt);
+    where Python drops it (a gc callback), it drops it silently.
 
     Left alone where SIGINT is not Python's default (ignored, as in a background job, or
     handled by the caller) and outside the main thread.
@@ -67,11 +68,19 @@ def _sigint_noted():
             or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
         yield
         return
+    previous_hook = sys.unraisablehook
+
+    def quiet(unraisable) -> None:  # the dropped Ctrl-C is noted: no "Exception ignored ... Traceback" for it
+        if not (isinstance(unraisable.exc_value, KeyboardInterrupt) and _interrupted[0]):
+            previous_hook(unraisable)
+
     signal.signal(signal.SIGINT, _on_sigint)
+    sys.unraisablehook = quiet
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, signal.default_int_handler)
+        sys.unraisablehook = previous_hook
         _interrupted[0] = False
 
 

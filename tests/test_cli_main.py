@@ -5,8 +5,6 @@ from __future__ import annotations
 import gc
 import signal
 
-import pytest
-
 from ldh_jax.errors import INTERRUPTED, InputError, check_interrupt, cli_main
 
 
@@ -19,7 +17,6 @@ def test_bad_input_is_one_line_and_status_2(capsys):
     assert capsys.readouterr().err == "error: maps/a.yaml: robots[0].start: contains NaN or inf\n"
 
 
-@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the drop itself, expected
 def test_a_ctrl_c_swallowed_by_a_gc_callback_still_ends_the_command(capsys):
     """Python drops an exception raised in a gc callback ("Exception ignored in ..."): a SIGINT
     that lands there must still stop the command at its next check_interrupt."""
@@ -42,6 +39,8 @@ def test_a_ctrl_c_swallowed_by_a_gc_callback_still_ends_the_command(capsys):
         return 0
 
     assert main() == INTERRUPTED
-    assert capsys.readouterr().err.splitlines()[-1] == "interrupted"
+    err = capsys.readouterr().err
+    assert err.splitlines()[-1] == "interrupted"
+    assert "Exception ignored" not in err and "Traceback" not in err  # the dropped interrupt is not reported
     check_interrupt()  # the note ends with the command: nothing is left for the next one
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
