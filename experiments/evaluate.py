@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import glob
+import itertools
 import os
 import sys
 import time
@@ -324,7 +325,7 @@ def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=
     procs, me = jax.process_count(), jax.process_index()
     cache: dict = {} if heads is None else {"heads": heads}
     all_rows: list[dict] = []
-    for n, d, placement in [(n, d, p) for n in cfg.robots for d in cfg.densities for p in cfg.placements]:
+    for n, d, placement in itertools.product(cfg.robots, cfg.densities, cfg.placements):
         cfgname = config_name(n, d, placement)
         insts, paths = maps_for(cfg, out, n, d, placement)
         if procs > 1:  # several hosts: this process plans every P-th map of each cell

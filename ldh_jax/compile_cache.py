@@ -35,7 +35,7 @@ OFF = "off"
 MIN_COMPILE_SECONDS = 0.1
 
 _UNSET = object()
-_active = _UNSET  # the folder in use (None: off); _UNSET until configure runs
+_active = _UNSET  # the folder configured last (None: off); _UNSET until configure runs, so 'off' always applies
 
 
 def _cpu_features() -> str:
@@ -103,11 +103,6 @@ def configure(setting: Optional[str] = None) -> Optional[str]:
             jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     _active = folder
     return folder
-
-
-def active() -> Optional[str]:
-    """The folder this process caches compilations in (None: off, or never configured)."""
-    return None if _active is _UNSET else _active
 
 
 def entries(folder: str) -> list[str]:
