@@ -4,7 +4,7 @@ NONE, STEER, DISTANCE and BOTH with the shipped heads, N = 4, 8, 16, live trees 
 and 30k nodes, at B = 1 and at the best B of the plain table (at most ``--max-batch``). With
 ``--trees grown`` (the default) the trees are real RRT trees, grown by the planner (NONE, to
 the node count) and kept in ``--tree-cache``; the nearest-node index depends on how a tree's
-nodes spread, so it must be measured on real trees. ``--trees synthetic`` uses uniform valid
+nodes spread, so it must be measured on real trees (the search ahead's bound depends on it). ``--trees synthetic`` uses uniform valid
 joint states instead (clear of boxes, walls and each other, speeds within bounds;
 :func:`synthetic_states`), for robot counts where growing 30k nodes would take hours (16
 robots: almost every edge is rejected).
@@ -15,14 +15,11 @@ parts measured as separate kernels (nearest search, heads, edge check with Appro
 insertion; per map and step), and the memory-bandwidth bound of the full prefix scan
 (bandwidth / bytes the scan reads per step). Paths, in the same run, on the same trees, and
 the tree sizes of one (variant, N, B) are visited in turn (:func:`guided`), so the paths'
-ratios and the 1k/30k ratios are timed side by side: ``old`` runs the heads on full
-observations (``EngineConfig(node_cache=False)``) with the brute-force nearest scan (the code
-before issue #13), ``new`` from the per-node encoding caches, ``ahead`` as ``new`` searching a
-call's steps ahead in one pass (``run_chunk(..., ahead=steps)``,
-:func:`ldh_jax.planner.ahead.look_ahead`), ``index`` from the caches with the exact nearest-node
-index (:mod:`ldh_jax.planner.nn_index`), rebuilt inside the timed calls whenever its tail
-would overflow, as the engine does. Ratios use :func:`experiments.bench_report.rate` (the
-index's mean over all calls, so its rebuilds are paid for). The guided problems have no goal
+ratios and the 1k/30k ratios are timed side by side: ``scan`` runs the heads from the per-node
+encoding caches with the brute-force nearest scan (``EngineConfig(nn="brute")``), ``ahead`` the
+same searching a call's steps ahead in one pass (``run_chunk(..., ahead=steps)``,
+:func:`ldh_jax.planner.ahead.look_ahead`). Ratios use :func:`experiments.bench_report.rate`
+(the median call). The guided problems have no goal
 set: a solved tree would stop iterating, and the shipped heads solve some of these maps
 within the timed calls.
 """
@@ -43,10 +40,10 @@ from ldh_jax.dynamics import edge_check
 from ldh_jax.fileio import atomic_write_json
 from ldh_jax.generate import generate_maps
 from ldh_jax.planner import PlannerConfig, bind_variant, init_tree, map_key, plan_instances, planning_problem, run_chunk
-from ldh_jax.planner import nn_index
 from ldh_jax.planner.config import EngineConfig
-from ldh_jax.planner.engine import _build_indexes, attach_caches, attach_goal_lists, padded_obstacles
+from ldh_jax.planner.engine import attach_caches, padded_obstacles
 from ldh_jax.planner.ahead import look_ahead, pass_rows
+from ldh_jax.planner.search import Scan, SearchAhead
 from ldh_jax.planner.rrt import (
     approx_steer, distance_pick, encode_node, insert, learned_steer, node_encodings, node_fields, sample_target,
     scan_nearest,
@@ -236,22 +233,6 @@ def memory_bandwidth() -> float:
     return a.nbytes / _time(f, a, repeats=3)
 
 
-def _index_runner(run, config, prefix: int, steps: int):
-    """``run`` with the engine's index upkeep: (re)build before a call whose steps could overflow the tail."""
-    state = {"age": None}
-
-    def call(trees):
-        shape = nn_index.layout(trees.num_robots, prefix, steps)
-        del shape["size"]
-        if state["age"] is None or state["age"] + steps > shape["tail"]:
-            trees = _build_indexes(trees, config.velocity_weight, config.lambda_t, prefix=prefix, **shape)
-            state["age"] = 0
-        state["age"] += steps
-        return run(trees)
-
-    return call
-
-
 def _guided_run(variant: str, n: int, live: int, batch: int, path: str, steer, distance, grown: str | None,
                 steps: int) -> dict:
     """One path at one tree size, compiled and warmed up (calls of ``steps`` steps): its trees, its jitted call
@@ -260,21 +241,16 @@ def _guided_run(variant: str, n: int, live: int, batch: int, path: str, steer, d
     binding = bind_variant(variant, PlannerConfig(capacity=prefix, tier_base=1024), steer, distance)
     config, fns = binding.config, (binding.steer_fn, binding.distance_fn)
     maps = generate_maps(n, 0.1, batch, 0)
-    cache = tuple(path != "old" and fn is not None for fn in fns)
+    cache = tuple(fn is not None for fn in fns)
     trees, problems, keys, budgets = synthetic_trees(maps, live, config, fns, cache, grown=grown)
     # No goal set: a solved tree stops iterating, and the learned heads solve some of
     # these maps within the timed calls (the goal check itself still runs every step).
     problems = problems.replace(goal_threshold=jnp.full_like(problems.goal_threshold, -1.0))
-    if path == "old":  # the code path before this work: row-major scan, heads on full observations
-        trees = trees.replace(table=None)
-    if path == "ahead":  # as the engine keeps them when searching ahead
-        trees = attach_goal_lists(trees, problems, config, 1 if fns[1] is None else config.k_nearest)
+    search = SearchAhead(steps, 0, None, config.goal_bias) if path == "ahead" else Scan()  # as the engine runs them
+    trees = search.prepare(trees, problems, config, 1 if fns[1] is None else config.k_nearest)
     run = functools.partial(run_chunk, problems=problems, keys=keys, budgets=budgets, config=config,
-                            steer_fn=fns[0], distance_fn=fns[1], prefix=prefix, num_steps=steps)
-    if path == "ahead":  # as the engine runs it: the pass's rows from the goal bias
-        run = functools.partial(run, ahead=steps, ahead_rows=pass_rows(steps, config.goal_bias))
-    if path == "index":
-        run = _index_runner(run, config, prefix, steps)
+                            steer_fn=fns[0], distance_fn=fns[1], prefix=prefix, num_steps=steps,
+                            **search.chunk_args(prefix))
     t0 = time.perf_counter()
     trees = run(trees)
     trees.count.block_until_ready()
@@ -289,8 +265,8 @@ def guided(variant: str, n: int, lives: list[int], batch: int, paths: list[str],
            grown: str | None, steps: int) -> list[dict]:
     """One configuration, one row per tree size and path: full-step throughput and the time split of its parts.
 
-    Every (tree size, path) is visited in turn (1k old, 1k new, ..., 30k old, 30k new, 1k
-    old, ...), so a load that comes and goes on a shared machine weighs on all of them
+    Every (tree size, path) is visited in turn (1k scan, 1k ahead, ..., 30k scan, 30k ahead, 1k
+    scan, ...), so a load that comes and goes on a shared machine weighs on all of them
     alike, and the ratios between paths and between tree sizes are measured side by side.
     A visit is one untimed call (the first call after another kernel is slower) and
     ``VISIT_CALLS`` timed ones; each call is synced and timed, and the median call gives
@@ -306,7 +282,7 @@ def guided(variant: str, n: int, lives: list[int], batch: int, paths: list[str],
             round_s += time.perf_counter() - t0
             r["done"] = [0, 0]  # iterations and nodes of the timed calls
     room = min((r["prefix"] - int(r["trees"].count.max())) // steps - 1 for r in runs)  # calls within the prefixes
-    # From the last round, not the warm-up calls: the index's second call compiles its first rebuild.
+    # From the last round, not the warm-up calls.
     calls = int(max(3, min(room, GUIDED_SECONDS * len(lives) / max(round_s, 1e-9))))
     # Visits in turn, each an untimed call (the first call after another kernel ran is
     # slower) and VISIT_CALLS timed ones.
@@ -334,13 +310,6 @@ def guided(variant: str, n: int, lives: list[int], batch: int, paths: list[str],
         for name, fn in _components(config, *fns, prefix, ahead).items():
             per = COMPONENT_REPS * (ahead if name == "nearest" and ahead else 1)
             split[name + "_ms"] = 1e3 * _time(fn, trees, r["problems"], r["keys"], repeats=3) / per
-        if path == "index":  # the components above read the index as the calls left it
-            shape = nn_index.layout(n, prefix, steps)
-            del shape["size"]
-            one = functools.partial(nn_index.build_index, prefix=prefix, velocity_weight=config.velocity_weight,
-                                    lambda_t=config.lambda_t, **shape)
-            build = jax.jit(lambda t: jax.vmap(one)(t.states, t.times, t.count))  # not donating: timed thrice
-            split["index_build_ms"] = 1e3 * _time(build, trees, repeats=3)
         rows.append({"variant": variant, "N": n, "live": r["live"], "prefix": prefix, "B": batch, "path": path,
                      "trees": "grown" if grown else "synthetic", "timed_with_live": list(lives),
                      "cached": list(r["cache"]), "iterations_per_s": its / len(per_call) / median,
@@ -374,9 +343,8 @@ def guided_table(args, plain_rows, steps: int) -> tuple[list[dict], dict]:
     steer, distance = load_steer(None), load_distance(None)
     bandwidth = memory_bandwidth()
     print(f"\n# guided expansions, shipped heads, {args.trees} trees; memory bandwidth {bandwidth / 1e9:.1f} GB/s"
-          " (one jitted sum); old = heads on full observations and row-major brute-force scan, new = cached"
-          " encodings and coordinate-major brute-force scan,"
-          " index = cached encodings and the exact nearest-node index")
+          " (one jitted sum); scan = cached encodings and the brute-force scan, ahead = the same searching"
+          " a call's steps ahead in one pass")
     print(f"{'variant':>8} {'N':>3} {'live':>6} {'B':>3} {'path':>4} {'it/s':>8} {'nodes/s':>8} {'step ms':>8} "
           f"{'near ms':>8} {'heads ms':>8} {'edge ms':>8} {'ins ms':>7} {'scan bound it/s':>15}")
     # Finished configurations are kept in OUT.partial.json as they end: a crashed or interrupted
@@ -397,7 +365,7 @@ def guided_table(args, plain_rows, steps: int) -> tuple[list[dict], dict]:
         batches = sorted({1, min(args.max_batch, best["B"] if best else 1)}) if args.batches is None else args.batches
         for b in batches:
             for variant in args.variants:
-                paths = args.paths  # NONE too: its old path is the row-major scan without the node table
+                paths = args.paths
                 grown = args.tree_cache if args.trees == "grown" and n <= args.grown_max_robots else None
                 lives = [live for live in args.live if (variant, n, live, b) not in done]
                 if not lives:

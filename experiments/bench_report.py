@@ -14,20 +14,29 @@ import os
 from ldh_jax.planner.heuristics import VARIANTS
 
 
-def markdown_guided(path: str) -> str:
-    """The guided-expansion table of one benchmark JSON, for the README (``<!-- bench:begin FILE -->``).
+PATHS = ("scan", "ahead")  # the nearest searches the guided benchmark times (EngineConfig.nn "brute" and "ahead")
 
-    Iterations/s are :func:`rate`'s (the median call; the index's mean over all calls, rebuilds included); the nearest-search
-    component is shown for the brute-force scan (``new``), the search ahead and the index, and the
-    rest of the step's parts (each timed as its own kernel) for the search ahead.
+
+def path_of(row: dict) -> str:
+    """A row's nearest search: rows written before the rename say ``new`` for the scan. Other paths of older
+    files (``old``, ``index``) measured code that is gone (docs/notes/2026-12-20-removed-search-paths.md)."""
+    return {"new": "scan"}.get(row["path"], row["path"])
+
+
+def markdown_guided(path: str) -> str:
+    """The guided-expansion table of one benchmark JSON, for ``<!-- bench:begin FILE -->`` sections.
+
+    Iterations/s are :func:`rate`'s (the median call); the nearest-search component is shown for the
+    brute-force scan and the search ahead, and the rest of the step's parts (each timed as its own
+    kernel) for the search ahead. Rows of other paths are left out (:func:`path_of`).
     """
 
     with open(path) as fh:
         result = json.load(fh)
-    rows = result.get("guided", [])
+    rows = [r for r in result.get("guided", []) if path_of(r) in PATHS]
     by = {}
     for r in rows:
-        by.setdefault((r["N"], r["live"], r["B"], r["variant"]), {})[r["path"]] = r
+        by.setdefault((r["N"], r["live"], r["B"], r["variant"]), {})[path_of(r)] = r
     fmt = lambda v, spec=",.0f": "" if v is None else format(v, spec)  # noqa: E731
     ratio = lambda a, b: f"{a / b:.2f}×" if a is not None and b else ""  # noqa: E731
     parts = ("heads_ms", "edge_ms", "insert_ms")
@@ -38,19 +47,16 @@ def markdown_guided(path: str) -> str:
     trees = "; ".join(f"{kind} for N = {', '.join(map(str, sorted(ns)))}" for kind, ns in sorted(kinds.items()))
     lines = [f"Machine: {result['machine']}, jax {result['jax']}, load average {result['load_average']:.1f} at the"
              f" start; trees: {trees}.", "",
-             "| N | live nodes | B | variant | old it/s | new it/s | ahead it/s | index it/s | new / old | ahead / old"
-             " | index / new | nearest ms (new → ahead → index) | ahead split ms (heads / edge / insert) | index build ms"
-             " | scan bound it/s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| N | live nodes | B | variant | scan it/s | ahead it/s | ahead / scan | nearest ms (scan → ahead)"
+             " | ahead split ms (heads / edge / insert) | scan bound it/s |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for (n, live, b, variant), paths in sorted(by.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2],
                                                                            VARIANTS.index(kv[0][3]))):
         rates = {p: rate(r) for p, r in paths.items()}
-        near = " → ".join(fmt(paths[p]["nearest_ms"], ".3f") for p in ("new", "ahead", "index") if p in paths)
+        near = " → ".join(fmt(paths[p]["nearest_ms"], ".3f") for p in PATHS if p in paths)
         any_row = next(iter(paths.values()))
-        lines.append(f"| {n} | {live:,} | {b} | {variant} | {fmt(rates.get('old'))} | {fmt(rates.get('new'))} |"
-                     f" {fmt(rates.get('ahead'))} | {fmt(rates.get('index'))} | {ratio(rates.get('new'), rates.get('old'))} |"
-                     f" {ratio(rates.get('ahead'), rates.get('old'))} | {ratio(rates.get('index'), rates.get('new'))} |"
-                     f" {near} | {split(paths.get('ahead'))} | {fmt(paths.get('index', {}).get('index_build_ms'), '.1f')} |"
+        lines.append(f"| {n} | {live:,} | {b} | {variant} | {fmt(rates.get('scan'))} | {fmt(rates.get('ahead'))} |"
+                     f" {ratio(rates.get('ahead'), rates.get('scan'))} | {near} | {split(paths.get('ahead'))} |"
                      f" {fmt(any_row['scan_bound_iterations_per_s'])} |")
     if result.get("ompl"):
         lines += ["", "The OMPL peer on the first bench map of each N (one propagation and its collision check"
@@ -125,32 +131,30 @@ def markdown_ratios(folder: str) -> str:
 
 
 def rate(row: dict) -> float:
-    """A row's iterations/s: of its median call, or for the index the mean over all calls (its rebuilds included).
+    """A row's iterations/s, of its median call.
 
     The median, because one slow call (a pause of the process, seen at 30 ms in a row of
-    1 ms calls) moves the mean of a handful of calls far more than a ratio can afford; the
-    index's rebuilds are part of its cost, and fall in a few of the calls.
+    1 ms calls) moves the mean of a handful of calls far more than a ratio can afford.
     """
-    return row["mean_iterations_per_s"] if row["path"] == "index" else row["iterations_per_s"]
+    return row["iterations_per_s"]
 
 
 def guided_ratios(rows: list[dict]) -> dict:
-    """The issue's two targets, where the rows hold them, from :func:`rate`.
+    """The benchmark's two figures of merit, where the rows hold them, from :func:`rate`.
 
-    ``BOTH_N8_30k_B{b}_{path}_over_old``: 8 robots, BOTH, 30k nodes, each path against the
-    code before the issue; ``{variant}_N4_B{b}_{path}_1k_over_30k``: what 4 robots lose
-    from 1k to 30k live nodes (the target is at most 2).
+    ``BOTH_N8_30k_B{b}_ahead_over_scan``: 8 robots, BOTH, 30k nodes, the search ahead against the
+    scan; ``{variant}_N4_B{b}_{path}_1k_over_30k``: what 4 robots lose from 1k to 30k live nodes.
     """
     out = {}
-    pick = lambda **kw: next((r for r in rows if all(r[k] == v for k, v in kw.items())), None)  # noqa: E731
+    rows = [r for r in rows if path_of(r) in PATHS]
+    pick = lambda **kw: next((r for r in rows if all((path_of(r) if k == "path" else r[k]) == v  # noqa: E731
+                                                     for k, v in kw.items())), None)
     for b in sorted({r["B"] for r in rows}):
-        old = pick(variant="BOTH", N=8, live=30000, B=b, path="old")
-        for path in ("new", "ahead", "index"):
-            new = pick(variant="BOTH", N=8, live=30000, B=b, path=path)
-            if old and new:
-                out[f"BOTH_N8_30k_B{b}_{path}_over_old"] = rate(new) / rate(old)
+        scan, ahead = (pick(variant="BOTH", N=8, live=30000, B=b, path=p) for p in PATHS)
+        if scan and ahead:
+            out[f"BOTH_N8_30k_B{b}_ahead_over_scan"] = rate(ahead) / rate(scan)
         for v in VARIANTS:
-            for path in ("new", "ahead", "index"):
+            for path in PATHS:
                 small, big = pick(variant=v, N=4, live=1000, B=b, path=path), pick(variant=v, N=4, live=30000, B=b, path=path)
                 if small and big:
                     out[f"{v}_N4_B{b}_{path}_1k_over_30k"] = rate(small) / rate(big)

@@ -164,10 +164,6 @@ def plain_table(args) -> tuple[list[dict], dict]:
                   "capacity_ratio": ratio, "prefix_tiers": tiers, "memory": mem, "paper_scale_estimate_bytes": paper}
 
 
-def ints(text: str) -> list[int]:
-    return [int(v) for v in text.split(",")]
-
-
 @cli_main()
 def main(argv=None) -> int:
     global STEPS
@@ -177,22 +173,21 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="runs/bench_throughput.json", help="JSON file to write")
     ap.add_argument("--steps-per-call", type=int, default=None,
                     help=f"static steps per jitted call (default: the engine's for this backend, {steps_per_call()})")
-    ap.add_argument("--sections", default="plain,guided",
-                    help="comma list of: plain (NONE, small trees), guided, extend (policy extensions against the "
+    ap.add_argument("--sections", nargs="+", default=["plain", "guided"], choices=("plain", "guided", "extend"),
+                    help="any of: plain (NONE, small trees), guided, extend (policy extensions against the "
                          "one-edge step, experiments.bench_extend)")
     ap.add_argument("--extend-maps", type=int, default=4, help="extend: maps per robot count")
     ap.add_argument("--extend-seconds", type=float, default=4.0, help="extend: seconds of each map's own share")
-    ap.add_argument("--robots", type=ints, default=None, help="guided: robot counts (default 4,8,16; quick 4,8)")
-    ap.add_argument("--live", type=ints, default=None,
-                    help="guided: live nodes (default 1000,10000,30000; quick 1000,30000)")
-    ap.add_argument("--variants", default=None, help="guided: comma list (default all four; quick NONE,BOTH)")
-    ap.add_argument("--batches", type=ints, default=None,
+    ap.add_argument("--robots", type=int, nargs="+", default=None, help="guided: robot counts (default 4 8 16; quick 4 8)")
+    ap.add_argument("--live", type=int, nargs="+", default=None,
+                    help="guided: live nodes (default 1000 10000 30000; quick 1000 30000)")
+    ap.add_argument("--variants", nargs="+", default=None, choices=VARIANTS,
+                    help="guided: variants (default all four; quick NONE BOTH)")
+    ap.add_argument("--batches", type=int, nargs="+", default=None,
                     help="guided: B values (default 1 and the plain table's best B)")
     ap.add_argument("--max-batch", type=int, default=16, help="guided: cap on the best B (memory)")
-    ap.add_argument("--paths", default="old,new,ahead,index",
-                    help="guided: comma list of old (no encoding cache, row-major brute-force scan), new (cache, "
-                         "coordinate-major brute-force scan), ahead (new, searching a call's steps ahead in one "
-                         "pass), index (cache + index)")
+    ap.add_argument("--paths", nargs="+", default=["scan", "ahead"], choices=("scan", "ahead"),
+                    help="guided: nearest searches to time: scan (brute force) and ahead (a call's steps in one pass)")
     ap.add_argument("--trees", default="grown", choices=("grown", "synthetic"),
                     help="guided: real RRT trees grown by the planner (cached in --tree-cache), or uniform valid states")
     ap.add_argument("--ompl-seconds", type=float, default=10.0,
@@ -203,11 +198,10 @@ def main(argv=None) -> int:
                          " plain RRT at 16 robots takes hours); each row records which it used")
     args = ap.parse_args(argv)
     STEPS = args.steps_per_call or steps_per_call()
-    sections = set(args.sections.split(","))
+    sections = set(args.sections)
     args.robots = args.robots or ([4, 8] if args.quick else [4, 8, 16])
     args.live = args.live or ([1000, 30000] if args.quick else [1000, 10000, 30000])
-    args.variants = args.variants.split(",") if args.variants else (["NONE", "BOTH"] if args.quick else list(VARIANTS))
-    args.paths = args.paths.split(",")
+    args.variants = args.variants or (["NONE", "BOTH"] if args.quick else list(VARIANTS))
     if args.quick and args.batches is None:
         args.batches = [1]
     machine = machine_description()

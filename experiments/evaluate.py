@@ -50,6 +50,7 @@ from ldh_jax.fileio import deferred_interrupt
 from ldh_jax.generate import EVAL_SEED, PLACEMENTS, generate_maps
 from ldh_jax.problem import Instance, save_instance
 from ldh_jax.results import guard_settings, read_results, write_results
+from ldh_jax.planner.config import NN_SEARCHES
 
 from experiments import report
 
@@ -456,7 +457,7 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
     ap.add_argument("--distance", default=None, help="distance checkpoint (default: the shipped head)")
     ap.add_argument("--workers", type=int, help="OMPL worker processes (default: one per core)")
     ap.add_argument("--devices", type=int, default=None, help="local devices to shard maps over (default: all)")
-    ap.add_argument("--nn", default=None, choices=("brute", "ahead", "index"),
+    ap.add_argument("--nn", default=None, choices=NN_SEARCHES,
                     help="nearest-node search (same plans; default: per backend)")
     ap.add_argument("--out", default="runs/eval", help="output folder (resumable)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")

@@ -91,7 +91,7 @@ def _failed_round(fail_dir: str) -> list[str]:
 
 
 def _network(model: dict) -> str:
-    modes = model.get("modes", 1)
+    modes = model.get("modes", 1)  # candidates trained with the multi-mode option, since removed (docs/notes)
     text = f"{model['psi_hidden'][0]} wide, latent {model['latent']}"
     return text + (f", {modes} modes" if modes > 1 else "")
 

@@ -13,12 +13,7 @@ The sums run over the *unmasked* obstacle (Ω) and neighbour (V) elements only, 
 rows never change the output and the result is invariant to the order of each set.
 
 * steer: out = 2, an acceleration bounded by construction, ``‖u‖ < max_acceleration``
-  (a radial tanh squash keeps the direction and is smooth at 0). With ``modes = K > 1``
-  Ψ gives K bounded candidate accelerations and K scores, and the head returns the
-  candidate with the highest score. An MSE head returns the *mean* of the expert's
-  actions at a state; where the expert passes a box on the left in some maps and on the
-  right in others that mean is ≈ 0 and the robot stalls. K candidates trained
-  winner-take-all (:func:`mixture_loss`) keep both ways, and the score picks one;
+  (a radial tanh squash keeps the direction and is smooth at 0);
 
 * distance: out = 1, a cost-to-go made non-negative by a softplus.
 
@@ -54,13 +49,10 @@ class ModelConfig:
     position_scale: float = 3.0  # [m], r_sense
     velocity_scale: float = 0.5  # [m/s], v_max
     distance_scale: float = 1.0  # distance output unit (cost-to-go in m^2/s^3)
-    modes: int = 1  # steer: candidate accelerations (1: a single MSE output)
 
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"ModelConfig.kind must be one of {KINDS}, got {self.kind!r}")
-        if self.modes < 1 or (self.kind != "steer" and self.modes != 1):
-            raise ValueError(f"ModelConfig.modes must be >= 1, and 1 for a distance head, got {self.modes}")
 
     @property
     def encoding_width(self) -> int:
@@ -71,7 +63,7 @@ class ModelConfig:
     def out_dim(self) -> int:
         if self.kind == "distance":
             return 1
-        return 2 if self.modes == 1 else 3 * self.modes  # K x (acceleration, score)
+        return 2
 
     def check_observation_config(self, obs_cfg: ObservationConfig) -> None:
         """Raise ValueError when observations of ``obs_cfg`` do not fit this model."""
@@ -84,6 +76,9 @@ class ModelConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "ModelConfig":
         d = dict(d)
+        # Heads exported before the multi-mode option was removed say "modes": 1 (docs/notes).
+        if d.pop("modes", 1) != 1:
+            raise ValueError("multi-mode steer heads (modes > 1) are no longer supported")
         for k in ("phi_hidden", "rho_hidden", "psi_hidden"):
             if k in d:
                 d[k] = tuple(d[k])
@@ -152,18 +147,8 @@ class DeepSets(nnx.Module):
         """The raw Ψ output [..., out_dim] before the bounding head."""
         return self.psi_features(self.encode(obs), obs.goal, obs.velocity)
 
-    def candidates(self, enc: jnp.ndarray, goal: jnp.ndarray, velocity: jnp.ndarray):
-        """Steer with modes = K: bounded candidates [..., K, 2] and their scores [..., K]."""
-        z = self.psi_features(enc, goal, velocity)
-        z = z.reshape(*z.shape[:-1], self.cfg.modes, 3)
-        return bound_norm(z[..., :2], self.cfg.max_acceleration), z[..., 2]
-
     def head(self, enc: jnp.ndarray, goal: jnp.ndarray, velocity: jnp.ndarray) -> jnp.ndarray:
         """Ψ and the bounding head on cached encodings: [..., 2] (steer) or [...] (distance)."""
-        if self.cfg.kind == "steer" and self.cfg.modes > 1:
-            accel, score = self.candidates(enc, goal, velocity)
-            best = jnp.argmax(score, axis=-1)  # ties: the lowest index, deterministically
-            return jnp.take_along_axis(accel, best[..., None, None], axis=-2)[..., 0, :]
         z = self.psi_features(enc, goal, velocity)
         if self.cfg.kind == "steer":
             return bound_norm(z, self.cfg.max_acceleration)
@@ -208,31 +193,6 @@ def head_params(cfg: ModelConfig, params: dict, enc: jnp.ndarray, goal: jnp.ndar
                 velocity: jnp.ndarray) -> jnp.ndarray:
     """Ψ and the bounding head alone, a pure function of (enc, goal [..., 4], velocity [..., 2])."""
     return _merged(cfg, params).head(enc, goal, velocity)
-
-
-def candidates_params(cfg: ModelConfig, params: dict, obs: Observation):
-    """A multi-mode steer head's candidates [..., K, 2] and scores [..., K], a pure function."""
-    m = _merged(cfg, params)
-    return m.candidates(m.encode(obs), obs.goal, obs.velocity)
-
-
-def mixture_loss(accel: jnp.ndarray, score: jnp.ndarray, target: jnp.ndarray, *, relax: float = 0.05,
-                 score_weight: float = 0.01) -> jnp.ndarray:
-    """Per-point winner-take-all loss of K candidates [..., K, 2] for a target [..., 2].
-
-    The candidate nearest the target takes weight 1 - relax of its squared error and the
-    others share ``relax`` (so no candidate is left untrained), and the scores learn, by
-    cross-entropy, which candidate wins. Errors are means over the two axes, as the MSE
-    head's, so the two losses have the same scale. ``score_weight`` brings the
-    cross-entropy (O(1)) to the scale of the errors (O(0.01)).
-    """
-    err = jnp.mean((accel - target[..., None, :]) ** 2, axis=-1)  # [..., K]
-    win = jnp.argmin(err, axis=-1)
-    k = err.shape[-1]
-    one_hot = jax.nn.one_hot(win, k, dtype=err.dtype)
-    wta = jnp.sum(err * ((1.0 - relax) * one_hot + relax / k), axis=-1)
-    ce = -jnp.sum(one_hot * jax.nn.log_softmax(score, axis=-1), axis=-1)
-    return wta + score_weight * ce
 
 
 def init_params(cfg: ModelConfig, seed: int) -> dict:

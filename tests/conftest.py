@@ -35,7 +35,7 @@ _own_cache: list[str] = []  # the run's cache folder, when this run made it
 # The slowest modules (pytest --durations), started first so that the suite's workers finish
 # together rather than one of them running a long test alone at the end.
 SLOW_FIRST = ("test_sharding_extend.py", "test_sharding.py", "test_paper_frozen.py", "test_sequential.py",
-              "test_nn_index.py", "test_evaluate_extend.py", "test_training.py", "test_extend_floor.py",
+              "test_nearest.py", "test_evaluate_extend.py", "test_training.py", "test_extend_floor.py",
               "test_compile_cache.py", "test_extend.py", "test_experiments.py", "test_planner_engine.py")
 
 

@@ -27,29 +27,28 @@ def test_guided_markdown_and_ratios_from_a_json(tmp_path):
     from experiments.bench_report import guided_ratios, markdown_guided
 
     def row(variant, n, live, path, rate, near):
-        # The median call's rate is the row's, but for the index: its mean (rebuilds included).
-        mean, median = (rate, rate * 3) if path == "index" else (rate / 3, rate)
+        # The median call's rate is the row's; the mean over all calls is kept beside it.
         return {"variant": variant, "N": n, "live": live, "B": 1, "path": path, "trees": "grown",
-                "iterations_per_s": median, "mean_iterations_per_s": mean, "nearest_ms": near,
-                "index_build_ms": 12.5 if path == "index" else None, "scan_bound_iterations_per_s": 5000.0}
+                "iterations_per_s": rate, "mean_iterations_per_s": rate / 3, "nearest_ms": near,
+                "scan_bound_iterations_per_s": 5000.0}
 
+    # "new" is how files written before the rename name the scan; "old" and "index" rows measured
+    # removed code and are left out of both the table and the ratios.
     rows = [row("BOTH", 8, 30000, "old", 400.0, 4.0), row("BOTH", 8, 30000, "new", 380.0, 4.1),
-            dict(row("BOTH", 8, 30000, "ahead", 1000.0, 1.2), heads_ms=0.05, edge_ms=0.02, insert_ms=0.125),
-            row("BOTH", 8, 30000, "index", 2000.0, 0.3), row("NONE", 4, 1000, "index", 9000.0, 0.1),
-            row("NONE", 4, 30000, "index", 6000.0, 0.2)]
+            dict(row("BOTH", 8, 30000, "ahead", 950.0, 1.2), heads_ms=0.05, edge_ms=0.02, insert_ms=0.125),
+            row("BOTH", 8, 30000, "index", 2000.0, 0.3), row("NONE", 4, 1000, "scan", 9000.0, 0.1),
+            row("NONE", 4, 30000, "scan", 6000.0, 0.2), row("NONE", 4, 30000, "index", 1.0, 0.2)]
     ratios = guided_ratios(rows)
-    assert ratios["BOTH_N8_30k_B1_index_over_old"] == 5.0
-    assert ratios["BOTH_N8_30k_B1_ahead_over_old"] == 2.5
-    assert ratios["NONE_N4_B1_index_1k_over_30k"] == 1.5
+    assert ratios == {"BOTH_N8_30k_B1_ahead_over_scan": 2.5, "NONE_N4_B1_scan_1k_over_30k": 1.5}
     path = tmp_path / "bench.json"
     path.write_text(json.dumps({"machine": "m", "jax": "j", "load_average": 0.4, "guided": rows, "guided_ratios": ratios,
                                 "ompl": [{"N": 4, "planner": "OMPL-RRT", "propagations_per_s": 4000.0}]}))
     text = markdown_guided(str(path))
-    assert ("| 8 | 30,000 | 1 | BOTH | 400 | 380 | 1,000 | 2,000 | 0.95× | 2.50× | 5.26× | 4.100 → 1.200 → 0.300 |"
-            " 0.050 / 0.020 / 0.125 | 12.5 | 5,000 |") in text
-    assert "| 4 | 1,000 | 1 | NONE |  |  |  | 9,000 |  |  |  | 0.100 |  | 12.5 | 5,000 |" in text  # no old, no new: no ratios
+    assert "| 8 | 30,000 | 1 | BOTH | 380 | 950 | 2.50× | 4.100 → 1.200 | 0.050 / 0.020 / 0.125 | 5,000 |" in text
+    assert "| 4 | 1,000 | 1 | NONE | 9,000 |  |  | 0.100 |  | 5,000 |" in text  # no ahead row: no ratio
+    assert "2,000" not in text and "| 400 |" not in text
     assert "trees: grown for N = 4, 8." in text
-    assert "OMPL-RRT N = 4: 4,000 propagations/s" in text and "`BOTH_N8_30k_B1_index_over_old` 5.00" in text
+    assert "OMPL-RRT N = 4: 4,000 propagations/s" in text and "`BOTH_N8_30k_B1_ahead_over_scan` 2.50" in text
     # No 4-robot ahead row: no sentence for N = 4 (nor for N = 8, which has no OMPL figure).
     assert "against the OMPL peer" not in text
 

@@ -20,7 +20,7 @@ from ldh_jax.heads import load_default_heads
 from ldh_jax.planner import EngineConfig, PlannerConfig, PlanOptions, bind_variant, init_tree, plan_instances
 from ldh_jax.planner.ahead import with_goal_list, with_norms
 from ldh_jax.planner.extend import Segment, insert_segment, policy_extension, truncate_edge
-from ldh_jax.problem import stack_problems, to_problem
+from ldh_jax.problem import to_problem
 from ldh_jax.rollout import RolloutConfig, rollout
 from ldh_jax.safety import SafetyConfig, with_safety
 from ldh_jax.validate import validate

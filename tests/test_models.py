@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -125,29 +127,10 @@ def test_encoder_then_psi_equals_the_full_head(head):
     np.testing.assert_array_equal(encode_params(cfg, params, other), encode_params(cfg, params, obs))
 
 
-def test_multi_mode_steer_head_returns_its_best_scored_candidate():
-    from ldh_jax.models import candidates_params, encode_params, head_params
-
-    cfg = ModelConfig(modes=3)
-    params = init_params(cfg, 0)
-    obs = random_obs(np.random.default_rng(7), lead=(9,))
-    out = apply_params(cfg, params, obs)
-    accel, score = candidates_params(cfg, params, obs)
-    assert accel.shape == (9, 3, 2) and score.shape == (9, 3)
-    np.testing.assert_array_equal(out, accel[np.arange(9), np.argmax(score, axis=-1)])
-    assert np.all(np.linalg.norm(accel, axis=-1) < cfg.max_acceleration)
-    split = head_params(cfg, params, encode_params(cfg, params, obs), obs.goal, obs.velocity)
-    np.testing.assert_array_equal(split, out)
-    with pytest.raises(ValueError, match="modes"):
-        ModelConfig(kind="distance", modes=2)
-
-
-def test_mixture_loss_by_hand():
-    from ldh_jax.models import mixture_loss
-
-    accel = jnp.asarray([[[0.1, 0.0], [0.0, 0.3]]])  # two candidates
-    target = jnp.asarray([[0.1, 0.1]])  # squared errors (mean over axes): 0.005 and 0.025
-    score = jnp.asarray([[0.0, 0.0]])  # uniform: cross-entropy log 2
-    got = mixture_loss(accel, score, target, relax=0.1, score_weight=0.5)
-    want = 0.9 * 0.005 + 0.1 * (0.005 + 0.025) / 2 + 0.5 * np.log(2)
-    np.testing.assert_allclose(got, [want], rtol=1e-6)
+def test_a_head_exported_with_modes_1_still_loads_and_other_modes_are_refused():
+    # Heads exported before the multi-mode option was removed carry "modes": 1.
+    cfg = ModelConfig()
+    d = {**dataclasses.asdict(cfg), "modes": 1}
+    assert ModelConfig.from_dict(d) == cfg
+    with pytest.raises(ValueError, match="multi-mode"):
+        ModelConfig.from_dict({**d, "modes": 3})

@@ -6,7 +6,6 @@ budgets, seeds and fresh heuristic wrappers do not retrace.
 """
 
 import jax
-import pytest
 import jax.numpy as jnp
 import numpy as np
 from jax.tree_util import Partial
@@ -164,11 +163,8 @@ def small_heads():
     return HeadFn(s, init_params(s, 1)), HeadFn(d, init_params(d, 2))
 
 
-def grow_cached(inst, steps, config, steer_fn, distance_fn, cache=True, seed=0, table=True):
-    """Like :func:`grow`, with the trees given encoding caches for the heads marked in ``cache``.
-
-    ``table=False`` drops the node table: the step then reads the row-major buffers.
-    """
+def grow_cached(inst, steps, config, steer_fn, distance_fn, cache=True, seed=0):
+    """Like :func:`grow`, with the trees given encoding caches for the heads marked in ``cache``."""
     from ldh_jax.planner.rrt import with_caches
     from ldh_jax.planner.tree import without_caches
 
@@ -176,8 +172,6 @@ def grow_cached(inst, steps, config, steer_fn, distance_fn, cache=True, seed=0, 
     trees = jax.vmap(init_tree, in_axes=(0, None))(problems.start, C)
     if cache:
         trees = jax.vmap(with_caches, in_axes=(0, 0, None, None, None))(trees, problems, config, steer_fn, distance_fn)
-    if not table:
-        trees = trees.replace(table=None)
     keys = map_key(seed, inst.name)[None]
     for _ in range(steps // STEPS):
         trees = run_chunk(trees, problems, keys, jnp.asarray([10**6], jnp.int32), config, steer_fn, distance_fn,
@@ -204,21 +198,13 @@ def test_cached_encodings_give_the_same_tree():
     assert not np.any(np.asarray(trees.steer_cache[0, n:]))
 
 
-@pytest.mark.parametrize("cache", [True, False])
-def test_the_node_table_gives_the_same_tree(cache):
-    # The coordinate-major node table (scan, reads, write-then-read-back) against the row-major
-    # buffers it replaced: bit-identical trees for a seed, BOTH with beta_d = 0.5 so both the
-    # 1-NN and the K-NN pre-filter choose nodes.
+def test_the_node_table_holds_every_live_node():
+    # The step reads nodes only from the coordinate-major table; the row-major buffers are
+    # written from the column read back, so both must hold the same fields, column by column.
     steer, distance = small_heads()
     both = NONE.replace(beta_s=0.5, beta_d=0.5)
-    trees, with_table, _ = grow_cached(FREE, 48, both, steer, distance, cache=cache)
-    _, rows, _ = grow_cached(FREE, 48, both, steer, distance, cache=cache, table=False)
+    trees, with_table, _ = grow_cached(FREE, 48, both, steer, distance)
     assert int(with_table.count) > 5
-    for a, b in zip(jax.tree.leaves(with_table.replace(costs=None)), jax.tree.leaves(rows.replace(costs=None))):
-        np.testing.assert_array_equal(a, b)
-    # Costs are reported, never used to choose: they may differ in the last bit, as XLA fuses
-    # cost_near + sum(u^2) dt into a different kernel (and may contract it to an FMA there).
-    np.testing.assert_allclose(with_table.costs, rows.costs, rtol=2e-7, atol=0)
     # The table holds every live node's fields, column by column.
     from ldh_jax.planner.tree import node_table
 

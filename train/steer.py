@@ -15,11 +15,10 @@ import os
 import sys
 import time
 
-from ldh_jax.errors import InputError, cli_main
+from ldh_jax.errors import cli_main
 from ldh_jax.fileio import atomic_write_json
 from ldh_jax.heads import load_head
 from ldh_jax.models import config_for
-from ldh_jax.observation import ObservationConfig
 from ldh_jax.rollout import RolloutConfig
 from train.rollout import EVAL_SEED, closed_loop_eval, format_eval
 from train.trainer import CONFIGS, load_dataset, train
@@ -36,7 +35,7 @@ def train_steer(data_dir, workdir: str, config: str = "small", seed: int = 0, *,
                 **overrides) -> dict:
     """Train and evaluate; returns the summary also written to ``workdir/summary.json``.
 
-    ``model`` overrides :class:`ldh_jax.models.ModelConfig` fields (``modes``, ``latent``, ...).
+    ``model`` overrides :class:`ldh_jax.models.ModelConfig` fields (``latent``, ``psi_hidden``, ...).
     """
     train_cfg = dataclasses.replace(CONFIGS[config], seed=seed, **overrides)
     data = load_dataset(data_dir)
@@ -74,25 +73,15 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="initialization and shuffling seed")
     ap.add_argument("--epochs", type=int, default=None, help="override the config's epoch count")
     ap.add_argument("--eval-maps", type=int, default=20, help="held-out maps per (robots, density); 0 skips")
-    ap.add_argument("--modes", type=int, default=1,
-                    help="candidate accelerations, trained winner-take-all (1: a single MSE output)")
-    ap.add_argument("--score-weight", type=float, default=None,
-                    help="multi-mode heads: weight of the scores' cross-entropy (default 0.01)")
     ap.add_argument("--latent", type=int, default=None, help="width of the set encodings (default 16)")
     ap.add_argument("--hidden", type=int, default=None, help="width of every hidden layer (default 64)")
     args = ap.parse_args(argv)
     over = {} if args.epochs is None else {"epochs": args.epochs}
-    if args.score_weight is not None:
-        over["score_weight"] = args.score_weight
-    model = {"modes": args.modes}
+    model = {}
     if args.latent is not None:
         model["latent"] = args.latent
     if args.hidden is not None:
         model.update(phi_hidden=(args.hidden,), rho_hidden=(args.hidden,), psi_hidden=(args.hidden,))
-    try:
-        config_for("steer", ObservationConfig(), **model)
-    except ValueError as err:
-        raise InputError(None, "modes", str(err)) from None
     s = train_steer(args.data, args.workdir, args.config, args.seed, eval_maps=args.eval_maps, model=model, **over)
     print(f"steer: {s['points']} points, best val loss {s['best_val_loss']:.4g} at epoch {s['best_epoch']},"
           f" {s['train_seconds_total']:.0f} s of training")

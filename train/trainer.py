@@ -1,7 +1,7 @@
 """Shared supervised training loop for the steer and distance heads.
 
 ``train(data, model_cfg, train_cfg, workdir)`` fits a :class:`ldh_jax.models.DeepSets`
-head with MSE (a multi-mode steer head with :func:`ldh_jax.models.mixture_loss`), Adam (lr 1e-3) scaled by optax's reduce-on-plateau on the validation loss,
+head with MSE, Adam (lr 1e-3) scaled by optax's reduce-on-plateau on the validation loss,
 one ``lax.scan`` per epoch. Every epoch it saves an Orbax checkpoint (latest and best by
 validation loss are kept) and appends a line to ``workdir/metrics.jsonl``.
 
@@ -29,7 +29,7 @@ from tqdm import tqdm
 from ldh_jax.errors import InputError
 from ldh_jax.fileio import atomic_save_figure, atomic_write_text, deferred_interrupt
 from ldh_jax.heads import CHECKPOINT_SUBDIR, META, PARAMS, TRAIN, best_step, head_meta, make_manager, read_meta
-from ldh_jax.models import ModelConfig, apply_params, candidates_params, init_params, mixture_loss
+from ldh_jax.models import ModelConfig, apply_params, init_params
 from ldh_jax.observation import Observation, ObservationConfig
 
 
@@ -45,7 +45,6 @@ class TrainConfig:
     min_lr_scale: float = 1e-3
     max_points: int = 0  # use at most this many points (0: all), a random subset
     eval_batch_size: int = 16384
-    score_weight: float = 0.01  # multi-mode steer heads: weight of the scores' cross-entropy (mixture_loss)
     seed: int = 0
 
 
@@ -117,13 +116,10 @@ def _take(ds: Dataset, idx: np.ndarray) -> tuple[Observation, jnp.ndarray, jnp.n
     return obs, jnp.asarray(ds.target[idx], jnp.float32), jnp.asarray(w)
 
 
-def _loss(model_cfg: ModelConfig, params, obs, target, weight=None, score_weight: float = 0.01):
-    if model_cfg.kind == "steer" and model_cfg.modes > 1:
-        err = mixture_loss(*candidates_params(model_cfg, params, obs), target, score_weight=score_weight)
-    else:
-        err = (apply_params(model_cfg, params, obs) - target) ** 2
-        if err.ndim > 1:
-            err = jnp.mean(err, axis=-1)
+def _loss(model_cfg: ModelConfig, params, obs, target, weight=None):
+    err = (apply_params(model_cfg, params, obs) - target) ** 2
+    if err.ndim > 1:
+        err = jnp.mean(err, axis=-1)
     if weight is None:
         return jnp.mean(err)
     return jnp.sum(err * weight) / jnp.maximum(jnp.sum(weight), 1.0)
@@ -144,8 +140,7 @@ def _make_fns(model_cfg: ModelConfig, train_cfg: TrainConfig):
         def step(carry, idx):
             params, opt = carry
             b_obs = jax.tree.map(lambda a: a[idx], obs)
-            loss, grads = jax.value_and_grad(_loss, argnums=1)(model_cfg, params, b_obs, target[idx], weight[idx],
-                                                                train_cfg.score_weight)
+            loss, grads = jax.value_and_grad(_loss, argnums=1)(model_cfg, params, b_obs, target[idx], weight[idx])
             updates, opt = adam.update(grads, opt, params)
             updates = jax.tree.map(lambda u: u * scale, updates)
             return (optax.apply_updates(params, updates), opt), loss
@@ -161,7 +156,7 @@ def _make_fns(model_cfg: ModelConfig, train_cfg: TrainConfig):
             idx, w = xs
             w = w * point_weight[idx]
             b_obs = jax.tree.map(lambda a: a[idx], obs)
-            err = _loss(model_cfg, params, b_obs, target[idx], w, train_cfg.score_weight) * jnp.sum(w)
+            err = _loss(model_cfg, params, b_obs, target[idx], w) * jnp.sum(w)
             return None, jnp.stack([err, jnp.sum(w)])
 
         _, sums = jax.lax.scan(one, None, (chunks, weight))
@@ -267,12 +262,14 @@ def train(data: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, workdir
 
 def _restore(mngr, step: int, template: dict, meta: dict, source: str) -> dict:
     saved = read_meta(mngr, step, source)
+    # A checkpoint from before the multi-mode option was removed says "modes": 1 and "score_weight".
+    saved = {**saved, "model_config": {k: v for k, v in saved["model_config"].items() if k != "modes"}}
     for key in ("model_config", "obs_config"):
         if saved[key] != meta[key]:
             raise InputError(source, key, f"the checkpoint was made with {saved[key]}, this run uses {meta[key]};"
                                           " use a fresh --workdir")
     # Only the epoch count may change on resume (to train on for longer).
-    strip = lambda c: {k: v for k, v in (c or {}).items() if k != "epochs"}  # noqa: E731
+    strip = lambda c: {k: v for k, v in (c or {}).items() if k not in ("epochs", "score_weight")}  # noqa: E731
     if strip(saved["info"].get("train_config")) != strip(meta["info"]["train_config"]):
         raise InputError(source, "train_config", f"the checkpoint was made with {saved['info'].get('train_config')};"
                                                  " use a fresh --workdir for another training config")

@@ -3,7 +3,7 @@
 With ``run_chunk(..., ahead=T)`` (:mod:`ldh_jax.planner.rrt`), the targets of a map's next
 T iterations depend only on its key and iteration count, so :func:`look_ahead` draws them before the
 T steps and finds each one's nearest nodes among those already in the tree in one pass
-(:func:`ldh_jax.planner.nn_index.nearest_ahead`: one matrix product for all T, then exact
+(:func:`ldh_jax.planner.nearest.nearest_ahead`: one matrix product for all T, then exact
 distances for the candidates). Each step then scans only the nodes added since, and a
 step whose candidates the bound could not certify scans the whole tree. The pass draws the
 steps' other random numbers too (:func:`step_draws`, from the same keys). The steps get the
@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from ldh_jax.planner import nn_index
+from ldh_jax.planner import nearest
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner.lazy import only_if
 from ldh_jax.planner.sampling import iteration_keys, sample_target, step_draws
@@ -57,7 +57,7 @@ def goal_scan(tree: Tree, goal: jax.Array, config: PlannerConfig, k: int, prefix
     A goal target has no time (lambda_t = 0 makes the time term 0, whatever t_rand is).
     """
     points = search_points(tree)[:, :prefix]
-    return nn_index.scan_smallest(points, tree.count, goal, 0.0, 0.0, config.velocity_weight, k)
+    return nearest.scan_smallest(points, tree.count, goal, 0.0, 0.0, config.velocity_weight, k)
 
 
 def with_goal_list(tree: Tree, problem: Problem, config: PlannerConfig, k: int) -> Tree:
@@ -73,24 +73,24 @@ def with_goal_list(tree: Tree, problem: Problem, config: PlannerConfig, k: int) 
 
 
 def with_norms(tree: Tree, config: PlannerConfig) -> Tree:
-    """The tree (one map, with a node table) keeping its nodes' state norms (:func:`nn_index.state_norms`).
+    """The tree (one map, with a node table) keeping its nodes' state norms (:func:`nearest.state_norms`).
 
     Each inserted node's norm is written as it is inserted (:func:`ldh_jax.planner.rrt.expand`),
     and :func:`look_ahead` reads them instead of computing them over the whole prefix per pass.
     """
-    return tree.replace(norms=nn_index.state_norms(search_points(tree), config.velocity_weight))
+    return tree.replace(norms=nearest.state_norms(search_points(tree), config.velocity_weight))
 
 
 def add_norm(tree: Tree, slot, config: PlannerConfig) -> Tree:
     """The kept norms with the node just written at ``slot`` (C: none, dropped)."""
-    norm = nn_index.state_norms(search_columns(tree, slot), config.velocity_weight)  # [1]
+    norm = nearest.state_norms(search_columns(tree, slot), config.velocity_weight)  # [1]
     return tree.replace(norms=tree.norms.at[jnp.reshape(slot, (1,))].set(norm, mode="drop"))
 
 
 def add_to_goal_list(tree: Tree, goal: jax.Array, slot, config: PlannerConfig) -> Tree:
     """The goal list with the node just written at ``slot`` (C: none); its distance as the scan computes it."""
     col = search_columns(tree, slot)  # slot C reads the last column: its distance is replaced by +inf below
-    d = nn_index.block_distance(col, goal, 0.0, 0.0, config.velocity_weight)  # [1], bit for bit the scan's
+    d = nearest.block_distance(col, goal, 0.0, 0.0, config.velocity_weight)  # [1], bit for bit the scan's
     d = jnp.where(slot < tree.capacity, d, jnp.inf)
     # The new slot is above every listed one: top_k's ties go to the listed nodes, as the scan's do.
     dd, ss = jnp.concatenate([tree.goal_dist, d]), jnp.concatenate([tree.goal_near, jnp.reshape(slot, (1,))])
@@ -127,8 +127,7 @@ def pass_rows(steps: int, goal_bias: float) -> int:
 
 def ahead_steps(trees: Tree, requested: int, nodes_per_step: int = 1) -> int:
     """The look-ahead a batch of trees can use: ``requested``, or 0 where the step cannot search ahead."""
-    usable = (trees.table is not None and trees.nn_index is None
-              and trees.capacity >= requested * min(nodes_per_step, WINDOW_PER_STEP))
+    usable = trees.capacity >= requested * min(nodes_per_step, WINDOW_PER_STEP)
     return requested if requested > 1 and usable else 0
 
 
@@ -155,11 +154,11 @@ def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConf
     # rows 0 to 4N are the states and times (table_rows), all that the search reads.
     points = tree.table
     if rows is None or rows >= steps:
-        dist, slots, exact = nn_index.nearest_ahead(points, tree.count, x_rand, t_rand, lambda_t,
+        dist, slots, exact = nearest.nearest_ahead(points, tree.count, x_rand, t_rand, lambda_t,
                                                     config.velocity_weight, k, norms=tree.norms, prefix=prefix)
     else:  # the goal targets' rows would be wasted: the pass gets the first `rows` others
         pick = jnp.argsort(is_goal, stable=True)[:rows]  # non-goal steps first, in step order
-        d, s, e = nn_index.nearest_ahead(points, tree.count, x_rand[pick], t_rand[pick], lambda_t[pick],
+        d, s, e = nearest.nearest_ahead(points, tree.count, x_rand[pick], t_rand[pick], lambda_t[pick],
                                          config.velocity_weight, k, norms=tree.norms, prefix=prefix)
         dist = jnp.full((steps, k), jnp.inf, d.dtype).at[pick].set(d)
         slots = jnp.zeros((steps, k), s.dtype).at[pick].set(s)
@@ -203,7 +202,7 @@ def nearest_since(tree: Tree, ahead: Ahead, j, x_rand, t_rand, lambda_t, config:
     start = jnp.minimum(ahead.count, tree.capacity - window)  # a static-size slice that stays in the buffer
     fresh = start + jnp.arange(window, dtype=jnp.int32)
     block = search_columns(tree, start, window)
-    d = nn_index.block_distance(block, x_rand, t_rand, lambda_t, config.velocity_weight)
+    d = nearest.block_distance(block, x_rand, t_rand, lambda_t, config.velocity_weight)
     d = jnp.where((fresh >= ahead.count) & (fresh < tree.count), d, jnp.inf)
     # Older nodes first, each part in (distance, slot) order: top_k's ties go to the lower slot.
     dd, ss = jnp.concatenate([ahead.dist[j], d]), jnp.concatenate([ahead.slots[j], fresh])

@@ -80,16 +80,15 @@ class PlannerConfig:
 # CPU: measured on 2 cores (bench_throughput). Accelerators: a step costs a few kernel
 # launches, so longer calls and chunks amortize dispatch and the per-chunk host sync;
 # these are first guesses until experiments/gpu_bench.sh has run on a card.
-# Nearest search: see the guided table in docs/results/bench/guided.json (README, "Guided
-# expansions at real tree sizes"): on this 2-core CPU searching ahead (--nn ahead, 64 steps
-# per pass, so 64 steps per call) is the fastest at every tree size it measures (1k nodes, prefix 2k, up), and the exact
-# index (nn_index, --nn index) is slower than the scan everywhere; accelerators are unmeasured.
+# Nearest search (ldh_jax.planner.search): see the guided table in docs/results/bench/guided.json
+# (docs/benchmarks.md): on this 2-core CPU searching ahead (--nn ahead, 64 steps per pass, so 64
+# steps per call) is the fastest at every tree size it measures; accelerators are unmeasured.
 BACKEND_DEFAULTS: dict[str, dict] = {
     "cpu": {"chunk_seconds": 0.5, "steps_per_call": 64, "nn": "ahead"},
     "gpu": {"chunk_seconds": 1.0, "steps_per_call": 128, "nn": "brute"},
     "tpu": {"chunk_seconds": 1.0, "steps_per_call": 128, "nn": "brute"},
 }
-NN_SEARCHES = ("brute", "ahead", "index")
+NN_SEARCHES = ("brute", "ahead")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,11 +101,10 @@ class EngineConfig:
     obstacle_bucket: int = 8  # obstacle slots are padded to a multiple of this (fewer compiled shapes)
     devices: Optional[int] = None  # local devices the map axis is sharded over; None: all of them
     node_cache: bool = True  # cache learned heads' set encodings per tree node (same plans, faster); off where memory is short
-    nn: Optional[str] = None  # nearest search, "brute", "ahead" or "index" (same plans); None: per backend
+    nn: Optional[str] = None  # nearest search, "brute" or "ahead" (same plans, ldh_jax.planner.search); None: per backend
     ahead_steps: int = 64  # with nn="ahead", the steps whose nearest nodes one pass finds (see ahead.look_ahead)
     ahead_min_prefix: int = 2048  # with nn="ahead", trees whose search prefix is below this search step by step
     ahead_rows: Optional[int] = None  # with nn="ahead", a pass's rows for non-goal targets; None: ahead.pass_rows
-    index_min_prefix: int = 4096  # with nn="index", trees whose search prefix is below this scan by brute force
 
     def __post_init__(self):
         if self.nn is not None and self.nn not in NN_SEARCHES:

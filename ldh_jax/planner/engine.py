@@ -15,15 +15,9 @@ accounts); :func:`plan_batch` repeats four named steps:
   budget); calls are dispatched without waiting, so the host syncs once per chunk;
 * ``_run``: run the chunk and time it without compilation.
 
-Nearest search: with ``EngineConfig.nn`` = "index" and a search prefix of at least
-``index_min_prefix``, ``_index`` (re)builds each tree's exact index
-(:mod:`ldh_jax.planner.nn_index`) before a chunk when the tier changed or the nodes
-added since the last build could overflow the index's brute-force tail, and shortens the
-chunk so that they cannot. The index returns the nodes the brute-force scan would, ties
-included, so the plans are the same either way. With ``nn`` = "ahead" and a search prefix
-of at least ``ahead_min_prefix``, ``_run`` asks :func:`ldh_jax.planner.rrt.run_chunk` to
-search ``ahead_steps`` steps at a time (the same nodes again), with ``ahead_rows`` rows
-per pass for the targets that are not the goal (default :func:`ldh_jax.planner.ahead.pass_rows`).
+Nearest search: ``EngineConfig.nn`` picks a mode of :mod:`ldh_jax.planner.search`, one
+interface for the memory estimate, the trees' preparation in ``_open`` and each chunk's
+static query arguments in ``_run``; every mode gives the same nearest nodes, so the same plans.
 
 Encoding caches: when a heuristic is a split learned head (:class:`ldh_jax.types.SplitHead`)
 and ``EngineConfig.node_cache`` is on, ``_open`` gives the trees a per-node cache of its set
@@ -72,11 +66,10 @@ from ldh_jax.distributed import (
 )
 from ldh_jax.errors import InputError, check_interrupt
 from ldh_jax.planner.config import EngineConfig, PlannerConfig, PlanOptions, plan_options
-from ldh_jax.planner import nn_index
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
 from ldh_jax.moving import MovingObstacles
-from ldh_jax.planner.ahead import pass_rows, with_goal_list, with_norms
 from ldh_jax.planner.rrt import cacheable, planning_problem, run_chunk, with_caches
+from ldh_jax.planner.search import NearestSearch, search_for
 from ldh_jax.planner.timing import Clock, compile_seconds
 from ldh_jax.planner.tree import Tree, cache_nbytes, init_tree, path_to, prefix_for, tree_nbytes, without_caches
 from ldh_jax.problem import Instance, Problem, stack_problems
@@ -130,34 +123,23 @@ def bucket_sizes(batch: int, ratio: int, multiple: int = 1) -> list[int]:
     return sizes
 
 
-AHEAD_ARRAYS = 3  # [T, capacity] float arrays the search ahead may hold at once (cross terms, bounds, a temporary)
-
-
 def estimate_memory(batch: int, num_robots: int, num_obstacles: int, config: PlannerConfig,
                     engine: EngineConfig = EngineConfig(), cache_width: int = 0) -> int:
     """Bytes a batch may need at its peak.
 
     The trees are updated in place (donated), but a re-pack holds the old batch and the
     next bucket at once; the nearest search may materialize its prefix (at most the full
-    capacity) per map, and searching ahead holds a few [T, capacity] float arrays per map
-    (the bound of every node for each of T targets) and the T steps' random numbers; the
-    problems are small.
+    capacity) per map, and its mode adds what it keeps per tree and its transient work
+    (:mod:`ldh_jax.planner.search`; searching ahead holds a few [T, capacity] float arrays per
+    map); the problems are small.
     ``cache_width``: the summed encoding widths of the heads whose encodings the trees
     cache (0: none), part of each tree.
     """
+    search = search_for(engine, config)
     per_tree = tree_nbytes(num_robots, config.capacity) + cache_nbytes(num_robots, config.capacity, cache_width)
-    if engine.nn == "index" or (engine.nn is None and engine.resolved().nn == "index"):
-        per_tree += nn_index.index_nbytes(num_robots, config.capacity)
-    ahead = (engine.nn or engine.resolved().nn) == "ahead"
-    if ahead:
-        per_tree += config.capacity * 4  # the kept state norms (ahead.with_norms); a goal list is k slots
-    trees = batch * per_tree
+    trees = batch * (per_tree + search.tree_nbytes(num_robots, config))
     repack = trees / max(engine.bucket_ratio, 1)
-    prefix = batch * config.capacity * (num_robots * 4 + 2) * 4
-    if ahead:
-        prefix += batch * config.capacity * engine.ahead_steps * 4 * AHEAD_ARRAYS
-        # and the T steps' targets and random numbers (sampling.step_draws: ApproxSteer's controls the most)
-        prefix += batch * engine.ahead_steps * (config.num_controls * num_robots * 2 + num_robots * 4 + 8) * 4
+    prefix = batch * config.capacity * (num_robots * 4 + 2) * 4 + search.work_nbytes(batch, num_robots, config)
     problems = batch * (num_obstacles * 5 + num_robots * 12 + 8) * 4
     return int(trees + repack + prefix + problems)
 
@@ -258,7 +240,6 @@ class Batch:
     live: np.ndarray  # [B] bool, a real map that has not finished
     count: np.ndarray  # [B] int, nodes per tree at the last collect
     iters: np.ndarray  # [B] int, expansions per tree at the last collect
-    index_age: int = 0  # expansions since the trees' nearest-node indexes were built (>= nodes added)
 
     def live_per_device(self, shards: int) -> np.ndarray:
         """[B] the number of live maps in the device block of each slot (blocks of B / shards)."""
@@ -325,20 +306,12 @@ def attach_caches(trees: Tree, problems: Problem, config: PlannerConfig, fns: tu
     return jax.vmap(with_caches, in_axes=(0, 0, None, None, None))(trees, problems, config, *heads)
 
 
-@functools.partial(jax.jit, static_argnames=("k",))
-def attach_goal_lists(trees: Tree, problems: Problem, config: PlannerConfig, k: int) -> Tree:
-    """Trees [B, C, ...] keeping their goal lists of the goal's k nearest nodes (:func:`ldh_jax.planner.ahead.with_goal_list`)
-    and their nodes' state norms (:func:`ldh_jax.planner.ahead.with_norms`): what searching ahead reads."""
-    trees = jax.vmap(with_goal_list, in_axes=(0, 0, None, None))(trees, problems, config, k)
-    return jax.vmap(with_norms, in_axes=(0, None))(trees, config)
-
-
 def _open(instances, config: PlannerConfig, ledger: Ledger, options: PlanOptions, fns: tuple, moving, mesh,
-          n_obs: int, cache: tuple[bool, bool], goal_k: Optional[int] = None) -> tuple[Batch, tuple]:
+          n_obs: int, cache: tuple[bool, bool], search: NearestSearch) -> tuple[Batch, tuple]:
     """The first bucket: every map in a slot, padded to a multiple of the device count.
 
     ``cache``: which of the heads get per-node encoding caches (:func:`cache_plan`).
-    ``goal_k``: the trees keep goal lists of that many nodes (searching ahead), or None.
+    ``search``: the nearest-search mode, which prepares the trees (:mod:`ldh_jax.planner.search`).
     """
     n = len(instances)
     size = padded_size(n, mesh)
@@ -356,8 +329,7 @@ def _open(instances, config: PlannerConfig, ledger: Ledger, options: PlanOptions
         trees = _init_trees(problems.start, config.capacity, batch_sharding(mesh))  # each device builds its block
     if any(cache):
         trees = attach_caches(trees, problems, config, fns, cache)
-    if goal_k is not None:
-        trees = attach_goal_lists(trees, problems, config, goal_k)
+    trees = search.prepare(trees, problems, config, 1 if fns[1] is None else config.k_nearest)
     if config.extend_steps > 0 and fns[0] is not None:  # which nodes' goal rollouts the tree holds (rrt._expand_segment)
         trees = trees.replace(goal_rolled=jnp.zeros_like(trees.parents, dtype=bool))  # laid out as the trees
     zeros = np.zeros(size, np.int64)
@@ -401,7 +373,7 @@ def _repack(batch: Batch, buckets: Sequence[int], ledger: Ledger, mesh, log) -> 
         moved = _gather(moved, jnp.asarray(index))
     else:
         moved, budgets = gather_batch(moved, jnp.asarray(index), mesh), shard_batch(budgets, mesh)
-    return Batch(*moved[:3], budgets, moved[3], slots, keep, batch.count[index], batch.iters[index], batch.index_age)
+    return Batch(*moved[:3], budgets, moved[3], slots, keep, batch.count[index], batch.iters[index])
 
 
 def _schedule(batch: Batch, ledger: Ledger, step_time: dict, clock: Clock, options: PlanOptions,
@@ -433,52 +405,20 @@ def _schedule(batch: Batch, ledger: Ledger, step_time: dict, clock: Clock, optio
     return prefix, max(1, min(calls, int(seconds / max(per_step * steps, 1e-9))))
 
 
-@functools.partial(jax.jit, static_argnames=("prefix", "leaf", "tail", "group"), donate_argnames=("trees",))
-def _build_indexes_jit(trees: Tree, velocity_weight, lambda_t, *, prefix: int, leaf: int, tail: int, group: int) -> Tree:
-    build = functools.partial(nn_index.build_index, prefix=prefix, leaf=leaf, tail=tail, group=group,
-                              velocity_weight=velocity_weight, lambda_t=lambda_t)
-    return trees.replace(nn_index=jax.vmap(build)(trees.states, trees.times, trees.count))
-
-
-def _build_indexes(trees: Tree, velocity_weight, lambda_t, **static) -> Tree:
-    """Trees [B, ...] with a fresh index each; the old one is dropped first, so every rebuild shares one compile."""
-    return _build_indexes_jit(trees.replace(nn_index=None), velocity_weight, lambda_t, **static)
-
-
-def _index(batch: Batch, config: PlannerConfig, engine: EngineConfig, prefix: int, calls: int) -> tuple[Batch, int]:
-    """Trees with an up-to-date nearest-node index for a chunk at ``prefix``, and the chunk's calls.
-
-    Builds the indexes when the trees have none (and the prefix reached
-    ``engine.index_min_prefix``), when the tier changed, or when the chunk could add more
-    nodes than the index's tail holds; then caps the chunk so that the tail never overflows.
-    """
-    steps = engine.steps_per_call
-    current = batch.trees.nn_index
-    if current is None and prefix < engine.index_min_prefix:
-        return batch, calls
-    shape = nn_index.layout(batch.trees.num_robots, prefix, steps)
-    size, tail = shape.pop("size"), shape["tail"]
-    if current is None or current.prefix != size or current.tail != tail or batch.index_age + steps > tail:
-        trees = _build_indexes(batch.trees, config.velocity_weight, config.lambda_t, prefix=prefix, **shape)
-        batch = dataclasses.replace(batch, trees=trees, index_age=0)
-    return batch, max(1, min(calls, (tail - batch.index_age) // steps))
-
-
 def _run(batch: Batch, config: PlannerConfig, fns: tuple, prefix: int, calls: int, steps: int, mesh,
-         ahead: int = 0, ahead_rows: Optional[int] = None) -> tuple[Batch, float]:
+         search: NearestSearch) -> tuple[Batch, float]:
     """``calls`` calls of ``steps`` expansions, dispatched without waiting; one sync at the end.
 
     Returns the new batch and the chunk's wall time without compilation [s].
     """
     t0, w0 = time.perf_counter(), time.time()
-    trees = batch.trees
+    trees, query = batch.trees, search.chunk_args(prefix)
     for _ in range(calls):
         trees = run_chunk(trees, batch.problems, batch.keys, batch.budgets, config, *fns, batch.moving,
-                          prefix=prefix, num_steps=steps, mesh=mesh, ahead=ahead, ahead_rows=ahead_rows)
+                          prefix=prefix, num_steps=steps, mesh=mesh, **query)
     trees.count.block_until_ready()
     wall = time.perf_counter() - t0
-    age = batch.index_age + calls * steps if trees.nn_index is not None else 0
-    return dataclasses.replace(batch, trees=trees, index_age=age), max(0.0, wall - compile_seconds(w0, time.time()))
+    return dataclasses.replace(batch, trees=trees), max(0.0, wall - compile_seconds(w0, time.time()))
 
 
 def _ignore(*_) -> None:
@@ -500,19 +440,16 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
     engine = options.engine.resolved()
     mesh, fns = local_mesh(engine.devices), (_partial(steer_fn), _partial(distance_fn))
     check_heuristics(config.check(), *fns)
-    if engine.nn == "index" and config.nodes_per_step > 1:
-        raise ValueError("EngineConfig.nn='index' takes one node per step; policy extensions need 'brute' or 'ahead'")
     n_obs, shards = padded_obstacles(instances, engine), num_shards(mesh)
     n_robots = instances[0].num_robots
     cache = cache_plan(len(instances), n_robots, n_obs, config, engine, fns, log)
     width = sum(fn.encoding_width for fn, on in zip(fns, cache) if on)
     check_memory(len(instances), n_robots, n_obs, config, engine, log, width)
     ledger, clock = Ledger.of(len(instances), options, budgets, seconds), Clock()
-    goal_k = (1 if fns[1] is None else config.k_nearest) if engine.nn == "ahead" else None
-    batch, fns = _open(instances, config, ledger, options, fns, moving, mesh, n_obs, cache, goal_k)
+    search = search_for(engine, config)
+    batch, fns = _open(instances, config, ledger, options, fns, moving, mesh, n_obs, cache, search)
     buckets = bucket_sizes(len(batch.slots), engine.bucket_ratio, shards)
     step_time: dict[tuple[int, int], float] = {}  # (B, prefix) -> seconds per step, compilation excluded
-    rows = engine.ahead_rows if engine.ahead_rows is not None else pass_rows(engine.ahead_steps, config.goal_bias)
     results: dict[int, MapResult] = {}
     bar = tqdm(total=len(instances), desc=f"N={instances[0].num_robots}", unit="map", disable=not options.progress,
                file=sys.stderr)
@@ -527,10 +464,7 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
             break
         batch = _repack(batch, buckets, ledger, mesh, log)
         prefix, calls = _schedule(batch, ledger, step_time, clock, options, config, engine, shards)
-        if engine.nn == "index":
-            batch, calls = _index(batch, config, engine, prefix, calls)
-        ahead = engine.ahead_steps if engine.nn == "ahead" and prefix >= engine.ahead_min_prefix else 0
-        batch, work = _run(batch, config, fns, prefix, calls, engine.steps_per_call, mesh, ahead, rows)
+        batch, work = _run(batch, config, fns, prefix, calls, engine.steps_per_call, mesh, search)
         ledger.charge(batch, work, shards)
         step_time[(len(batch.slots), prefix)] = work / (calls * engine.steps_per_call)
         bar.set_postfix(nodes=int(batch.count[batch.live].sum()), B=len(batch.slots), P=prefix, refresh=False)

@@ -40,7 +40,7 @@ import jax.numpy as jnp
 
 from ldh_jax.dynamics import clip_norm, goal_distance_sq, in_goal
 from ldh_jax.observation import observe
-from ldh_jax.planner import nn_index
+from ldh_jax.planner import nearest
 from ldh_jax.planner.ahead import search_columns
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner.heuristics import head_call
@@ -177,10 +177,10 @@ def insert_segment(tree: Tree, seg: Segment, parent, t0, cost0, encode: Optional
         live = (fresh >= tree.count) & (fresh < tree.count + jnp.sum(valid))
         block = search_columns(tree, start, steps)  # [4N + 1, L]
         if tree.norms is not None:
-            norms = nn_index.state_norms(block, config.velocity_weight)
+            norms = nearest.state_norms(block, config.velocity_weight)
             tree = tree.replace(norms=tree.norms.at[jnp.where(live, fresh, cap)].set(norms, mode="drop"))
         if tree.goal_near is not None:
-            d = nn_index.block_distance(block, goal, 0.0, 0.0, config.velocity_weight)
+            d = nearest.block_distance(block, goal, 0.0, 0.0, config.velocity_weight)
             d = jnp.where(live, d, jnp.inf)
             # The new slots are above every listed one and in slot order: top_k's ties go to lower slots.
             dd, ss = jnp.concatenate([tree.goal_dist, d]), jnp.concatenate([tree.goal_near, fresh])

@@ -58,14 +58,13 @@ from ldh_jax.dynamics import clip_norm, edge_check, in_goal, propagate
 from ldh_jax.moving import PARKED_UNTIL, MovingObstacles, moving_clearance
 from ldh_jax.observation import goal_parts, observe
 from ldh_jax.planner.config import PlannerConfig
-from ldh_jax.planner import nn_index
 from ldh_jax.planner.ahead import (
     Ahead, add_norm, add_to_goal_list, ahead_steps, look_ahead, nearest_since, search_points, window_exact,
 )
 from ldh_jax.planner.extend import choose, insert_segment, policy_extension, single_segment, truncate_edge
 from ldh_jax.planner.lazy import only_if
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn, head_call
-from ldh_jax.planner.nn_index import state_distance
+from ldh_jax.planner.nearest import scan_smallest, state_distance
 from ldh_jax.planner.sampling import iteration_keys, sample_target, step_draws, uniform_disc
 from ldh_jax.planner.tree import Tree, table_column, table_fields
 from ldh_jax.problem import Problem
@@ -157,9 +156,7 @@ def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k:
     """Alg. 1 (2), the metric part: the nearest live node and (k given) the k nearest.
 
     Scans slots [0, prefix) under ``state_distance + lambda_t |t - t_rand|``; ties go to
-    the lowest slot. Returns (nearest [] int, cand [k] int or None). With an index on the
-    tree (:mod:`ldh_jax.planner.nn_index`) the same nodes come from the index instead;
-    with ``ahead`` (this step's :class:`Ahead` and its index j in it), from the list found
+    the lowest slot. Returns (nearest [] int, cand [k] int or None). With ``ahead`` (this step's :class:`Ahead` and its index j in it), from the list found
     ahead and the nodes added since, or from the scan where the list is not certified.
     """
     if ahead is not None:
@@ -171,31 +168,15 @@ def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k:
         full = only_if(~exact, scan, tree, x_rand, t_rand, lambda_t)
         nearest = jnp.where(exact, nearest, full[0])
         return nearest, (None if k is None else jnp.where(exact, cand, full[1]))
-    if tree.nn_index is not None:
-        points = search_points(tree) if tree.table is not None else nn_index.points_of(tree.states, tree.times)
-        _, best = nn_index.query(tree.nn_index, points, tree.count, x_rand, t_rand, lambda_t,
-                                 config.velocity_weight, 1 if k is None else k)
-        return best[0], (None if k is None else best)
-    if tree.table is None:  # row by row over [P, N, 4]: the code path before the node table
-        states, times = tree.states[:prefix], tree.times[:prefix]
-        d = nn_index.node_distance(states, times, x_rand, t_rand, lambda_t, config.velocity_weight)
-        d = jnp.where(jnp.arange(prefix) < tree.count, d, jnp.inf)
-        nearest = jnp.argmin(d)
-        if k is None:
-            return nearest, None
-        _, cand = jax.lax.top_k(-d, k)  # [k] the metric's k nearest
-        return nearest, cand
     # Coordinate-major [4N + 1, P]: bit-identical distances, then the same argmin and top_k
-    # orderings from a cheaper selection (nn_index.smallest_k).
-    _, cand = nn_index.scan_smallest(search_points(tree)[:, :prefix], tree.count, x_rand, t_rand, lambda_t,
-                                     config.velocity_weight, 1 if k is None else k)
+    # orderings from a cheaper selection (:func:`ldh_jax.planner.nearest.smallest_k`).
+    _, cand = scan_smallest(search_points(tree)[:, :prefix], tree.count, x_rand, t_rand, lambda_t,
+                            config.velocity_weight, 1 if k is None else k)
     return cand[0], (None if k is None else cand)
 
 
 def node_fields(tree: Tree, idx, *names: str) -> tuple:
-    """The named fields of nodes ``idx`` (an int or [K] ints), read from the node table if the tree has one."""
-    if tree.table is None:
-        return tuple(getattr(tree, name)[idx] for name in names)
+    """The named fields of nodes ``idx`` (an int or [K] ints), read from the node table."""
     fields = table_fields(tree.table, idx, tree.num_robots)
     return tuple(fields[name] for name in names)
 
@@ -238,16 +219,13 @@ def insert(tree: Tree, slot, x_new, t_new, parent, u, dt, cost, encode=None) -> 
     """Alg. 1 (6): write a node into ``slot`` (C, out of range, drops every write).
 
     ``encode``: x [N, 4] -> {cache field: row} for the cached heads, or None. Returns the
-    tree and the state as written. With a node table, its column is written first and
+    tree and the state as written. The node table's column is written first and
     every other buffer (and ``encode``) takes its value from that column read back, so no
     write reads an old row (see :mod:`ldh_jax.planner.tree`).
     """
-    fields = {"states": x_new, "times": t_new, "controls": u, "durations": dt, "costs": cost}
-    out = {}
-    if tree.table is not None:
-        table = tree.table.at[:, slot].set(table_column(x_new, t_new, u, dt, cost), mode="drop")
-        fields = table_fields(table, jnp.minimum(slot, tree.capacity - 1), tree.num_robots)
-        out["table"] = table
+    table = tree.table.at[:, slot].set(table_column(x_new, t_new, u, dt, cost), mode="drop")
+    fields = table_fields(table, jnp.minimum(slot, tree.capacity - 1), tree.num_robots)
+    out = {"table": table}
     rows = {} if encode is None else only_if(slot < tree.capacity, encode, fields["states"])  # accepted nodes only
     out.update({name: getattr(tree, name).at[slot].set(row, mode="drop") for name, row in rows.items()})
     out.update({name: getattr(tree, name).at[slot].set(value, mode="drop") for name, value in fields.items()})
@@ -331,9 +309,9 @@ def expand(
     encode = functools.partial(encode_node, tree, problem, config=config, steer_fn=steer_fn,
                                distance_fn=distance_fn) if cached else None
     tree, x_new = insert(tree, slot, x_new, t_near + dt, nearest, u, dt, cost, encode)
-    if tree.goal_near is not None and tree.table is not None:
+    if tree.goal_near is not None:
         tree = add_to_goal_list(tree, problem.goal, slot, config)
-    if tree.norms is not None and tree.table is not None:
+    if tree.norms is not None:
         tree = add_norm(tree, slot, config)
     # Alg. 1 (7): goal check, on the state as written (the same floats, read back).
     reached = ok & in_goal(x_new, problem)
@@ -460,8 +438,7 @@ def run_chunk(
         over the mesh's map axis (B a multiple of its size) and each device steps its own
         maps (``shard_map``, no communication); config and heuristics are replicated.
       ahead: static; T > 1 searches the nearest nodes of T steps at a time (:func:`ldh_jax.planner.ahead.look_ahead`;
-        the same trees, fewer passes over the nodes); 0 or 1, or a tree without a node table
-        or with an index, searches step by step.
+        the same trees, fewer passes over the nodes); 0 or 1 searches step by step.
       ahead_rows: static; the rows of each pass for the targets that are not the goal
         (:func:`ldh_jax.planner.ahead.pass_rows`; None: ``ahead``, one per step).
     """

@@ -12,8 +12,8 @@ first 4N + 1 rows as contiguous vectors along the node axis (several times faste
 CPU than striding through ``[C, N, 4]``), and the new node's column is written first and
 read back for every other buffer's write. XLA would otherwise fuse the gathers of old rows
 into the other buffers' writes and copy whole buffers each step to keep the old values
-(two ~4 MB copies of the states per step at 8 robots and 30k slots). A tree without a
-table (None) runs the code path from before it, which the benchmark keeps as ``old``.
+(two ~4 MB copies of the states per step at 8 robots and 30k slots). Every tree the
+planner grows has a table; host copies in results do not (:func:`without_caches`).
 
 With the node table a tree may keep its *goal list* (``goal_near``, ``goal_dist``): the k
 nodes nearest the goal under the nearest-node metric of a goal target, updated as each node
@@ -23,9 +23,7 @@ which each search-ahead pass would otherwise recompute for the whole prefix.
 
 A tree may also carry per-node caches of the learned heads' set encodings
 (``steer_cache``, ``distance_cache``, see :func:`ldh_jax.planner.rrt.with_caches`); they
-are None when a head is not cached, and are left out of host copies. So is the exact
-nearest-node index (``nn_index``, :mod:`ldh_jax.planner.nn_index`), which the engine
-rebuilds between chunks when ``EngineConfig.nn`` is "index".
+are None when a head is not cached, and are left out of host copies.
 
 Nearest-neighbour search reads only a static prefix ``[0, P)`` of the buffers, with P
 taken from :func:`tier_sizes` (1k, 4k, 16k, ... then C, by ``PlannerConfig.tier_growth``), so a step
@@ -34,7 +32,7 @@ costs O(live nodes) and not O(C); each tier is one compiled version of the kerne
 
 from __future__ import annotations
 
-from typing import Any, ClassVar, Optional
+from typing import ClassVar, Optional
 
 import jax
 import jax.numpy as jnp
@@ -54,13 +52,12 @@ class Tree:
     iterations: jax.Array  # [] int32 expansions attempted
     solved: jax.Array  # [] bool, a node reached the goal set
     goal_node: jax.Array  # [] int32 slot of the first goal node, NO_NODE until solved
-    table: Optional[jax.Array] = None  # [6N + 3, C] coordinate-major node table (table_rows); None: none kept
+    table: Optional[jax.Array] = None  # [6N + 3, C] coordinate-major node table (table_rows); None in host copies
     steer_cache: Optional[jax.Array] = None  # [C, N, W_s] H_s's set encodings per node; None: not cached
     distance_cache: Optional[jax.Array] = None  # [C, N, W_d] H_d's set encodings per node; None: not cached
-    nn_index: Optional[Any] = None  # an NNIndex over the first nodes; None: brute-force nearest search
     goal_near: Optional[jax.Array] = None  # [k] int32 the goal's k nearest live slots, by (distance, slot); None: not kept
     goal_dist: Optional[jax.Array] = None  # [k] their distances under the goal metric (+inf past the live nodes)
-    norms: Optional[jax.Array] = None  # [C] nn_index.state_norms of the nodes' table columns; None: not kept
+    norms: Optional[jax.Array] = None  # [C] nearest.state_norms of the nodes' table columns; None: not kept
     goal_rolled: Optional[jax.Array] = None  # [C] bool: the policy's rollout toward the goal from the node is in the tree
 
     ROOT_INDEX: ClassVar[int] = 0
@@ -141,8 +138,8 @@ def table_fields(table: jax.Array, idx, num_robots: int) -> dict:
 
 
 def without_caches(tree: Tree) -> Tree:
-    """The tree without its encoding caches, node table, index and goal list (what host copies and results carry)."""
-    return tree.replace(steer_cache=None, distance_cache=None, nn_index=None, table=None, goal_near=None,
+    """The tree without its encoding caches, node table, goal list and norms (what host copies and results carry)."""
+    return tree.replace(steer_cache=None, distance_cache=None, table=None, goal_near=None,
                         goal_dist=None, norms=None, goal_rolled=None)
 
 

@@ -1,37 +1,19 @@
-"""An exact nearest-node index for the RRT tree: kd leaves with box bounds plus a brute tail.
+"""The nearest-node metric and its exact searches: the brute-force scan and the search ahead.
 
 The planner's nearest-node rule (Alg. 1 (2)) is the metric
 ``d(x, t) = state_distance(x, x_rand) + lambda_t |t - t_rand|`` over every live node,
-and the K-NN pre-filter of H_d is its K smallest values. A brute-force scan costs
-O(live nodes) per iteration. RRT trees are far from uniform in the 4N-D joint space
-(they grow as a few long branches), so boxes around spatially sorted groups of nodes
-bound most of them away from any query; measured on real trees of this planner, a
-1-NN query must open about 4% of 32-node leaves at 4 robots (30k nodes) and 16-node
-leaves at 8 robots.
+and the K-NN pre-filter of H_d is its K smallest values.
 
-Layout, for one map (the engine vmaps it; every shape is static):
-
-* :func:`build_index` sorts the first ``indexed`` live slots into a balanced kd-tree
-  of ``P / L`` leaves of ``L`` slots (median splits on the widest coordinate, one
-  stable argsort per level) and stores each leaf's bounding box;
-* nodes inserted after the build, slots ``[indexed, count)``, form the *tail*, at most
-  ``tail`` of them, which every query scans by brute force; the engine rebuilds the
-  index before the tail would overflow;
-* :func:`query` scans the tail, then opens leaves in increasing order of their lower
-  bound, ``group`` leaves at a time, until the next bound exceeds the k-th best
-  distance found.
-
-A second search, :func:`nearest_ahead`, serves ``--nn ahead`` (see its section at the end):
-the k nearest of T targets at once, bounded by one matrix product (tile by tile for the 1-NN)
-and certified.
+* :func:`scan_smallest` is the brute-force scan over a tree's coordinate-major node table
+  (:func:`block_distance` on ``[4N + 1, P]``, then :func:`smallest_k`);
+* :func:`nearest_ahead` serves the search ahead (:mod:`ldh_jax.planner.ahead`): the k
+  nearest of T targets at once, bounded by one matrix product (tile by tile for the 1-NN)
+  and certified, so that a target whose bound cannot certify its list is scanned.
 
 Exactness: results are ordered by (distance, slot), so the 1-NN is the lowest slot among
 equal distances and the K-NN list is what ``lax.top_k`` of the negated distances gives
-on the brute-force scan (ties to the lower index). Distances come from the same
-:func:`node_distance` as the brute-force scan. A leaf is skipped only when its bound,
-shrunk by a relative ``BOUND_SLACK`` so that float rounding can never make it exceed a
-member's computed distance, is strictly above the k-th best distance; so ties at the
-bound are opened too.
+on the scan (ties to the lower index). Distances are computed by the same operations in
+the same order everywhere, so every path gives the same floats bit for bit.
 """
 
 from __future__ import annotations
@@ -41,32 +23,6 @@ from typing import Optional
 
 import jax
 import jax.numpy as jnp
-from flax import struct
-
-BOUND_SLACK = 1e-4  # relative shrink of each leaf's lower bound (float32 rounding is ~1e-7)
-GROUP = 8  # leaves opened per loop step of a query
-
-
-@struct.dataclass
-class NNIndex:
-    """kd leaves over slots ``[0, indexed)`` of one tree; shapes for one map, D = 4N + 1.
-
-    Each leaf keeps a copy of its members' coordinates, coordinate-major (``coords``), so a
-    query reads a leaf as one contiguous block and vectorizes along its members.
-    """
-
-    slots: jax.Array  # [nL, L] int32 slots sorted into leaves; slots >= indexed are padding
-    coords: jax.Array  # [nL, D, L] the members' states (x, y, vx, vy per robot) and times
-    lo: jax.Array  # [D, nL] box minimum over the leaf's members (+inf for an empty leaf)
-    hi: jax.Array  # [D, nL] box maximum (-inf for an empty leaf)
-    indexed: jax.Array  # [] int32: the slots [0, indexed) are in the leaves
-    tail: int = struct.field(pytree_node=False, default=1024)  # slots after `indexed` a query scans
-    group: int = struct.field(pytree_node=False, default=8)  # leaves opened per loop step
-
-    @property
-    def prefix(self) -> int:
-        """The static prefix P the index was built over (nL * L)."""
-        return self.slots.shape[-2] * self.slots.shape[-1]
 
 
 def state_distance(x: jax.Array, target: jax.Array, velocity_weight) -> jax.Array:
@@ -159,194 +115,6 @@ def scan_smallest(points: jax.Array, count, x_rand: jax.Array, t_rand, lambda_t,
     return smallest_k(jnp.where(jnp.arange(points.shape[-1]) < count, d, jnp.inf), k)
 
 
-def _coords(states: jax.Array, times: jax.Array) -> jax.Array:
-    """Box coordinates [..., 4N + 1]: the raw state followed by time."""
-    return jnp.concatenate([states.reshape(*states.shape[:-2], -1), times[..., None]], axis=-1)
-
-
-def points_of(states: jax.Array, times: jax.Array) -> jax.Array:
-    """Nodes coordinate-major: states [C, N, 4] and times [C] -> [4N + 1, C] (what :func:`query` reads)."""
-    return _coords(states, times).T
-
-
-def _metric_weights(num_robots: int, velocity_weight, lambda_t) -> jax.Array:
-    """Per-coordinate scale of the metric [D], to choose the widest coordinate to split on."""
-    per_robot = jnp.stack([1.0, 1.0, velocity_weight, velocity_weight])
-    return jnp.concatenate([jnp.tile(per_robot, num_robots), jnp.reshape(jnp.maximum(lambda_t, 1e-3), (1,))])
-
-
-def levels_for(prefix: int, leaf: int) -> int:
-    if prefix % leaf or (prefix // leaf) & (prefix // leaf - 1):
-        raise ValueError(f"index prefix {prefix} must be a power-of-two multiple of the leaf size {leaf}")
-    return int(math.log2(prefix // leaf))
-
-
-def _argsort_rows(key: jax.Array, live: jax.Array, lo: jax.Array, hi: jax.Array) -> jax.Array:
-    """An approximate argsort of each row of key [S, W] (empty slots last), by one int32 sort.
-
-    Any partition gives exact queries (the boxes bound whatever lands in a leaf), so the
-    split only needs to be close to the median: the key is quantized to the bits that
-    the position index leaves free, and ``lax.sort`` of int32 keys is several times
-    faster on CPU than the float argsort.
-    """
-    w = key.shape[-1]
-    idx_bits = max(1, int(math.ceil(math.log2(w))))
-    q_bits = 31 - idx_bits
-    top = 2**q_bits - 1
-    unit = jnp.where(hi > lo, (key - lo) / jnp.where(hi > lo, hi - lo, 1.0), 0.0)
-    q = jnp.clip(jnp.floor(unit * (top - 1)), 0, top - 1).astype(jnp.int32)
-    q = jnp.where(live, q, top)  # empty slots after every live one
-    packed = (q << idx_bits) | jnp.arange(w, dtype=jnp.int32)
-    return jnp.sort(packed, axis=-1) & (2**idx_bits - 1)
-
-
-def padded_prefix(prefix: int, leaf: int) -> int:
-    """The index size for a nearest-search prefix: leaf * 2^k >= prefix."""
-    return leaf * 2 ** max(0, math.ceil(math.log2(-(-prefix // leaf))))
-
-
-def leaf_size(num_robots: int) -> int:
-    """Slots per leaf. Measured on real trees: 32 at 4 robots, 16 at 8 (where the bounds are looser)."""
-    return 32 if num_robots <= 4 else 16
-
-
-def tail_size(prefix: int) -> int:
-    """Nodes a query scans by brute force between rebuilds: a rebuild costs ~P log P, a tail node one distance."""
-    return max(512, prefix // 16)
-
-
-def layout(num_robots: int, prefix: int, steps: int) -> dict:
-    """The static build arguments for a search prefix: leaf, tail (at least one call's steps) and group.
-
-    ``size`` (the padded index size) is the ``prefix`` of the index that these build, so a
-    caller compares it with ``NNIndex.prefix`` to see whether the index still fits.
-    """
-    leaf = leaf_size(num_robots)
-    size = padded_prefix(prefix, leaf)
-    return {"leaf": leaf, "tail": max(tail_size(size), steps), "group": GROUP, "size": size}
-
-
-def index_nbytes(num_robots: int, capacity: int) -> int:
-    """Bytes of one map's largest index (float32 coordinates, int32 slots)."""
-    leaf = leaf_size(num_robots)
-    size, dim = padded_prefix(capacity, leaf), 4 * num_robots + 1
-    return size * (dim + 1) * 4 + 2 * dim * (size // leaf) * 4
-
-
-def build_index(states: jax.Array, times: jax.Array, count: jax.Array, *, prefix: int, leaf: int, tail: int,
-                group: int, velocity_weight, lambda_t) -> NNIndex:
-    """Index the live slots ``[0, count)`` of one tree (count <= prefix) into leaves of ``leaf`` slots.
-
-    The index covers :func:`padded_prefix` slots; those past the capacity are empty.
-    """
-    n, capacity = states.shape[-2], states.shape[0]
-    size = padded_prefix(prefix, leaf)
-    x = _coords(states[:size], times[:size])  # [min(size, C), D]
-    if size > capacity:
-        x = jnp.concatenate([x, jnp.zeros((size - capacity, x.shape[-1]), x.dtype)])
-    prefix = size
-    live = jnp.arange(prefix) < count
-    scale = _metric_weights(n, velocity_weight, lambda_t)
-    order = jnp.arange(prefix, dtype=jnp.int32)
-    for level in range(levels_for(prefix, leaf)):  # static: log2(P / L) sorts of P keys
-        seg = 2**level
-        width = prefix // seg
-        xs = (x[order] * scale).reshape(seg, width, -1)
-        ls = live[order].reshape(seg, width)
-        top = jnp.max(jnp.where(ls[..., None], xs, -jnp.inf), axis=1)
-        bottom = jnp.min(jnp.where(ls[..., None], xs, jnp.inf), axis=1)  # [seg, D]
-        dim = jnp.argmax(jnp.where(jnp.isfinite(top - bottom), top - bottom, -1.0), axis=-1)  # [seg]
-        key = jnp.take_along_axis(xs, dim[:, None, None], axis=-1)[..., 0]  # [seg, width]
-        lo_d = jnp.take_along_axis(bottom, dim[:, None], axis=1)
-        hi_d = jnp.take_along_axis(top, dim[:, None], axis=1)
-        o = _argsort_rows(key, ls, lo_d, hi_d)
-        order = jnp.take_along_axis(order.reshape(seg, -1), o, axis=-1).reshape(prefix)
-    slots = jnp.sort(order.reshape(prefix // leaf, leaf), axis=1)  # by slot within a leaf: ties by slot
-    member = (slots < count)[..., None]
-    xl = x[slots]  # [nL, L, D]
-    lo = jnp.min(jnp.where(member, xl, jnp.inf), axis=1).T
-    hi = jnp.max(jnp.where(member, xl, -jnp.inf), axis=1).T
-    return NNIndex(slots=slots, coords=jnp.swapaxes(xl, 1, 2), lo=lo, hi=hi,
-                   indexed=jnp.asarray(count, jnp.int32), tail=tail, group=group)
-
-
-def lower_bounds(index: NNIndex, x_rand: jax.Array, t_rand, lambda_t, velocity_weight) -> jax.Array:
-    """A lower bound of the metric over each leaf's members: [nL] (+inf for an empty leaf)."""
-    q = _coords(x_rand, jnp.asarray(t_rand, x_rand.dtype))[:, None]  # [D, 1]
-    gap = jnp.maximum(jnp.maximum(index.lo - q, q - index.hi), 0.0)  # [D, nL]; +inf for empty leaves
-    w = _metric_weights(x_rand.shape[0], velocity_weight, 1.0)[:-1, None] ** 2
-    lb = jnp.sqrt(jnp.sum(w * gap[:-1] ** 2, axis=0)) + lambda_t * gap[-1]
-    empty = index.lo[-1] > index.hi[-1]  # no members (and lambda_t = 0 would make 0 * inf = nan)
-    return jnp.where(empty, jnp.inf, lb * (1.0 - BOUND_SLACK))
-
-
-def _merge(best_d, best_s, d, s, k: int):
-    """The k smallest of both lists by (distance, slot); slots are distinct.
-
-    By rank counting rather than ``lax.sort``, which is slow on CPU (a comparator call
-    per comparison). The lists are short (k + group * k).
-    """
-    dd, ss = jnp.concatenate([best_d, d]), jnp.concatenate([best_s, s])
-    before = (dd[None, :] < dd[:, None]) | ((dd[None, :] == dd[:, None]) & (ss[None, :] < ss[:, None]))
-    rank = jnp.sum(before, axis=1)  # [m], distinct since the (distance, slot) pairs are
-    pos = jnp.argmax(rank[None, :] == jnp.arange(k)[:, None], axis=1)
-    return dd[pos], ss[pos]
-
-
-def _smallest(d: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
-    """The k smallest of d [..., M] by (value, position): values and positions [..., k]."""
-    neg, pos = jax.lax.top_k(-d, k)  # ties to the lower position
-    return -neg, pos
-
-
-def query(index: NNIndex, points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand, lambda_t,
-          velocity_weight, k: int) -> tuple[jax.Array, jax.Array]:
-    """The k nearest live slots by (distance, slot): (distances [k], slots [k] int32).
-
-    ``points`` [4N + 1, C]: the tree's nodes coordinate-major (the first rows of its node
-    table, :func:`points_of`). Needs ``count - index.indexed <= index.tail`` and
-    ``count >= k`` (the engine uses the index on large trees only). Without the sorts a
-    best-first search would use: leaves are taken ``group`` at a time by ``top_k`` of the
-    remaining bounds, each opened leaf gives its k best by ``top_k`` (its members are
-    sorted by slot, so ties go to the lower slot), and these merge into the running k best.
-    """
-    capacity = points.shape[-1]
-    # The tail: slots [indexed, count), read as one static-size slice (in slot order).
-    start = jnp.minimum(index.indexed, capacity - index.tail)
-    ts = start + jnp.arange(index.tail, dtype=jnp.int32)
-    block = jax.lax.dynamic_slice_in_dim(points, start, index.tail, axis=1)
-    ok = (ts >= index.indexed) & (ts < count)
-    d = jnp.where(ok, block_distance(block, x_rand, t_rand, lambda_t, velocity_weight), jnp.inf)
-    best_d, pos = _smallest(d, k)
-    # Entries that are not nodes get distinct slots >= C, so every (distance, slot) is distinct.
-    best_s = jnp.where(jnp.isfinite(best_d), ts[pos], capacity + jnp.arange(k, dtype=jnp.int32))
-
-    n_leaves, leaf = index.slots.shape
-    g, kk = min(index.group, n_leaves), min(k, leaf)
-    filler = capacity + k + jnp.arange(g * kk, dtype=jnp.int32)
-    lb = lower_bounds(index, x_rand, t_rand, lambda_t, velocity_weight)
-
-    def more(c):
-        lb_left, bd, _ = c
-        return jnp.min(lb_left) <= bd[k - 1]
-
-    def scan(c):
-        lb_left, bd, bs = c
-        _, rows = jax.lax.top_k(-lb_left, g)  # the g unopened leaves of least bound
-        opened = lb_left[rows] <= bd[k - 1]
-        s = index.slots[rows]  # [g, L]
-        dist = block_distance(index.coords[rows], x_rand, t_rand, lambda_t, velocity_weight)  # [g, L]
-        dist = jnp.where((s < index.indexed) & opened[:, None], dist, jnp.inf)
-        vd, vp = _smallest(dist, kk)  # [g, kk]
-        vs = jnp.take_along_axis(s, vp, axis=1).reshape(-1)
-        vd = vd.reshape(-1)
-        bd, bs = _merge(bd, bs, vd, jnp.where(jnp.isfinite(vd), vs, filler), k)
-        return lb_left.at[rows].set(jnp.inf), bd, bs
-
-    _, best_d, best_s = jax.lax.while_loop(more, scan, (lb, best_d, best_s))
-    return best_d, best_s
-
-
 # --- The search of several iterations at once ------------------------------------------
 #
 # A step's target depends only on the map's key and the iteration number, so the targets
@@ -425,6 +193,12 @@ def _candidates_by_nodes(lb: jax.Array, k: int, extra: int):
     lb_m, cand = jax.vmap(smallest_k, in_axes=(0, None))(lb, m)  # [T, m]: bounds ascending
     rest = lb_m[:, -1] if m < lb.shape[1] else jnp.full(lb.shape[:1], jnp.inf, lb.dtype)
     return jnp.sort(cand, axis=-1), rest  # a node outside: its bound >= the m-th least
+
+
+def _metric_weights(num_robots: int, velocity_weight, lambda_t) -> jax.Array:
+    """Per-coordinate scale of the metric [4N + 1]: 1 on positions, ``velocity_weight`` on velocities, lambda_t on time."""
+    per_robot = jnp.stack([1.0, 1.0, velocity_weight, velocity_weight])
+    return jnp.concatenate([jnp.tile(per_robot, num_robots), jnp.reshape(jnp.maximum(lambda_t, 1e-3), (1,))])
 
 
 def state_norms(points: jax.Array, velocity_weight) -> jax.Array:

@@ -1,4 +1,4 @@
-"""The exact nearest-node index: the same nodes as the brute-force scan, ties included.
+"""The nearest-node searches: the blocked selection and the search ahead give the scan's nodes, ties included.
 
 The brute-force reference is the planner's own rule: ``argmin`` of the metric over the
 live slots (ties to the lowest slot) and ``lax.top_k`` of its negation for the K-NN
@@ -15,7 +15,7 @@ import pytest
 
 from ldh_jax.generate import generate_maps
 from ldh_jax.planner import EngineConfig, PlannerConfig, analytic_heuristics, bind_variant, plan_instances
-from ldh_jax.planner.nn_index import build_index, node_distance, padded_prefix, points_of, query
+from ldh_jax.planner.nearest import node_distance
 
 W, LT = 0.3, 0.05
 
@@ -42,11 +42,9 @@ def brute(states, times, count, x, t, lt, k):
     return jnp.argmin(d), top, -neg
 
 
-@functools.partial(jax.jit, static_argnames=("prefix", "leaf", "tail", "k"))
-def indexed(states, times, indexed_count, count, x, t, lt, *, prefix, leaf, tail, k):
-    idx = build_index(states, times, indexed_count, prefix=prefix, leaf=leaf, tail=tail, group=4,
-                      velocity_weight=W, lambda_t=LT)
-    return query(idx, points_of(states, times), count, x, t, lt, W, k)
+def points_of(states, times):
+    """Nodes coordinate-major, as the node table's search rows: states [C, N, 4], times [C] -> [4N + 1, C]."""
+    return jnp.concatenate([states.reshape(states.shape[0], -1), times[:, None]], axis=1).T
 
 
 def queries(rng, n, m, states, count):
@@ -62,46 +60,11 @@ def queries(rng, n, m, states, count):
     return out
 
 
-@pytest.mark.parametrize("n, capacity, count, built, leaf", [
-    (2, 1024, 1000, 1000, 16),  # no tail
-    (2, 1024, 900, 700, 16),  # a tail of 200 after the build
-    (3, 3000, 2999, 2500, 32),  # capacity not a power of two: the index pads past it
-    (4, 512, 40, 20, 8),  # a small tree in a larger index
-])
-def test_query_returns_the_brute_force_nodes_ties_included(n, capacity, count, built, leaf):
-    rng = np.random.default_rng(count)
-    states, times = lattice_tree(rng, capacity, count, n)
-    prefix = min(capacity, padded_prefix(count, leaf))
-    ties = 0
-    for x, t, lt in queries(rng, n, 24, states, count):
-        near, top, ref = brute(states, times, count, x, t, lt, 10)
-        for k in (1, 10):
-            d, s = indexed(states, times, built, count, x, t, lt, prefix=prefix, leaf=leaf, tail=512, k=k)
-            assert int(s[0]) == int(near)
-            if k == 10:
-                np.testing.assert_array_equal(np.asarray(s), np.asarray(top))
-                np.testing.assert_array_equal(np.asarray(d), np.asarray(ref))
-                ties += int(np.sum(np.diff(np.asarray(d)) == 0))
-    assert ties > 0, "the lattice trees should produce tied distances"
-
-
-def test_vmapped_query_matches_per_map_queries():
-    rng = np.random.default_rng(5)
-    trees = [lattice_tree(rng, 1024, c, 2) for c in (1000, 600, 300)]
-    states = jnp.stack([s for s, _ in trees])
-    times = jnp.stack([t for _, t in trees])
-    counts = jnp.asarray([1000, 600, 300])
-    x = states[:, 7] + 0.01
-    f = functools.partial(indexed, prefix=1024, leaf=16, tail=512, k=10)
-    batched = jax.vmap(f, in_axes=(0, 0, 0, 0, 0, None, None))(states, times, counts - 100, counts, x, 3.0, LT)
-    for b in range(3):
-        _, top, _ = brute(states[b], times[b], counts[b], x[b], 3.0, LT, 10)
-        np.testing.assert_array_equal(np.asarray(batched[1][b]), np.asarray(top))
-
-
 def test_unknown_nn_search_is_refused():
     with pytest.raises(ValueError, match="nn must be one of"):
         EngineConfig(nn="kdtree")
+    with pytest.raises(ValueError, match="nn must be one of"):
+        EngineConfig(nn="index")  # the exact kd index is gone (docs/notes)
     with pytest.raises(ValueError, match="ahead_rows must be >= 1"):
         EngineConfig(nn="ahead", ahead_rows=0)
 
@@ -113,27 +76,12 @@ def _same_plans(a, b):
             np.testing.assert_array_equal(getattr(x.tree, name), getattr(y.tree, name))
 
 
-def test_a_seed_gives_the_same_trees_with_the_index_and_the_brute_force_scan():
-    # Small tiers, so that the index is built, rebuilt on tail overflow and on tier changes
-    # within a short run. BOTH with beta_d = 0.5 uses both the 1-NN and the K-NN
-    # pre-filter (with the analytic heads: the index does not depend on which heads run,
-    # and they compile fast).
-    b = bind_variant("BOTH", PlannerConfig(capacity=1024, tier_base=256), *analytic_heuristics())
-    config = b.config.replace(beta_d=0.5)
-    maps = generate_maps(4, 0.1, 1, 0)  # not solved within the budget: the tree grows past 512 nodes
-    kw = dict(steer_fn=b.steer_fn, distance_fn=b.distance_fn, seed=3, max_iterations=1500, progress=False)
-    plain = plan_instances(maps, config, engine=EngineConfig(nn="brute"), **kw)
-    fast = plan_instances(maps, config, engine=EngineConfig(nn="index", index_min_prefix=256, steps_per_call=64), **kw)
-    assert plain[0].nodes > 512, "the tree should outgrow several index builds and tier changes"
-    _same_plans(plain, fast)
-
-
 @pytest.mark.parametrize("m", [60, 600, 2048, 6001, 40000])
 def test_blocked_selection_matches_argmin_and_top_k_ties_included(m):
     # smallest_k replaces argmin (k = 1) and lax.top_k in the brute-force scan; it must order
     # by (value, position) exactly as those do: lattice values (many ties), +inf (dead
     # slots), and sizes below, at and past the blocked path's threshold, not multiples of a block.
-    from ldh_jax.planner.nn_index import smallest_k
+    from ldh_jax.planner.nearest import smallest_k
 
     rng = np.random.default_rng(m)
     f = jax.jit(lambda d: (smallest_k(d, 1)[1][0], *smallest_k(d, 10)))
@@ -152,7 +100,7 @@ def test_blocked_selection_matches_argmin_and_top_k_ties_included(m):
 def test_fewest_picks_like_top_k_ties_and_empty_rows_included(b):
     # fewest (the 1-NN's block choice) picks with first_min, a min and the first position
     # holding it: the same (value, position) order as lax.top_k, rows of +inf included.
-    from ldh_jax.planner.nn_index import fewest
+    from ldh_jax.planner.nearest import fewest
 
     rng = np.random.default_rng(b)
     v = (rng.integers(0, 6, (9, 37)) * 0.5).astype(np.float32)  # many ties
@@ -169,7 +117,7 @@ def test_fewest_picks_like_top_k_ties_and_empty_rows_included(b):
 
 @functools.partial(jax.jit, static_argnames=("k", "block", "tile"))
 def _ahead(points, count, x, t, lt, k, block, tile=None):
-    from ldh_jax.planner.nn_index import nearest_ahead
+    from ldh_jax.planner.nearest import nearest_ahead
 
     return nearest_ahead(points, count, x, t, lt, W, k, block=block, tile=tile)
 
@@ -189,10 +137,10 @@ def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capaci
     # tile 256 (k = 1): the bounds tile by tile, the loop stopping at the last live tile (count
     # 1000 of 1024 ends inside the last tile, 7 of 512 inside the first; 3000 is not a multiple
     # of the tile and takes the whole prefix at once); 0: the whole prefix at once.
-    from ldh_jax.planner import nn_index
+    from ldh_jax.planner import nearest
 
     if bound == "useless":
-        monkeypatch.setattr(nn_index, "ahead_slack", lambda n: 1e6)
+        monkeypatch.setattr(nearest, "ahead_slack", lambda n: 1e6)
     _ahead.clear_cache()
     rng = np.random.default_rng(capacity)
     states, times = lattice_tree(rng, capacity, count, n)
@@ -218,7 +166,7 @@ def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capaci
 def test_tiles_of_maps_of_different_sizes_in_one_batch_give_each_maps_own_answer():
     # vmapped over maps, the tile loop's trip count is batched: it runs to the largest tree's
     # last live tile, and a smaller tree must not take bounds from the tiles past its own.
-    from ldh_jax.planner.nn_index import nearest_ahead
+    from ldh_jax.planner.nearest import nearest_ahead
 
     rng = np.random.default_rng(5)
     n, capacity, counts = 2, 1024, (1000, 300)
@@ -257,12 +205,12 @@ def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, b
     # the prefix during the run. BOTH with beta_d = 0.5: the 1-NN and the K-NN pre-filter.
     # tile=256: NONE's 1-NN pass goes tile by tile on the tiers past 256 slots (by default
     # only prefixes past 4096 slots do, and no tree here grows that far).
-    from ldh_jax.planner import nn_index
+    from ldh_jax.planner import nearest
 
     if bound == "useless":
-        monkeypatch.setattr(nn_index, "ahead_slack", lambda n: 1e6)
+        monkeypatch.setattr(nearest, "ahead_slack", lambda n: 1e6)
     if tile is not None:
-        monkeypatch.setattr(nn_index, "AHEAD_TILE", tile)
+        monkeypatch.setattr(nearest, "AHEAD_TILE", tile)
     patched = bound == "useless" or tile is not None
     if patched:
         jax.clear_caches()  # a kernel compiled with the other bound or tile must not be reused
@@ -336,7 +284,7 @@ def test_kept_norms_follow_the_inserted_nodes_and_certify_the_scan_nodes():
     # A tree searching ahead keeps its nodes' state norms (ahead.with_norms), each written as
     # its node is inserted; a dropped write (slot C) changes nothing. The pass reads them
     # instead of recomputing them; what it certifies with them must still be the scan's.
-    from ldh_jax.planner import ahead, nn_index
+    from ldh_jax.planner import ahead, nearest
     from ldh_jax.planner.tree import init_tree, node_table
 
     n, capacity, count = 3, 640, 600
@@ -346,7 +294,7 @@ def test_kept_norms_follow_the_inserted_nodes_and_certify_the_scan_nodes():
     tree = init_tree(states[0], capacity)
     tree = tree.replace(table=node_table(states, times, tree.controls, tree.durations, tree.costs))
     tree = ahead.with_norms(tree, config)
-    want = np.asarray(nn_index.state_norms(points_of(states, times), W))
+    want = np.asarray(nearest.state_norms(points_of(states, times), W))
     np.testing.assert_array_equal(np.asarray(tree.norms), want)
     tree = tree.replace(norms=jnp.zeros_like(tree.norms))
     add = jax.jit(ahead.add_norm)
@@ -360,7 +308,7 @@ def test_kept_norms_follow_the_inserted_nodes_and_certify_the_scan_nodes():
     x = jnp.stack([q[0] for q in qs])
     t = jnp.asarray([q[1] for q in qs], jnp.float32)
     lt = jnp.asarray([q[2] for q in qs], jnp.float32)
-    ahead = jax.jit(lambda *a: nn_index.nearest_ahead(*a, W, 1, norms=tree.norms))  # jitted, as in the planner
+    ahead = jax.jit(lambda *a: nearest.nearest_ahead(*a, W, 1, norms=tree.norms))  # jitted, as in the planner
     d, s, exact = ahead(points_of(states, times), count, x, t, lt)
     assert np.mean(np.asarray(exact)) >= 0.5, "the bound should certify most targets"
     for j, (xq, tq, lq) in enumerate(qs):
