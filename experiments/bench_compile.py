@@ -25,8 +25,8 @@ import subprocess
 import sys
 import time
 
-from ldh_jax.errors import InputError, cli_main
-from ldh_jax.fileio import atomic_write_json
+from ldh_jax.core.errors import InputError, cli_main
+from ldh_jax.core.fileio import atomic_write_json
 
 VARIANTS = ("NONE", "BOTH")
 ITERATIONS = {4: 16_000, 8: 12_000, 16: 8_000}  # trees of several thousand nodes: several tiers each
@@ -38,7 +38,7 @@ def measure(n: int, variant: str, growth: int, maps: int, iterations: int) -> di
 
     from experiments.evaluate import variant_binding
     from ldh_jax.generate import EVAL_SEED, generate_maps
-    from ldh_jax.heads import load_default_heads
+    from ldh_jax.learned.checkpoints import load_default_heads
     from ldh_jax.planner import PlannerConfig, PlanOptions, plan_instances
 
     kernels = []

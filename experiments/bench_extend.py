@@ -23,7 +23,7 @@ def extend_rows(robots, maps: int = 4, seconds: float = 4.0, variants=VARIANTS, 
                 progress: bool = True) -> list[dict]:
     """One row per (robot count, variant); see the module doc."""
     from experiments.evaluate import variant_binding
-    from ldh_jax.heads import load_default_heads
+    from ldh_jax.learned.checkpoints import load_default_heads
     from ldh_jax.planner import PlanOptions, plan_instances
 
     heads = load_default_heads()

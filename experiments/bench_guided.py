@@ -36,8 +36,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ldh_jax.dynamics import edge_check
-from ldh_jax.fileio import atomic_write_json
+from ldh_jax.exact.dynamics import edge_check
+from ldh_jax.core.fileio import atomic_write_json
 from ldh_jax.generate import generate_maps
 from ldh_jax.planner import PlannerConfig, bind_variant, init_tree, map_key, plan_instances, planning_problem, run_chunk
 from ldh_jax.planner.config import EngineConfig
@@ -49,7 +49,7 @@ from ldh_jax.planner.rrt import (
     scan_nearest,
 )
 from ldh_jax.planner.tree import node_table, prefix_for
-from ldh_jax.problem import stack_problems
+from ldh_jax.instances.problem import stack_problems
 
 GUIDED_SECONDS = 3.0  # timed wall time per tree size of a configuration, all paths (after two warm-up calls and a round), >= 3 calls
 UNTIMED_ROUNDS = 2  # untimed calls of every (tree size, path) in turn, after the two warm-up calls of each
@@ -338,7 +338,7 @@ def ompl_rates(robots: list[int], seconds: float) -> list[dict]:
 
 
 def guided_table(args, plain_rows, steps: int) -> tuple[list[dict], dict]:
-    from ldh_jax.heads import load_distance, load_steer
+    from ldh_jax.learned.checkpoints import load_distance, load_steer
 
     steer, distance = load_steer(None), load_distance(None)
     bandwidth = memory_bandwidth()

@@ -23,8 +23,8 @@ import sys
 import tempfile
 import time
 
-from ldh_jax.errors import InputError, cli_main
-from ldh_jax.fileio import atomic_write_json
+from ldh_jax.core.errors import InputError, cli_main
+from ldh_jax.core.fileio import atomic_write_json
 
 COMMAND = [sys.executable, "-m", "experiments.evaluate", "--no-progress"]
 RUNS = ("first", "second")

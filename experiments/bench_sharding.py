@@ -22,7 +22,7 @@ import platform
 import subprocess
 import sys
 
-from ldh_jax.errors import cli_main
+from ldh_jax.core.errors import cli_main
 
 
 def child(batches: list[int], devices: list[int], robots: int) -> list[dict]:
@@ -30,7 +30,7 @@ def child(batches: list[int], devices: list[int], robots: int) -> list[dict]:
     import jax
 
     from experiments.bench_throughput import throughput
-    from ldh_jax.distributed import local_mesh
+    from ldh_jax.core.distributed import local_mesh
     from ldh_jax.generate import generate_maps
     from ldh_jax.planner import PlannerConfig, bind_variant
 

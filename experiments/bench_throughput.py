@@ -27,16 +27,16 @@ import time
 import jax
 import jax.numpy as jnp
 
-from ldh_jax.errors import cli_main
-from ldh_jax.distributed import shard_batch
-from ldh_jax.fileio import atomic_write_json
+from ldh_jax.core.errors import cli_main
+from ldh_jax.core.distributed import shard_batch
+from ldh_jax.core.fileio import atomic_write_json
 from ldh_jax.generate import generate_maps
 from ldh_jax.planner import PlannerConfig, VARIANTS, bind_variant, init_tree, map_key, plan_instances, planning_problem, run_chunk
 from experiments.bench_report import guided_ratios
 from ldh_jax.planner.engine import estimate_memory, padded_obstacles
 from ldh_jax.planner.config import EngineConfig
 from ldh_jax.planner.tree import tree_nbytes
-from ldh_jax.problem import stack_problems
+from ldh_jax.instances.problem import stack_problems
 
 def _setup(maps, config, mesh=None):
     """Trees, problems, keys and budgets for ``maps``; laid out over ``mesh`` if given."""

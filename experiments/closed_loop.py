@@ -5,7 +5,7 @@
 
 Every (policy, safety layer, robots, density) cell rolls its policy out alone on the same
 held-out generated maps (seed :data:`train.rollout.EVAL_SEED`, which no training set
-uses), with exact collision checks (:mod:`ldh_jax.rollout`). A candidate head is chosen
+uses), with exact collision checks (:mod:`ldh_jax.learned.policy`). A candidate head is chosen
 on other maps (``--seed VALIDATION_SEED``), so that the reported table plays no part in
 choosing what ships. Policies:
 
@@ -32,13 +32,13 @@ import numpy as np
 from jax.tree_util import Partial
 from tqdm import tqdm
 
-from ldh_jax.errors import InputError, cli_main
+from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.generate import PLACEMENTS, VALIDATION_SEED, generate_maps
-from ldh_jax.heads import load_head, pretrained_dir
+from ldh_jax.learned.checkpoints import load_head, pretrained_dir
 from ldh_jax.planner.heuristics import pd_steer
-from ldh_jax.fileio import atomic_write_csv, atomic_write_text
-from ldh_jax.rollout import REASONS, RolloutConfig
-from ldh_jax.safety import SafetyConfig
+from ldh_jax.core.fileio import atomic_write_csv, atomic_write_text
+from ldh_jax.learned.policy import REASONS, RolloutConfig
+from ldh_jax.learned.safety import SafetyConfig
 from train.rollout import EVAL_SEED, rollout_instances
 
 FIELDS = ("policy", "safety", "placement", "robots", "density", "maps", "success", "success_rate", "ci_low", "ci_high",

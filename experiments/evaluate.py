@@ -44,23 +44,23 @@ import sys
 import time
 from typing import Callable
 
-from ldh_jax import compile_cache
-from ldh_jax.errors import InputError, cli_main
-from ldh_jax.fileio import deferred_interrupt
+from ldh_jax.core import compile_cache
+from ldh_jax.core.errors import InputError, cli_main
+from ldh_jax.core.fileio import deferred_interrupt
 from ldh_jax.generate import EVAL_SEED, PLACEMENTS, generate_maps
-from ldh_jax.problem import Instance, save_instance
-from ldh_jax.results import guard_settings, read_results, write_results
+from ldh_jax.instances.problem import Instance, save_instance
+from ldh_jax.instances.results import guard_settings, read_results, write_results
 from ldh_jax.planner.config import NN_SEARCHES
 
 from experiments import report
 
 VARIANTS = ("NONE", "STEER", "DISTANCE", "BOTH")  # the paper's
 EXTENDED = ("STEER+", "BOTH+")  # the project's: the same mixing with policy extensions (ldh_jax.planner.extend)
-POLICY = "POLICY"  # the steer head alone in closed loop (ldh_jax.rollout) on the same maps: the control
+POLICY = "POLICY"  # the steer head alone in closed loop (ldh_jax.learned.policy) on the same maps: the control
 # A variant may carry modifiers, "<VARIANT>-<modifier>[-<modifier>]": the same binding with other heads or steps.
 MODIFIERS = {
     "analytic": "the analytic heads (PD steer, per-robot metric distance) instead of the learned ones",
-    "safe": "the learned heads, with H_s behind the safety layer (ldh_jax.safety); POLICY-safe: the policy behind it",
+    "safe": "the learned heads, with H_s behind the safety layer (ldh_jax.learned.safety); POLICY-safe: the policy behind it",
     "truncate": "a rejected edge keeps its longest valid prefix (PlannerConfig.truncate)",
 }
 BASELINES = {"ompl-rrt": "rrt", "ompl-sst": "sst"}
@@ -141,7 +141,7 @@ def maps_for(cfg: EvalConfig, out: str, n: int, density: float,
 
 def _heads(cfg: EvalConfig, cache: dict):
     if "heads" not in cache:
-        from ldh_jax import heads
+        from ldh_jax.learned import checkpoints as heads
 
         cache["heads"] = (heads.load_steer(cfg.steer), heads.load_distance(cfg.distance))
     return cache["heads"]
@@ -176,10 +176,10 @@ def parse_variant(variant: str) -> tuple[str, tuple[str, ...], dict]:
 def run_policy_cell(cfg: EvalConfig, insts: list[Instance], variant: str, out: str, cfgname: str,
                     cache: dict) -> list[dict]:
     """The steer head alone in closed loop on the cell's maps; each rollout validated as a per-robot plan."""
-    from ldh_jax.rollout import REASONS, RolloutConfig
-    from ldh_jax.safety import SafetyConfig
-    from ldh_jax.solution import save_solution
-    from ldh_jax.validate import validate
+    from ldh_jax.learned.policy import REASONS, RolloutConfig
+    from ldh_jax.learned.safety import SafetyConfig
+    from ldh_jax.instances.solution import save_solution
+    from ldh_jax.exact.validator import validate
     from train.rollout import rollout_instances, to_solution
 
     steer_fn, _ = _heads(cfg, cache)
@@ -222,7 +222,7 @@ def variant_binding(variant: str, capacity: int, learned: Callable[[], tuple]):
     elif base != "NONE":
         steer_fn, distance_fn = learned()
         if "safe" in mods:
-            from ldh_jax.safety import with_safety
+            from ldh_jax.learned.safety import with_safety
 
             steer_fn = with_safety(steer_fn)
     config = PlannerConfig(capacity=capacity, truncate="truncate" in mods, **steps)
@@ -237,7 +237,7 @@ def run_planner_cell(cfg: EvalConfig, insts: list[Instance], planner: str, varia
     binding = variant_binding(variant, cfg.capacity, lambda: _heads(cfg, cache))
     sol_dir = os.path.join(out, "solutions", planner, variant, cfgname)
     if planner == "sequential":
-        from ldh_jax.sequential import plan_sequential as plan
+        from ldh_jax.planner.sequential import plan_sequential as plan
     else:
         from ldh_jax.planner import plan_instances as plan
     # Each finished map's row goes to the cell's partial file at once, so an interrupted cell
@@ -321,7 +321,7 @@ def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=
             f"unfinished ones kept from an earlier run in {out}")
     import jax
 
-    from ldh_jax import distributed
+    from ldh_jax.core import distributed
 
     procs, me = jax.process_count(), jax.process_index()
     cache: dict = {} if heads is None else {"heads": heads}
@@ -415,7 +415,7 @@ def check_settings(cfg: EvalConfig, out: str) -> None:
 
 def write_outputs(rows: list[dict], out: str, budget: str = "") -> None:
     write_results(os.path.join(out, "results.csv"), rows)
-    from ldh_jax.fileio import atomic_write_text
+    from ldh_jax.core.fileio import atomic_write_text
 
     atomic_write_text(os.path.join(out, "summary.md"), (budget + "\n\n" if budget else "") + report.markdown_table(rows))
     report.bar_charts(rows, os.path.join(out, "fig3.png"), title=budget)
@@ -476,7 +476,7 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
 @cli_main(ImportError)
 def main(argv=None) -> int:
     cfg, a = parse_args(argv)
-    from ldh_jax import distributed
+    from ldh_jax.core import distributed
 
     compile_cache.configure(a.compile_cache)
     from ldh_jax.plan import check_devices

@@ -13,9 +13,9 @@ import argparse
 import os
 import sys
 
-from ldh_jax.errors import InputError, cli_main
+from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.generate import generate_maps
-from ldh_jax.problem import load_instance
+from ldh_jax.instances.problem import load_instance
 
 VARIANTS = ("NONE", "STEER", "DISTANCE", "BOTH")
 
@@ -28,12 +28,12 @@ def make_figures(inst, out: str, variants=VARIANTS, seed: int = 0, time_limit: f
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ldh_jax import viz
+    from ldh_jax.instances import viz
     from ldh_jax.planner import PlannerConfig, bind_variant, plan_instances
-    from ldh_jax.validate import validate
+    from ldh_jax.exact.validator import validate
 
     if heads is None and any(v != "NONE" for v in variants):
-        from ldh_jax import heads as heads_mod
+        from ldh_jax.learned import checkpoints as heads_mod
 
         heads = heads_mod.load_default_heads()
     steer_fn, distance_fn = heads or (None, None)

@@ -19,8 +19,8 @@ import csv
 import os
 import sys
 
-from ldh_jax.errors import InputError, cli_main
-from ldh_jax.fileio import atomic_write_text, read_json
+from ldh_jax.core.errors import InputError, cli_main
+from ldh_jax.core.fileio import atomic_write_text, read_json
 
 BEGIN, END = "<!-- heads:begin -->", "<!-- heads:end -->"
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ldh_jax.errors import cli_main
+from ldh_jax.core.errors import cli_main
 
 
 @cli_main()
@@ -29,10 +29,10 @@ def main(argv=None) -> int:
     ap.add_argument("--safety", default="on", choices=("on", "off"), help="H_s behind the safety layer")
     a = ap.parse_args(argv)
     from ldh_jax.generate import EVAL_SEED, generate_maps
-    from ldh_jax.heads import load_default_heads
+    from ldh_jax.learned.checkpoints import load_default_heads
     from ldh_jax.planner import PlannerConfig, PlanOptions, bind_variant, plan_instances
-    from ldh_jax.safety import with_safety
-    from ldh_jax.validate import validate
+    from ldh_jax.learned.safety import with_safety
+    from ldh_jax.exact.validator import validate
 
     insts = generate_maps(a.robots, a.density, a.maps, EVAL_SEED)
     steer, dist = load_default_heads()

@@ -1,6 +1,6 @@
 """Summaries and figures from results rows (any planner, baseline or expert).
 
-Rows are dicts with the :data:`ldh_jax.results.RESULT_FIELDS` columns plus ``config``
+Rows are dicts with the :data:`ldh_jax.instances.results.RESULT_FIELDS` columns plus ``config``
 (e.g. ``n4_d10``). Nodes and time are averaged over all maps of a cell (an unsolved map
 counts with what it spent); cost and makespan over the solved maps only. "Time" is each
 map's own share of the machine (``map_seconds``), or ``wall_time`` for rows without one.
@@ -80,7 +80,7 @@ def bar_charts(rows, path: str, title: str = "") -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ldh_jax.viz import save_figure
+    from ldh_jax.instances.viz import save_figure
 
     stats = cells(rows)
     configs = sorted({(k[0], k[1]) for k in stats})

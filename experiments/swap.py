@@ -17,11 +17,11 @@ import sys
 
 import numpy as np
 
-from ldh_jax.errors import cli_main
-from ldh_jax.fileio import atomic_write_text
-from ldh_jax.problem import load_instance
-from ldh_jax.solution import save_solution
-from ldh_jax.validate import validate
+from ldh_jax.core.errors import cli_main
+from ldh_jax.core.fileio import atomic_write_text
+from ldh_jax.instances.problem import load_instance
+from ldh_jax.instances.solution import save_solution
+from ldh_jax.exact.validator import validate
 
 INSTANCE = os.path.join(os.path.dirname(__file__), "instances", "swap_alcove.yaml")
 ALCOVE_Y = 0.95  # the corridor's ceiling: a centre above it is inside the alcove
@@ -30,15 +30,15 @@ ALCOVE_Y = 0.95  # the corridor's ceiling: a centre above it is inside the alcov
 def run_swap(out: str, variant: str = "NONE", seed: int = 1, time_limit: float = 120.0,
              max_iterations: int | None = 600_000, heads=None, progress: bool = False) -> list[dict]:
     """Plan the swap with both planners; returns one table row per planner."""
-    from ldh_jax import viz
+    from ldh_jax.instances import viz
     from ldh_jax.planner import PlannerConfig, PlanOptions, bind_variant, plan_instances
-    from ldh_jax.sequential import plan_sequential
+    from ldh_jax.planner.sequential import plan_sequential
 
     inst = load_instance(INSTANCE)
     steer_fn = distance_fn = None
     if variant != "NONE":
         if heads is None:
-            from ldh_jax import heads as heads_mod
+            from ldh_jax.learned import checkpoints as heads_mod
 
             heads = heads_mod.load_default_heads()
         steer_fn, distance_fn = heads

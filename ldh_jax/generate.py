@@ -28,9 +28,9 @@ from collections import deque
 
 import numpy as np
 
-from ldh_jax.errors import InputError, cli_main
-from ldh_jax.problem import Instance, save_instance
-from ldh_jax.robots import DEFAULT_GOAL_RADIUS, ROBOT_TYPES
+from ldh_jax.core.errors import InputError, cli_main
+from ldh_jax.instances.problem import Instance, save_instance
+from ldh_jax.instances.robots import DEFAULT_GOAL_RADIUS, ROBOT_TYPES
 
 
 def largest_free_region(occupied: np.ndarray) -> np.ndarray:

@@ -21,9 +21,9 @@ import re
 import sys
 from typing import Optional, Sequence
 
-from ldh_jax.errors import InputError, cli_main
-from ldh_jax.fileio import atomic_write_text
-from ldh_jax.results import read_results, write_results
+from ldh_jax.core.errors import InputError, cli_main
+from ldh_jax.core.fileio import atomic_write_text
+from ldh_jax.instances.results import read_results, write_results
 
 _PART = re.compile(r"results\.(\d+)\.csv$")
 

@@ -37,20 +37,20 @@ from typing import Callable, Optional, Sequence
 
 import jax
 
-from ldh_jax import compile_cache, distributed
-from ldh_jax.errors import InputError, cli_main
-from ldh_jax.fileio import atomic_write_text, deferred_interrupt
+from ldh_jax.core import compile_cache, distributed
+from ldh_jax.core.errors import InputError, cli_main
+from ldh_jax.core.fileio import atomic_write_text, deferred_interrupt
 from ldh_jax.planner import (
     EXTENDED_VARIANTS, NN_SEARCHES, VARIANTS, EngineConfig, MapResult, PlannerConfig, PlanOptions, analytic_heuristics, bind_variant, plan_instances,
 )
-from ldh_jax.problem import Instance, load_instance
-from ldh_jax.results import guard_settings, read_results, write_results
-from ldh_jax.solution import save_solution
-from ldh_jax.validate import validate
+from ldh_jax.instances.problem import Instance, load_instance
+from ldh_jax.instances.results import guard_settings, read_results, write_results
+from ldh_jax.instances.solution import save_solution
+from ldh_jax.exact.validator import validate
 
 def learned_heuristics(steer: Optional[str] = None, distance: Optional[str] = None) -> tuple:
     """The shipped heads (or the checkpoints named) as (steer_fn, distance_fn)."""
-    from ldh_jax import heads
+    from ldh_jax.learned import checkpoints as heads
 
     return heads.load_steer(steer), heads.load_distance(distance)
 
@@ -77,7 +77,7 @@ def result_rows(instances: Sequence[Instance], results: Sequence[MapResult], sol
                 variant: str, seed: int, planner: str = "joint") -> list[dict]:
     """Validate each solution, write the valid ones to ``sol_dir/<map>.yaml``, return CSV rows.
 
-    Rows carry :data:`ldh_jax.results.RESULT_FIELDS`; ``solution`` is relative to ``out``.
+    Rows carry :data:`ldh_jax.instances.results.RESULT_FIELDS`; ``solution`` is relative to ``out``.
     A solution that fails validation (never expected) is not written; its row says why.
     """
     rows = []
@@ -113,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--steer", default=None, help="steer checkpoint for --heuristics learned (default: shipped)")
     ap.add_argument("--distance", default=None, help="distance checkpoint for --heuristics learned (default: shipped)")
     ap.add_argument("--steer-safety", default=None, choices=("off", "on"),
-                    help="put H_s behind the safety layer (ldh_jax.safety); every edge is still checked exactly "
+                    help="put H_s behind the safety layer (ldh_jax.learned.safety); every edge is still checked exactly "
                          "(default: on for STEER+/BOTH+, measured better at every team size; off for the paper's)")
     ap.add_argument("--time-limit", type=float, default=60.0,
                     help="seconds of its own share of the machine per map (map_seconds; 0: none); machine-dependent")
@@ -161,7 +161,7 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
         heuristics = HEURISTICS[args.heuristics](args.steer, args.distance)
     steer_fn, distance_fn = heuristics or (None, None)
     if steer_fn is not None and args.steer_safety == "on":
-        from ldh_jax.safety import with_safety
+        from ldh_jax.learned.safety import with_safety
 
         steer_fn = with_safety(steer_fn)
     files = find_maps(args.maps)

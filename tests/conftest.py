@@ -6,7 +6,7 @@ with exit status 1, after the normal report. ``LDH_FORBID_SKIPS`` (comma-separat
 prefixes) turns declared skips into failures too: CI installs the ``baselines`` extra and
 forbids its skip, so a green CI run shows that the OMPL tests ran.
 
-The run shares one persistent compilation cache (:mod:`ldh_jax.compile_cache`), empty at
+The run shares one persistent compilation cache (:mod:`ldh_jax.core.compile_cache`), empty at
 its start: a command-line test's subprocess loads the kernels that earlier tests compiled
 instead of compiling them again. ``LDH_JAX_COMPILE_CACHE`` set by the caller is kept.
 """
@@ -19,7 +19,7 @@ import tempfile
 
 import pytest
 
-from ldh_jax import compile_cache
+from ldh_jax.core import compile_cache
 
 # Reason prefix -> what is missing and how to get it.
 DECLARED_SKIPS = {

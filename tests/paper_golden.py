@@ -36,7 +36,7 @@ def tree_digest(tree) -> str:
 def plan_digests(variants=VARIANTS, extra: dict | None = None) -> dict:
     """{variant: [{map, count, iterations, solved, goal_node, digest}]} on the frozen maps."""
     from ldh_jax.generate import EVAL_SEED, generate_maps
-    from ldh_jax.heads import load_default_heads
+    from ldh_jax.learned.checkpoints import load_default_heads
     from ldh_jax.planner import PlannerConfig, PlanOptions, bind_variant, plan_instances
 
     maps = generate_maps(ROBOTS, DENSITY, MAPS, EVAL_SEED)

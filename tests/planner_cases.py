@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ldh_jax.problem import Instance
-from ldh_jax.robots import DEFAULT_GOAL_RADIUS, ROBOT_TYPES
+from ldh_jax.instances.problem import Instance
+from ldh_jax.instances.robots import DEFAULT_GOAL_RADIUS, ROBOT_TYPES
 
 DBCBS = "/work/shared/benchmarks/db-cbs"
 SWAP2 = f"{DBCBS}/swap2_double_integrator.yaml"

@@ -17,7 +17,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jax  # noqa: E402
 
-from ldh_jax import heads  # noqa: E402
+from ldh_jax.learned import checkpoints as heads  # noqa: E402
 from ldh_jax.generate import generate_maps  # noqa: E402
 from ldh_jax.planner import EngineConfig, PlannerConfig, analytic_heuristics, bind_variant, plan_instances  # noqa: E402
 from ldh_jax.planner.rrt import cacheable  # noqa: E402

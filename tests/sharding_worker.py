@@ -17,9 +17,9 @@ import numpy as np  # noqa: E402
 
 from ldh_jax.generate import generate_maps  # noqa: E402
 from ldh_jax.planner import EngineConfig, PlannerConfig, analytic_heuristics, bind_variant, plan_instances  # noqa: E402
-from ldh_jax.problem import stack_problems  # noqa: E402
-from ldh_jax.rollout import RolloutConfig, make_rollout_fn  # noqa: E402
-from ldh_jax.sequential import plan_sequential  # noqa: E402
+from ldh_jax.instances.problem import stack_problems  # noqa: E402
+from ldh_jax.learned.policy import RolloutConfig, make_rollout_fn  # noqa: E402
+from ldh_jax.planner.sequential import plan_sequential  # noqa: E402
 from planner_cases import easy_instance  # noqa: E402
 
 TREE = ("states", "times", "parents", "controls", "durations", "costs")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import gc
 import signal
 
-from ldh_jax.errors import INTERRUPTED, InputError, check_interrupt, cli_main
+from ldh_jax.core.errors import INTERRUPTED, InputError, check_interrupt, cli_main
 
 
 def test_bad_input_is_one_line_and_status_2(capsys):

@@ -9,8 +9,8 @@ import shutil
 import subprocess
 import sys
 
-from ldh_jax import compile_cache
-from ldh_jax.problem import save_instance
+from ldh_jax.core import compile_cache
+from ldh_jax.instances.problem import save_instance
 from planner_cases import easy_instance
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

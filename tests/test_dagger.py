@@ -9,9 +9,9 @@ import numpy as np
 
 from ldh_jax.expert import ExpertConfig, solve_expert
 from ldh_jax.generate import generate_maps
-from ldh_jax.heads import save_head
-from ldh_jax.models import ModelConfig
-from ldh_jax.observation import ObservationConfig
+from ldh_jax.learned.checkpoints import save_head
+from ldh_jax.learned.models import ModelConfig
+from ldh_jax.learned.observation import ObservationConfig
 from tests.test_training import pd_steer_params, write_synthetic_shards
 from train import dagger
 from train import steer as steer_cli
@@ -77,7 +77,7 @@ def test_only_failed_takes_states_from_the_failed_rollouts_alone():
     from jax.tree_util import Partial
 
     from ldh_jax.planner.heuristics import pd_steer
-    from ldh_jax.rollout import RolloutConfig
+    from ldh_jax.learned.policy import RolloutConfig
 
     maps = generate_maps(2, 0.0, 3, seed=5)
     rcfg = RolloutConfig(max_steps=300)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from ldh_jax.heads import load_default_heads
-from ldh_jax.problem import load_instance
-from ldh_jax.solution import load_solution
-from ldh_jax.validate import validate
+from ldh_jax.learned.checkpoints import load_default_heads
+from ldh_jax.instances.problem import load_instance
+from ldh_jax.instances.solution import load_solution
+from ldh_jax.exact.validator import validate
 
 from experiments import evaluate
 from experiments.report import policy_table

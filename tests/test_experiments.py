@@ -8,10 +8,10 @@ import pytest
 
 from ldh_jax.generate import EVAL_SEED
 from ldh_jax.planner import analytic_heuristics
-from ldh_jax.problem import load_instance
-from ldh_jax.results import read_results
-from ldh_jax.solution import load_solution
-from ldh_jax.validate import validate
+from ldh_jax.instances.problem import load_instance
+from ldh_jax.instances.results import read_results
+from ldh_jax.instances.solution import load_solution
+from ldh_jax.exact.validator import validate
 
 from experiments import evaluate, sweep
 
@@ -141,7 +141,7 @@ def test_sweep_grid(tmp_path, heads):
 
 def test_fig2_panels_and_gifs(tmp_path, heads):
     from experiments.figures import make_figures
-    from ldh_jax.problem import load_instance
+    from ldh_jax.instances.problem import load_instance
     from test_problem import EXAMPLES
 
     inst = load_instance(EXAMPLES / "swap2_double_integrator.yaml")

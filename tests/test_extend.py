@@ -14,16 +14,16 @@ import numpy as np
 import pytest
 from jax.tree_util import Partial
 
-from ldh_jax.dynamics import edge_check
+from ldh_jax.exact.dynamics import edge_check
 from ldh_jax.generate import EVAL_SEED, generate_maps
-from ldh_jax.heads import load_default_heads
+from ldh_jax.learned.checkpoints import load_default_heads
 from ldh_jax.planner import EngineConfig, PlannerConfig, PlanOptions, bind_variant, init_tree, plan_instances
 from ldh_jax.planner.ahead import with_goal_list, with_norms
 from ldh_jax.planner.extend import Segment, insert_segment, policy_extension, truncate_edge
-from ldh_jax.problem import to_problem
-from ldh_jax.rollout import RolloutConfig, rollout
-from ldh_jax.safety import SafetyConfig, with_safety
-from ldh_jax.validate import validate
+from ldh_jax.instances.problem import to_problem
+from ldh_jax.learned.policy import RolloutConfig, rollout
+from ldh_jax.learned.safety import SafetyConfig, with_safety
+from ldh_jax.exact.validator import validate
 from paper_golden import tree_digest
 from planner_cases import make_instance
 
@@ -179,8 +179,8 @@ def test_plan_cli_runs_both_plus_behind_the_layer_by_default(both_plus, maps, tm
     import json
 
     from ldh_jax import plan
-    from ldh_jax.problem import save_instance
-    from ldh_jax.results import read_results
+    from ldh_jax.instances.problem import save_instance
+    from ldh_jax.instances.results import read_results
 
     files = []
     for inst in maps:

@@ -11,11 +11,11 @@ from __future__ import annotations
 import numpy as np
 
 from ldh_jax.generate import EVAL_SEED, generate_maps
-from ldh_jax.heads import load_default_heads
+from ldh_jax.learned.checkpoints import load_default_heads
 from ldh_jax.planner import PlannerConfig, PlanOptions, bind_variant, plan_instances
-from ldh_jax.rollout import RolloutConfig
-from ldh_jax.safety import SafetyConfig, with_safety
-from ldh_jax.validate import validate
+from ldh_jax.learned.policy import RolloutConfig
+from ldh_jax.learned.safety import SafetyConfig, with_safety
+from ldh_jax.exact.validator import validate
 from train.rollout import rollout_instances
 
 MAPS = 6

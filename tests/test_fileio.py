@@ -1,11 +1,11 @@
-"""Atomic writes (ldh_jax.fileio): the target is whole or untouched, and no temporary file stays."""
+"""Atomic writes (ldh_jax.core.fileio): the target is whole or untouched, and no temporary file stays."""
 
 import json
 import os
 
 import pytest
 
-from ldh_jax import fileio
+from ldh_jax.core import fileio
 
 
 def test_interrupted_write_keeps_the_old_file_and_leaves_no_temp(tmp_path):

@@ -53,8 +53,8 @@ from hypothesis import strategies as st
 from experiments import figures
 from experiments.baselines import ompl as baseline
 from ldh_jax import plan, validate
-from ldh_jax.errors import InputError
-from ldh_jax.problem import MAX_ROBOTS, load_instance
+from ldh_jax.core.errors import InputError
+from ldh_jax.instances.problem import MAX_ROBOTS, load_instance
 from train import expert, rollout
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -177,7 +177,7 @@ def malformed(draw) -> bytes:
 
 
 def _loads(doc) -> bool:
-    from ldh_jax.problem import instance_from_dict
+    from ldh_jax.instances.problem import instance_from_dict
 
     try:
         instance_from_dict(doc)
@@ -263,7 +263,7 @@ def test_clis_as_subprocesses_exit_2_with_one_line(module, case, tmp_path):
 
 def test_the_base_instance_and_its_empty_obstacle_lists_are_valid():
     """The mutations above start from a valid file; no boxes at all is valid too."""
-    from ldh_jax.problem import instance_from_dict
+    from ldh_jax.instances.problem import instance_from_dict
 
     assert instance_from_dict(BASE).num_obstacles == 1
     for obstacles in ([], None):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from ldh_jax.generate import generate_maps, largest_free_region
-from ldh_jax.problem import load_instance
+from ldh_jax.instances.problem import load_instance
 
 
 @pytest.mark.parametrize("n,density", [(4, 0.1), (8, 0.2), (16, 0.2)])

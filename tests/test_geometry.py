@@ -6,9 +6,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ldh_jax import geometry
-from ldh_jax.dynamics import edge_check, propagate
-from ldh_jax.problem import Instance, to_problem
+from ldh_jax.exact import geometry
+from ldh_jax.exact.dynamics import edge_check, propagate
+from ldh_jax.instances.problem import Instance, to_problem
 
 coord = st.floats(-3, 3, allow_nan=False)
 size = st.floats(0.05, 2, allow_nan=False)

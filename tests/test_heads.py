@@ -9,10 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ldh_jax.errors import InputError
-from ldh_jax.heads import load_default_heads, load_distance, load_head, load_steer, pretrained_dir, save_head
-from ldh_jax.models import ModelConfig, apply_params, init_params
-from ldh_jax.observation import Observation, ObservationConfig
+from ldh_jax.core.errors import InputError
+from ldh_jax.learned.checkpoints import load_default_heads, load_distance, load_head, load_steer, pretrained_dir, save_head
+from ldh_jax.learned.models import ModelConfig, apply_params, init_params
+from ldh_jax.learned.observation import Observation, ObservationConfig
 
 
 def obs_batch(lead=(3, 4), k=6, seed=0):
@@ -111,7 +111,7 @@ def test_shipped_heads_load():
 
 
 def test_repeated_calls_do_not_recompile(steer_dir):
-    from ldh_jax import heads
+    from ldh_jax.learned import checkpoints as heads
 
     steer = load_steer(steer_dir[0])
     steer(obs_batch(seed=1))
@@ -122,8 +122,8 @@ def test_repeated_calls_do_not_recompile(steer_dir):
 
 
 def test_loaded_head_is_a_split_head(steer_dir):
-    from ldh_jax.heads import HeadFn
-    from ldh_jax.types import SplitHead
+    from ldh_jax.learned.checkpoints import HeadFn
+    from ldh_jax.learned.types import SplitHead
 
     path, cfg, params = steer_dir
     head = load_head(path)

@@ -7,7 +7,7 @@ import os
 import pytest
 
 from experiments import heads_report
-from ldh_jax.errors import InputError
+from ldh_jax.core.errors import InputError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

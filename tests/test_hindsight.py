@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ldh_jax.generate import generate_maps
-from ldh_jax.observation import ObservationConfig, observe
-from ldh_jax.problem import to_problem
+from ldh_jax.learned.observation import ObservationConfig, observe
+from ldh_jax.instances.problem import to_problem
 from train import hindsight
 from train.shards import read_shard, write_shard
 

@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ldh_jax.models import ModelConfig, apply_params, bound_norm, config_for, init_params
-from ldh_jax.observation import Observation, ObservationConfig
+from ldh_jax.learned.models import ModelConfig, apply_params, bound_norm, config_for, init_params
+from ldh_jax.learned.observation import Observation, ObservationConfig
 
 K = 6
 
@@ -114,7 +114,7 @@ def test_configs():
 def test_encoder_then_psi_equals_the_full_head(head):
     # The planner caches encode(obs) per tree node and runs only Ψ per use: the split must
     # give the full head's numbers (it is the same ops; the tolerance is for fusion).
-    from ldh_jax.models import encode_params, head_params
+    from ldh_jax.learned.models import encode_params, head_params
 
     cfg, params, f = head
     obs = random_obs(np.random.default_rng(4), lead=(7, 3))

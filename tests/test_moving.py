@@ -4,9 +4,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ldh_jax.moving import from_trajectories, moving_clearance
-from ldh_jax.reference import euler_step
-from ldh_jax.solution import RobotTrajectory
+from ldh_jax.exact.moving import from_trajectories, moving_clearance
+from ldh_jax.exact.reference import euler_step
+from ldh_jax.instances.solution import RobotTrajectory
 
 clearance = jax.jit(moving_clearance)
 

@@ -2,8 +2,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ldh_jax.observation import ObservationConfig, observe
-from ldh_jax.problem import Instance, stack_problems, to_problem
+from ldh_jax.learned.observation import ObservationConfig, observe
+from ldh_jax.instances.problem import Instance, stack_problems, to_problem
 
 
 def _inst(starts, boxes=()):

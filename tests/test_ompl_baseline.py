@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from experiments.baselines import ompl as baseline
-from ldh_jax import geometry, reference
-from ldh_jax.problem import instance_from_dict
-from ldh_jax.results import read_results
-from ldh_jax.validate import validate_files
+from ldh_jax.exact import geometry, reference
+from ldh_jax.instances.problem import instance_from_dict
+from ldh_jax.instances.results import read_results
+from ldh_jax.exact.validator import validate_files
 
 # db-CBS's swap2_double_integrator.yaml (2 robots swap across an empty 5 x 5 m room), inlined
 # so that the test runs without the shared benchmark folder.

@@ -9,9 +9,9 @@ import sys
 import pytest
 
 from ldh_jax.plan import main
-from ldh_jax.problem import load_instance, save_instance
-from ldh_jax.solution import load_solution
-from ldh_jax.validate import validate
+from ldh_jax.instances.problem import load_instance, save_instance
+from ldh_jax.instances.solution import load_solution
+from ldh_jax.exact.validator import validate
 from planner_cases import SWAP2, easy_instance
 
 

@@ -12,8 +12,8 @@ import pytest
 
 from ldh_jax.generate import generate_maps
 from ldh_jax.planner import EngineConfig, PlannerConfig, analytic_heuristics, bind_variant, estimate_memory, plan_instances
-from ldh_jax.problem import load_instance
-from ldh_jax.validate import validate
+from ldh_jax.instances.problem import load_instance
+from ldh_jax.exact.validator import validate
 from planner_cases import SWAP2, easy_instance
 
 SOLVE = PlannerConfig(capacity=8192, tier_base=8192)
@@ -170,7 +170,7 @@ def test_learned_heads_plan_the_same_with_and_without_the_encoding_cache():
     # The shipped heads are split heads: by default the trees cache their encodings per
     # node. Off (the old path) and on must give the same plans; too little memory turns
     # the cache off and says so.
-    from ldh_jax.heads import load_distance, load_steer
+    from ldh_jax.learned.checkpoints import load_distance, load_steer
 
     b = bind_variant("BOTH", SMALL, load_steer(None), load_distance(None))
     maps = [easy_instance(), generate_maps(2, 0.1, 1, 0)[0]]

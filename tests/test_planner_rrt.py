@@ -10,8 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.tree_util import Partial
 
-from ldh_jax.dynamics import propagate
-from ldh_jax.problem import stack_problems
+from ldh_jax.exact.dynamics import propagate
+from ldh_jax.instances.problem import stack_problems
 from ldh_jax.planner import PlannerConfig, init_tree, map_key, planning_problem, run_chunk
 from ldh_jax.planner.rrt import approx_steer, sample_target, state_distance
 from ldh_jax.planner.sampling import uniform_disc
@@ -154,9 +154,9 @@ def test_distance_heuristic_sees_k_candidates():
 
 def small_heads():
     """Random (untrained) learned heads: split heads, so the planner may cache them."""
-    from ldh_jax.heads import HeadFn
-    from ldh_jax.models import config_for, init_params
-    from ldh_jax.observation import ObservationConfig
+    from ldh_jax.learned.checkpoints import HeadFn
+    from ldh_jax.learned.models import config_for, init_params
+    from ldh_jax.learned.observation import ObservationConfig
 
     obs = ObservationConfig()
     s, d = config_for("steer", obs), config_for("distance", obs)
@@ -216,7 +216,7 @@ def test_the_node_table_holds_every_live_node():
 
 def test_safety_wrapped_steer_takes_the_full_observation():
     from ldh_jax.planner.rrt import cacheable
-    from ldh_jax.safety import with_safety
+    from ldh_jax.learned.safety import with_safety
 
     steer, distance = small_heads()
     assert cacheable(steer) and cacheable(distance) and not cacheable(with_safety(steer))

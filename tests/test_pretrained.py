@@ -12,10 +12,10 @@ import numpy as np
 from jax.tree_util import Partial
 
 from ldh_jax.generate import generate_maps
-from ldh_jax.heads import load_head, pretrained_dir
+from ldh_jax.learned.checkpoints import load_head, pretrained_dir
 from ldh_jax.planner.heuristics import pd_steer
-from ldh_jax.rollout import RolloutConfig
-from ldh_jax.safety import SafetyConfig
+from ldh_jax.learned.policy import RolloutConfig
+from ldh_jax.learned.safety import SafetyConfig
 from train.rollout import EVAL_SEED, rollout_instances
 
 MAPS = 16

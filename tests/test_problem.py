@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import yaml
 
-from ldh_jax.errors import InputError
-from ldh_jax.problem import instance_to_dict, load_instance, save_instance, stack_problems, to_problem
+from ldh_jax.core.errors import InputError
+from ldh_jax.instances.problem import instance_to_dict, load_instance, save_instance, stack_problems, to_problem
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "benchmarks" / "db-cbs"

@@ -11,10 +11,10 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from ldh_jax import geometry, reference
-from ldh_jax.problem import Instance, load_instance
-from ldh_jax.solution import RobotTrajectory, Solution, load_solution
-from ldh_jax.validate import validate, validate_jax
+from ldh_jax.exact import geometry, reference
+from ldh_jax.instances.problem import Instance, load_instance
+from ldh_jax.instances.solution import RobotTrajectory, Solution, load_solution
+from ldh_jax.exact.validator import validate, validate_jax
 from planner_cases import easy_instance
 from trajectories import follow_waypoints, swap2_waypoints
 
@@ -229,10 +229,10 @@ def test_agree_on_planner_sequential_expert_and_rollout_solutions(tmp_path):
     from ldh_jax.expert import solve_expert
     from ldh_jax.generate import generate_maps
     from ldh_jax.planner import PlannerConfig, bind_variant, plan_instances
-    from ldh_jax.rollout import RolloutConfig, rollout_batch
+    from ldh_jax.learned.policy import RolloutConfig, rollout_batch
     from ldh_jax.planner import pd_steer
-    from ldh_jax.problem import stack_problems
-    from ldh_jax.sequential import plan_sequential
+    from ldh_jax.instances.problem import stack_problems
+    from ldh_jax.planner.sequential import plan_sequential
     from train.rollout import to_solution
 
     easy = easy_instance()

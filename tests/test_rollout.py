@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 
 from ldh_jax.generate import generate_maps
-from ldh_jax.heads import save_head
-from ldh_jax.models import ModelConfig, init_params
-from ldh_jax.observation import ObservationConfig
-from ldh_jax.problem import Instance, load_instance, save_instance, stack_problems, to_problem
-from ldh_jax.results import RESULT_FIELDS, read_results
-from ldh_jax.rollout import (REASONS, RolloutConfig, RolloutResult, cost_to_go, make_rollout_fn, rollout, rollout_batch,
+from ldh_jax.learned.checkpoints import save_head
+from ldh_jax.learned.models import ModelConfig, init_params
+from ldh_jax.learned.observation import ObservationConfig
+from ldh_jax.instances.problem import Instance, load_instance, save_instance, stack_problems, to_problem
+from ldh_jax.instances.results import RESULT_FIELDS, read_results
+from ldh_jax.learned.policy import (REASONS, RolloutConfig, RolloutResult, cost_to_go, make_rollout_fn, rollout, rollout_batch,
                              safe_control)
-from ldh_jax.solution import load_solution
-from ldh_jax.validate import validate
+from ldh_jax.instances.solution import load_solution
+from ldh_jax.exact.validator import validate
 from train import rollout as rollout_cli
 
 
@@ -139,7 +139,7 @@ def test_rollout_cli_defaults_to_the_shipped_head(tmp_path):
 def test_rollout_cli_safety_matches_the_closed_loop_table(tmp_path, safety):
     """``train.rollout --safety on|off`` rolls out as ``experiments.closed_loop`` does on the same maps."""
     from experiments.closed_loop import policy_fn, run_cell
-    from ldh_jax.heads import load_head, pretrained_dir
+    from ldh_jax.learned.checkpoints import load_head, pretrained_dir
 
     insts = generate_maps(4, 0.1, 3, seed=5)
     paths = []

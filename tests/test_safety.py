@@ -7,11 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.tree_util import Partial
 
-from ldh_jax.observation import Observation, ObservationConfig
+from ldh_jax.learned.observation import Observation, ObservationConfig
 from ldh_jax.planner.heuristics import pd_steer
-from ldh_jax.problem import Instance, stack_problems
-from ldh_jax.rollout import RolloutConfig, RolloutResult, make_rollout_fn
-from ldh_jax.safety import SafetyConfig, constraints, safe_action, with_safety
+from ldh_jax.instances.problem import Instance, stack_problems
+from ldh_jax.learned.policy import RolloutConfig, RolloutResult, make_rollout_fn
+from ldh_jax.learned.safety import SafetyConfig, constraints, safe_action, with_safety
 
 K = 3
 

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from ldh_jax.planner import PlannerConfig
-from ldh_jax.problem import load_instance
-from ldh_jax.sequential import plan_sequential, robot_instance
-from ldh_jax.solution import load_solution
-from ldh_jax.validate import validate
+from ldh_jax.instances.problem import load_instance
+from ldh_jax.planner.sequential import plan_sequential, robot_instance
+from ldh_jax.instances.solution import load_solution
+from ldh_jax.exact.validator import validate
 from test_problem import EXAMPLES
 
 NONE = PlannerConfig(beta_s=0.0, beta_d=0.0, capacity=8192)
@@ -69,10 +69,10 @@ def test_swap_example_joint_solves_sequential_trapped(tmp_path):
 def test_a_later_robot_does_not_park_where_an_earlier_one_passes_later():
     # An earlier robot creeps through (4, 4) around t = 50 s; the later robot's goal is right
     # there and 1.2 m from its start, so it could arrive (and park for good) long before.
-    from ldh_jax.moving import from_trajectories
+    from ldh_jax.exact.moving import from_trajectories
     from ldh_jax.planner import plan_batch
-    from ldh_jax.problem import Instance, jax_tree_stack
-    from ldh_jax.solution import RobotTrajectory, Solution
+    from ldh_jax.instances.problem import Instance, jax_tree_stack
+    from ldh_jax.instances.solution import RobotTrajectory, Solution
 
     states = np.array([[4.0, 1.5 + 0.05 * k, 0.0, 0.05] for k in range(61)])
     earlier = RobotTrajectory(states, np.zeros((60, 2)), np.ones(60))

@@ -18,10 +18,11 @@ import sys
 import numpy as np
 import pytest
 
-from ldh_jax import distributed, merge
+from ldh_jax import merge
+from ldh_jax.core import distributed
 from ldh_jax.planner.engine import bucket_sizes
-from ldh_jax.problem import save_instance
-from ldh_jax.results import read_results, write_results
+from ldh_jax.instances.problem import save_instance
+from ldh_jax.instances.results import read_results, write_results
 from planner_cases import easy_instance
 
 HERE = os.path.dirname(os.path.abspath(__file__))

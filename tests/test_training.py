@@ -10,12 +10,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ldh_jax.errors import InputError
+from ldh_jax.core.errors import InputError
 from ldh_jax.generate import generate_maps
-from ldh_jax.heads import save_head
-from ldh_jax.models import ModelConfig, init_params
-from ldh_jax.observation import ObservationConfig, observe
-from ldh_jax.problem import stack_problems, to_problem
+from ldh_jax.learned.checkpoints import save_head
+from ldh_jax.learned.models import ModelConfig, init_params
+from ldh_jax.learned.observation import ObservationConfig, observe
+from ldh_jax.instances.problem import stack_problems, to_problem
 from train import distance as distance_cli
 from train import steer as steer_cli
 from train.shards import write_shard
@@ -172,7 +172,7 @@ def test_labels_of_a_robot_that_arrived_survive_a_later_crash(tmp_path):
 
 
 def test_export_of_finished_workdirs_writes_loadable_heads_and_a_card(shards, tmp_path):
-    from ldh_jax.heads import load_distance, load_steer
+    from ldh_jax.learned.checkpoints import load_distance, load_steer
     from train import all as all_cli
 
     steer_w = tmp_path / "steer"

@@ -8,10 +8,10 @@ import sys
 import numpy as np
 import yaml
 
-from ldh_jax.problem import Instance, load_instance
-from ldh_jax.reference import euler_step
-from ldh_jax.solution import RobotTrajectory, Solution, load_solution, save_solution
-from ldh_jax.validate import validate
+from ldh_jax.instances.problem import Instance, load_instance
+from ldh_jax.exact.reference import euler_step
+from ldh_jax.instances.solution import RobotTrajectory, Solution, load_solution, save_solution
+from ldh_jax.exact.validator import validate
 from trajectories import follow_waypoints, swap2_waypoints
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]

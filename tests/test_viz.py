@@ -1,8 +1,8 @@
 import numpy as np
 
-from ldh_jax import viz
-from ldh_jax.problem import load_instance
-from ldh_jax.solution import load_solution
+from ldh_jax.instances import viz
+from ldh_jax.instances.problem import load_instance
+from ldh_jax.instances.solution import load_solution
 from test_problem import EXAMPLES
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ldh_jax.reference import euler_step
-from ldh_jax.solution import Solution
+from ldh_jax.exact.reference import euler_step
+from ldh_jax.instances.solution import Solution
 
 
 def follow_waypoints(inst, waypoints, dt=0.1, max_steps=2000, gain=1.0):

@@ -26,11 +26,11 @@ import os
 import sys
 import time
 
-from ldh_jax.errors import InputError, cli_main
-from ldh_jax.fileio import atomic_write_json, atomic_write_text, read_json
+from ldh_jax.core.errors import InputError, cli_main
+from ldh_jax.core.fileio import atomic_write_json, atomic_write_text, read_json
 from ldh_jax.generate import generate_maps
-from ldh_jax.heads import export_head
-from ldh_jax.problem import save_instance
+from ldh_jax.learned.checkpoints import export_head
+from ldh_jax.instances.problem import save_instance
 from train.rollout import EVAL_SEED, format_eval
 from train.trainer import CONFIGS
 
@@ -54,8 +54,8 @@ def run_all(out: str, *, data: str | None, robots, densities, maps: int, config:
     from train.distance import train_distance
     from train.rollout import run_files
     from train.steer import train_steer
-    from ldh_jax.heads import load_head
-    from ldh_jax.rollout import RolloutConfig
+    from ldh_jax.learned.checkpoints import load_head
+    from ldh_jax.learned.policy import RolloutConfig
 
     os.makedirs(out, exist_ok=True)
     over = {} if epochs is None else {"epochs": epochs}
@@ -127,7 +127,7 @@ def export_pretrained(steer_w: str, distance_w: str, dest: str, steer: dict, dis
             if k in s:
                 keep[k] = s[k]
         export_head(w, target, {"summary": keep})
-    from ldh_jax.heads import load_head
+    from ldh_jax.learned.checkpoints import load_head
 
     models = {kind: load_head(os.path.join(dest, kind), kind).model_cfg for kind in ("steer", "distance")}
     atomic_write_text(os.path.join(dest, "CARD.md"), card_text(steer, dist, models))
@@ -161,7 +161,7 @@ def card_text(steer: dict, dist: dict, models: dict | None = None) -> str:
     lines = [
         "# Shipped heads: steer and distance (Deep Sets, Flax NNX)",
         "",
-        f"Loaded by `ldh_jax.heads.load_default_heads()`. Architecture: {arch}",
+        f"Loaded by `ldh_jax.learned.checkpoints.load_default_heads()`. Architecture: {arch}",
         "(Ψ reads both set encodings, the goal part and the robot's own velocity), ReLU, masked sums over",
         "≤ 6 neighbours (relative state) and ≤ 6 obstacles (box centre relative to the robot, and half-size;",
         "walls as zero-size boxes at their closest points), r_sense 3 m.",
@@ -192,7 +192,7 @@ def card_text(steer: dict, dist: dict, models: dict | None = None) -> str:
         f" {dist['best_val_loss']:.4g} at epoch {dist['best_epoch']}.",
     ]
     if dist.get("safety"):
-        lines.append("- The steer rollouts ran behind the safety layer (`ldh_jax.safety`), as H_s does in the planner"
+        lines.append("- The steer rollouts ran behind the safety layer (`ldh_jax.learned.safety`), as H_s does in the planner"
                      " with `--steer-safety on`.")
     if "spearman" in dist:
         lines.append(f"- Spearman rank correlation on {dist['heldout_points']} held-out rollout points:"

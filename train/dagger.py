@@ -8,7 +8,7 @@ where it has no labels (most closed-loop failures are collisions a few seconds i
 DAgger round fixes that distribution shift:
 
 1. Roll out the steer policy alone on M generated maps per (robots, density) (batched,
-   :mod:`ldh_jax.rollout`, the same closed loop as the evaluation).
+   :mod:`ldh_jax.learned.policy`, the same closed loop as the evaluation).
 2. From every rollout take ``uniform_states`` joint states it visited at uniform steps, and
    ``end_states`` 0.5–4 s before its end (just before a collision, for a failed rollout,
    which is where the policy needs to learn to recover). With ``--only-failed``, only the
@@ -42,14 +42,14 @@ import time
 import jax
 import numpy as np
 
-from ldh_jax.errors import InputError, cli_main
+from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.expert import ExpertConfig, RefineConfig
-from ldh_jax.fileio import atomic_write_text
+from ldh_jax.core.fileio import atomic_write_text
 from ldh_jax.generate import generate_maps
-from ldh_jax.heads import load_head
-from ldh_jax.problem import Instance
-from ldh_jax.rollout import RolloutConfig, RolloutResult, rollout_in_batches
-from ldh_jax.safety import SafetyConfig
+from ldh_jax.learned.checkpoints import load_head
+from ldh_jax.instances.problem import Instance
+from ldh_jax.learned.policy import RolloutConfig, RolloutResult, rollout_in_batches
+from ldh_jax.learned.safety import SafetyConfig
 from train.data import (DataConfig, ShardSpec, aggregate, config_tag, guard_settings, list_shards, read_stats,
                         report, write_expert_shards)
 
@@ -73,7 +73,7 @@ class DaggerConfig:
     end_states: int = 2  # and these many 0.5–4 s before its end (just before a crash, for a failed one)
     before_end: tuple[float, float] = (0.5, 4.0)  # seconds before the rollout's end [lo, hi]
     rollout_batch: int = 256
-    safety: bool = False  # roll the policy out with the safety layer (ldh_jax.safety)
+    safety: bool = False  # roll the policy out with the safety layer (ldh_jax.learned.safety)
     only_failed: bool = False  # label only rollouts that failed (stuck at a timeout, or about to crash)
     data: DataConfig = dataclasses.field(default_factory=_dagger_data)
 

@@ -3,7 +3,7 @@
 ``python -m train.distance --steer W --workdir W2 [--maps M] [--config small|paper]``
 
 1. Roll out the trained steer policy alone on generated training maps (batched in JAX,
-   :mod:`ldh_jax.rollout`).
+   :mod:`ldh_jax.learned.policy`).
 2. Label the observations o^i(x_t) of every robot that *reached its own goal region* in
    a rollout with its cost-to-go Σ_{t ≤ t' < a_i} ‖u^i_t'‖² Δt to its arrival a_i (0 at
    arrival), keeping states every ``sample_period`` = 0.5 s (as the expert data does) and
@@ -33,15 +33,15 @@ import numpy as np
 from scipy.stats import spearmanr
 from tqdm import tqdm
 
-from ldh_jax.dynamics import goal_distance_sq
-from ldh_jax.errors import InputError, cli_main
-from ldh_jax.fileio import atomic_write_json
+from ldh_jax.exact.dynamics import goal_distance_sq
+from ldh_jax.core.errors import InputError, cli_main
+from ldh_jax.core.fileio import atomic_write_json
 from ldh_jax.generate import generate_maps
-from ldh_jax.heads import load_head
-from ldh_jax.models import config_for
-from ldh_jax.observation import Observation, ObservationConfig, observe
-from ldh_jax.rollout import RolloutConfig, RolloutResult, cost_to_go, rollout_in_batches
-from ldh_jax.safety import SafetyConfig
+from ldh_jax.learned.checkpoints import load_head
+from ldh_jax.learned.models import config_for
+from ldh_jax.learned.observation import Observation, ObservationConfig, observe
+from ldh_jax.learned.policy import RolloutConfig, RolloutResult, cost_to_go, rollout_in_batches
+from ldh_jax.learned.safety import SafetyConfig
 from train.rollout import EVAL_CONFIGS, EVAL_SEED
 from train.shards import list_shards, read_shard, write_shard
 from train.trainer import CONFIGS, load_dataset, train

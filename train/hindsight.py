@@ -32,9 +32,9 @@ import sys
 import numpy as np
 from tqdm import tqdm
 
-from ldh_jax.errors import InputError, cli_main
-from ldh_jax.fileio import atomic_write_json
-from ldh_jax.observation import Observation
+from ldh_jax.core.errors import InputError, cli_main
+from ldh_jax.core.fileio import atomic_write_json
+from ldh_jax.learned.observation import Observation
 from train.shards import OBS_FIELDS, list_shards, read_shard, write_shard
 
 CLIP_SLACK = 1e-3  # a goal part within this of r_sense may have been clipped

@@ -3,7 +3,7 @@
 ``python -m train.rollout MAPS... --out DIR [--steer CKPT]`` simulates every map with the
 steer policy alone (default: the shipped head), writes ``DIR/solutions/<map>.yaml``
 (``goal_mode: per_robot``; a failed rollout is written up to the failure, with
-``success: false``) and ``DIR/results.csv`` (:data:`ldh_jax.results.RESULT_FIELDS`).
+``success: false``) and ``DIR/results.csv`` (:data:`ldh_jax.instances.results.RESULT_FIELDS`).
 """
 
 from __future__ import annotations
@@ -19,14 +19,14 @@ from typing import Sequence
 import jax
 import numpy as np
 
-from ldh_jax.errors import InputError, cli_main
+from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.generate import EVAL_SEED, generate_maps
-from ldh_jax.heads import load_head, pretrained_dir
-from ldh_jax.problem import Instance, load_instance, stack_problems
-from ldh_jax.results import write_results
-from ldh_jax.rollout import REASONS, RolloutConfig, RolloutResult, make_rollout_fn
-from ldh_jax.safety import SafetyConfig
-from ldh_jax.solution import Solution, save_solution
+from ldh_jax.learned.checkpoints import load_head, pretrained_dir
+from ldh_jax.instances.problem import Instance, load_instance, stack_problems
+from ldh_jax.instances.results import write_results
+from ldh_jax.learned.policy import REASONS, RolloutConfig, RolloutResult, make_rollout_fn
+from ldh_jax.learned.safety import SafetyConfig
+from ldh_jax.instances.solution import Solution, save_solution
 
 EVAL_CONFIGS = ((4, 0.1), (4, 0.2), (8, 0.1), (8, 0.2))
 
@@ -119,7 +119,7 @@ def main(argv=None) -> int:
     ap.add_argument("--max-steps", type=int, default=RolloutConfig.max_steps, help="steps before a rollout times out")
     ap.add_argument("--seed", type=int, default=0, help="recorded in results.csv (rollouts are deterministic)")
     ap.add_argument("--safety", default="on", choices=("on", "off"),
-                    help="the safety layer between the head and the robots (ldh_jax.safety), as experiments.closed_loop "
+                    help="the safety layer between the head and the robots (ldh_jax.learned.safety), as experiments.closed_loop "
                          "runs it (default on: it solves more held-out maps at every team size measured)")
     args = ap.parse_args(argv)
     if args.dt <= 0 or args.max_steps < 1:

@@ -1,10 +1,10 @@
 """Sharded observation -> target datasets (npz), shared by the expert data and the rollouts.
 
 A shard is one ``.npz`` holding padded observations (the fields of
-:class:`ldh_jax.observation.Observation`, with a leading point axis ``P``), a ``target``
+:class:`ldh_jax.learned.observation.Observation`, with a leading point axis ``P``), a ``target``
 array ([P, 2] accelerations for steer, [P] cost-to-go for distance), and ``obs_config``,
 the JSON of the :class:`ObservationConfig` that made them. Shards are written atomically
-(:mod:`ldh_jax.fileio`), so a file that exists is complete.
+(:mod:`ldh_jax.core.fileio`), so a file that exists is complete.
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ import zipfile
 
 import numpy as np
 
-from ldh_jax.errors import InputError
-from ldh_jax.fileio import atomic_save_npz
-from ldh_jax.observation import Observation, ObservationConfig
+from ldh_jax.core.errors import InputError
+from ldh_jax.core.fileio import atomic_save_npz
+from ldh_jax.learned.observation import Observation, ObservationConfig
 
 OBS_FIELDS = ("goal", "neighbors", "neighbor_mask", "obstacles", "obstacle_mask", "velocity")
 

@@ -15,11 +15,11 @@ import os
 import sys
 import time
 
-from ldh_jax.errors import cli_main
-from ldh_jax.fileio import atomic_write_json
-from ldh_jax.heads import load_head
-from ldh_jax.models import config_for
-from ldh_jax.rollout import RolloutConfig
+from ldh_jax.core.errors import cli_main
+from ldh_jax.core.fileio import atomic_write_json
+from ldh_jax.learned.checkpoints import load_head
+from ldh_jax.learned.models import config_for
+from ldh_jax.learned.policy import RolloutConfig
 from train.rollout import EVAL_SEED, closed_loop_eval, format_eval
 from train.trainer import CONFIGS, load_dataset, train
 
@@ -35,7 +35,7 @@ def train_steer(data_dir, workdir: str, config: str = "small", seed: int = 0, *,
                 **overrides) -> dict:
     """Train and evaluate; returns the summary also written to ``workdir/summary.json``.
 
-    ``model`` overrides :class:`ldh_jax.models.ModelConfig` fields (``latent``, ``psi_hidden``, ...).
+    ``model`` overrides :class:`ldh_jax.learned.models.ModelConfig` fields (``latent``, ``psi_hidden``, ...).
     """
     train_cfg = dataclasses.replace(CONFIGS[config], seed=seed, **overrides)
     data = load_dataset(data_dir)

@@ -1,6 +1,6 @@
 """Shared supervised training loop for the steer and distance heads.
 
-``train(data, model_cfg, train_cfg, workdir)`` fits a :class:`ldh_jax.models.DeepSets`
+``train(data, model_cfg, train_cfg, workdir)`` fits a :class:`ldh_jax.learned.models.DeepSets`
 head with MSE, Adam (lr 1e-3) scaled by optax's reduce-on-plateau on the validation loss,
 one ``lax.scan`` per epoch. Every epoch it saves an Orbax checkpoint (latest and best by
 validation loss are kept) and appends a line to ``workdir/metrics.jsonl``.
@@ -26,11 +26,11 @@ import optax
 import orbax.checkpoint as ocp
 from tqdm import tqdm
 
-from ldh_jax.errors import InputError
-from ldh_jax.fileio import atomic_save_figure, atomic_write_text, deferred_interrupt
-from ldh_jax.heads import CHECKPOINT_SUBDIR, META, PARAMS, TRAIN, best_step, head_meta, make_manager, read_meta
-from ldh_jax.models import ModelConfig, apply_params, init_params
-from ldh_jax.observation import Observation, ObservationConfig
+from ldh_jax.core.errors import InputError
+from ldh_jax.core.fileio import atomic_save_figure, atomic_write_text, deferred_interrupt
+from ldh_jax.learned.checkpoints import CHECKPOINT_SUBDIR, META, PARAMS, TRAIN, best_step, head_meta, make_manager, read_meta
+from ldh_jax.learned.models import ModelConfig, apply_params, init_params
+from ldh_jax.learned.observation import Observation, ObservationConfig
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """OMPL peer baselines: ``ompl.control`` RRT and SST on our instances, robot model, goal set and checker.
 
 ``python -m experiments.baselines.ompl MAPS... --planner rrt|sst --time-limit S --out DIR`` plans
-each instance file with OMPL, validates every path with :func:`ldh_jax.validate`, and writes
+each instance file with OMPL, validates every path with :func:`ldh_jax.exact.validator.validate`, and writes
 ``DIR/solutions/<map>.yaml`` and ``DIR/results.csv`` (our columns plus ``propagations_per_s``).
 
 The joint problem, in OMPL's roles (N robots, state rows ``[x, y, vx, vy]``):
@@ -47,12 +47,12 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ldh_jax.errors import InputError, cli_main
-from ldh_jax.problem import Instance, load_instance
-from ldh_jax.reference import clip_norm, closest_approach, euler_step, segment_box_distance
-from ldh_jax.results import write_results
-from ldh_jax.solution import Solution, save_solution
-from ldh_jax.validate import validate
+from ldh_jax.core.errors import InputError, cli_main
+from ldh_jax.instances.problem import Instance, load_instance
+from ldh_jax.exact.reference import clip_norm, closest_approach, euler_step, segment_box_distance
+from ldh_jax.instances.results import write_results
+from ldh_jax.instances.solution import Solution, save_solution
+from ldh_jax.exact.validator import validate
 
 STEP = 0.1  # s: OMPL's propagation step, the time grid of the written solutions
 MIN_STEPS, MAX_STEPS = 1, 7  # control durations, in steps
@@ -73,7 +73,7 @@ class MissingExtra(ImportError):
 
 # ---------------------------------------------------------------------------------------------
 # The checker: pure numpy, no OMPL. The model and the exact geometry are the float64
-# reference validator's (ldh_jax.reference), so the baseline checks what the validator checks.
+# reference validator's (ldh_jax.exact.reference), so the baseline checks what the validator checks.
 
 
 @dataclasses.dataclass(frozen=True)

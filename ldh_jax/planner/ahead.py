@@ -29,7 +29,7 @@ from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner.lazy import only_if
 from ldh_jax.planner.sampling import iteration_keys, sample_target, step_draws
 from ldh_jax.planner.tree import Tree, table_rows
-from ldh_jax.problem import Problem
+from ldh_jax.instances.problem import Problem
 
 
 def search_points(tree: Tree) -> jax.Array:

@@ -14,7 +14,7 @@ from typing import Optional
 
 from flax import struct
 
-from ldh_jax.observation import ObservationConfig
+from ldh_jax.learned.observation import ObservationConfig
 
 
 @struct.dataclass

@@ -19,7 +19,7 @@ Nearest search: ``EngineConfig.nn`` picks a mode of :mod:`ldh_jax.planner.search
 interface for the memory estimate, the trees' preparation in ``_open`` and each chunk's
 static query arguments in ``_run``; every mode gives the same nearest nodes, so the same plans.
 
-Encoding caches: when a heuristic is a split learned head (:class:`ldh_jax.types.SplitHead`)
+Encoding caches: when a heuristic is a split learned head (:class:`ldh_jax.learned.types.SplitHead`)
 and ``EngineConfig.node_cache`` is on, ``_open`` gives the trees a per-node cache of its set
 encodings (:func:`ldh_jax.planner.rrt.with_caches`) if the batch fits the memory limit with
 it (:func:`cache_plan`; otherwise a log line says it is off). The plans are the same either
@@ -38,7 +38,7 @@ batch or device count; time budgets depend on the machine.
 
 Devices: with ``EngineConfig.devices`` > 1 local devices (default: all), the map axis of
 trees, problems, keys, budgets and moving obstacles is laid out over a 1-D mesh
-(:mod:`ldh_jax.distributed`) and each device steps its own block of maps under
+(:mod:`ldh_jax.core.distributed`) and each device steps its own block of maps under
 ``shard_map``. The batch is padded to a multiple of the device count with budget-0 slots
 (marked not live; they never write or report), buckets stay multiples of it, finished
 maps are read from their own device's block, and only re-packs move trees between
@@ -61,19 +61,19 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from ldh_jax.distributed import (
+from ldh_jax.core.distributed import (
     batch_sharding, gather_batch, local_mesh, num_shards, pad_batch, padded_size, replicate, shard_batch, slot_block,
 )
-from ldh_jax.errors import InputError, check_interrupt
+from ldh_jax.core.errors import InputError, check_interrupt
 from ldh_jax.planner.config import EngineConfig, PlannerConfig, PlanOptions, plan_options
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
-from ldh_jax.moving import MovingObstacles
+from ldh_jax.exact.moving import MovingObstacles
 from ldh_jax.planner.rrt import cacheable, planning_problem, run_chunk, with_caches
 from ldh_jax.planner.search import NearestSearch, search_for
 from ldh_jax.planner.timing import Clock, compile_seconds
 from ldh_jax.planner.tree import Tree, cache_nbytes, init_tree, path_to, prefix_for, tree_nbytes, without_caches
-from ldh_jax.problem import Instance, Problem, stack_problems
-from ldh_jax.solution import Solution
+from ldh_jax.instances.problem import Instance, Problem, stack_problems
+from ldh_jax.instances.solution import Solution
 
 INT32_MAX = 2**31 - 1
 

@@ -6,7 +6,7 @@ paper's variants (``PlannerConfig.extend_steps = 0``, ``truncate = False``):
 * **Policy extension** (the CONNECT step of RRT-Connect, Kuffner & LaValle 2000, with the
   learned steer): where the iteration picks H_s, the decentralized policy is rolled forward
   from x_near toward x_rand for up to ``L = extend_steps`` steps of ``policy_dt`` seconds,
-  exactly as the closed loop (:mod:`ldh_jax.rollout`) runs it: each robot observes the
+  exactly as the closed loop (:mod:`ldh_jax.learned.policy`) runs it: each robot observes the
   scene with its target part of x_rand, the control is clipped to a_max and projected so
   that the new speed stays within v_max; with ``park``, a robot already inside its own goal
   region (a goal target only) brakes to rest and stays parked (off by default: the closed
@@ -38,17 +38,17 @@ from typing import Callable, NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 
-from ldh_jax.dynamics import clip_norm, goal_distance_sq, in_goal
-from ldh_jax.observation import observe
+from ldh_jax.exact.dynamics import clip_norm, goal_distance_sq, in_goal
+from ldh_jax.learned.observation import observe
 from ldh_jax.planner import nearest
 from ldh_jax.planner.ahead import search_columns
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner.heuristics import head_call
 from ldh_jax.planner.lazy import only_if, varying
 from ldh_jax.planner.tree import Tree, table_column, table_fields
-from ldh_jax.problem import Problem
-from ldh_jax.rollout import safe_control
-from ldh_jax.types import SteerFn
+from ldh_jax.instances.problem import Problem
+from ldh_jax.learned.policy import safe_control
+from ldh_jax.learned.types import SteerFn
 
 TRUNCATE_GRID = 8  # a rejected edge's prefixes tried: dt * j / TRUNCATE_GRID, j = 1 .. TRUNCATE_GRID - 1
 

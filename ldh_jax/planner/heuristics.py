@@ -1,7 +1,7 @@
 """Heuristic roles and the four planner variants.
 
 The planner takes two optional pure functions on padded observations
-(:class:`ldh_jax.observation.Observation`, any leading axes ``...``):
+(:class:`ldh_jax.learned.observation.Observation`, any leading axes ``...``):
 
 * :data:`SteerFn`: ``obs -> u [..., 2]``, H_s, an acceleration per robot toward its
   target (the planner clips it to the robot's bound);
@@ -28,9 +28,9 @@ import jax
 import jax.numpy as jnp
 from jax.tree_util import Partial
 
-from ldh_jax.observation import Observation
+from ldh_jax.learned.observation import Observation
 from ldh_jax.planner.config import PlannerConfig
-from ldh_jax.types import DistanceFn, SteerFn
+from ldh_jax.learned.types import DistanceFn, SteerFn
 
 VARIANTS = ("NONE", "STEER", "DISTANCE", "BOTH")  # the paper's
 # The project's own, beside them: the same mixing, where an H_s pick rolls the policy out

@@ -32,12 +32,12 @@ def only_if(pred, fn, *operands):
 def varying(tree):
     """``tree``'s arrays typed as varying over the map axis when traced inside ``shard_map``.
 
-    Under ``shard_map`` (:mod:`ldh_jax.distributed`) a ``while_loop`` needs its carry's input and
+    Under ``shard_map`` (:mod:`ldh_jax.core.distributed`) a ``while_loop`` needs its carry's input and
     output of one type; fresh constants (zeros, counters) do not vary over the mesh axis, while
     what the body makes from the maps' data does. Outside ``shard_map`` the axis is not bound
     and ``tree`` comes back as it is.
     """
-    from ldh_jax.distributed import AXIS
+    from ldh_jax.core.distributed import AXIS
 
     try:
         jax.lax.axis_size(AXIS)

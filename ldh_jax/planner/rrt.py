@@ -23,9 +23,9 @@ numbers were not at hand when these comments were written: check them against th
   (3) u: with probability beta_s the learned steer H_s(o(x_near, x_rand)), otherwise
       ApproxSteer, the best of M random controls ..... :func:`approx_steer`, :func:`expand`
   (4) propagate x_new = Euler(x_near, u, dt), dt uniform in [dt_min, dt_max]
-      ..................................................... :func:`ldh_jax.dynamics.edge_check`
+      ..................................................... :func:`ldh_jax.exact.dynamics.edge_check`
   (5) collision check of the whole edge (bounds, boxes, walls, other robots; exact)
-      ..................................................... :func:`ldh_jax.dynamics.edge_check`
+      ..................................................... :func:`ldh_jax.exact.dynamics.edge_check`
   (6) add x_new to the tree with its parent, control, duration and cost .. :func:`expand`
   (7) goal check: x_new in the joint goal set ends the search ......... :func:`expand`
 
@@ -33,7 +33,7 @@ Searching ahead (``run_chunk(..., ahead=T)``, :mod:`ldh_jax.planner.ahead`): one
 the nearest nodes of a map's next T iterations, and each step scans only the nodes added
 since; the steps get the same targets, random numbers and nearest nodes, so the same trees.
 
-Cached encodings: a learned head that is a :class:`ldh_jax.types.SplitHead` reads the
+Cached encodings: a learned head that is a :class:`ldh_jax.learned.types.SplitHead` reads the
 obstacle and neighbour sets only through its encoder, and those sets (like the velocity
 part) depend only on the node, not on x_rand. :func:`with_caches` gives the tree a
 ``[C, N, width]`` cache per such head, filled for the root; :func:`expand` encodes each
@@ -53,10 +53,10 @@ import jax
 import jax.numpy as jnp
 from jax.sharding import Mesh
 
-from ldh_jax.distributed import over_maps
-from ldh_jax.dynamics import clip_norm, edge_check, in_goal, propagate
-from ldh_jax.moving import PARKED_UNTIL, MovingObstacles, moving_clearance
-from ldh_jax.observation import goal_parts, observe
+from ldh_jax.core.distributed import over_maps
+from ldh_jax.exact.dynamics import clip_norm, edge_check, in_goal, propagate
+from ldh_jax.exact.moving import PARKED_UNTIL, MovingObstacles, moving_clearance
+from ldh_jax.learned.observation import goal_parts, observe
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner.ahead import (
     Ahead, add_norm, add_to_goal_list, ahead_steps, look_ahead, nearest_since, search_points, window_exact,
@@ -67,8 +67,8 @@ from ldh_jax.planner.heuristics import DistanceFn, SteerFn, head_call
 from ldh_jax.planner.nearest import scan_smallest, state_distance
 from ldh_jax.planner.sampling import iteration_keys, sample_target, step_draws, uniform_disc
 from ldh_jax.planner.tree import Tree, table_column, table_fields
-from ldh_jax.problem import Problem
-from ldh_jax.types import SplitHead
+from ldh_jax.instances.problem import Problem
+from ldh_jax.learned.types import SplitHead
 
 # The planner works to slightly tighter bounds than the validator accepts, so float32
 # rounding here can never produce a plan the float64 validator rejects.
@@ -429,8 +429,8 @@ def run_chunk(
       keys: ``[B]`` per-map base keys. budgets: ``[B]`` int32 iteration limits.
       config: the planner config (its floats are traced: a beta sweep does not recompile).
       steer_fn, distance_fn: heuristics or None (pytrees: wrap in ``jax.tree_util.Partial``;
-        a :class:`ldh_jax.types.SplitHead` runs from the trees' encoding cache if they have one).
-      moving: batched :class:`ldh_jax.moving.MovingObstacles` ``[B, ...]`` or None.
+        a :class:`ldh_jax.learned.types.SplitHead` runs from the trees' encoding cache if they have one).
+      moving: batched :class:`ldh_jax.exact.moving.MovingObstacles` ``[B, ...]`` or None.
       prefix: static, >= count + num_steps for every map (with several nodes per step, a map
         whose count + nodes_per_step passes the prefix waits for a call with a larger one).
       num_steps: static steps per call.

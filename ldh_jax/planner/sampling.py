@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from ldh_jax.planner.config import PlannerConfig
-from ldh_jax.problem import Problem
+from ldh_jax.instances.problem import Problem
 
 
 def uniform_disc(key: jax.Array, radius: jax.Array, shape: tuple[int, ...]) -> jax.Array:

@@ -29,7 +29,7 @@ import jax
 from ldh_jax.planner.ahead import pass_rows, with_goal_list, with_norms
 from ldh_jax.planner.config import EngineConfig, PlannerConfig
 from ldh_jax.planner.tree import Tree
-from ldh_jax.problem import Problem
+from ldh_jax.instances.problem import Problem
 
 AHEAD_ARRAYS = 3  # [T, capacity] float arrays the search ahead may hold at once (cross terms, bounds, a temporary)
 

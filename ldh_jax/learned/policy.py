@@ -1,8 +1,8 @@
 """Closed-loop simulation of a decentralized steer policy, vmapped over maps.
 
-Every robot observes the scene (:func:`ldh_jax.observation.observe`, with its own goal as
+Every robot observes the scene (:func:`ldh_jax.learned.observation.observe`, with its own goal as
 the goal part) and applies ``policy(o^i)`` for one Euler step of ``dt`` seconds. Each joint
-step is checked exactly (:func:`ldh_jax.dynamics.edge_check`, swept discs against boxes,
+step is checked exactly (:func:`ldh_jax.exact.dynamics.edge_check`, swept discs against boxes,
 walls and each other). A map succeeds at the first step where every robot is inside its
 own goal region, ``‖x^i − g^i‖² ≤ goal_radius`` (the instance's) (the ``per_robot`` goal mode), with no
 collision before; it fails on the first colliding edge (``collision``) or at the horizon
@@ -28,12 +28,12 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from ldh_jax.distributed import local_mesh, over_maps, pad_batch, padded_size, shard_batch
-from ldh_jax.dynamics import clip_norm, edge_check, goal_distance_sq
-from ldh_jax.observation import ObservationConfig, observe
-from ldh_jax.problem import Problem
-from ldh_jax.safety import SafetyConfig, safe_action
-from ldh_jax.types import SteerFn
+from ldh_jax.core.distributed import local_mesh, over_maps, pad_batch, padded_size, shard_batch
+from ldh_jax.exact.dynamics import clip_norm, edge_check, goal_distance_sq
+from ldh_jax.learned.observation import ObservationConfig, observe
+from ldh_jax.instances.problem import Problem
+from ldh_jax.learned.safety import SafetyConfig, safe_action
+from ldh_jax.learned.types import SteerFn
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,7 +41,7 @@ class RolloutConfig:
     dt: float = 0.1  # seconds per control step (the expert's Euler step)
     max_steps: int = 800  # horizon: 80 s at dt = 0.1
     obs: ObservationConfig = ObservationConfig()
-    safety: Optional[SafetyConfig] = None  # the safety layer after the policy (ldh_jax.safety), or none
+    safety: Optional[SafetyConfig] = None  # the safety layer after the policy (ldh_jax.learned.safety), or none
 
 
 @struct.dataclass
@@ -135,7 +135,7 @@ def make_rollout_fn(policy: SteerFn, cfg: RolloutConfig = RolloutConfig(), chunk
     (most end long before the horizon); the rest of the horizon is filled with the frozen
     final states and zero controls, exactly what the full scan would produce.
 
-    ``devices`` local devices (default: all) share the map axis (:mod:`ldh_jax.distributed`):
+    ``devices`` local devices (default: all) share the map axis (:mod:`ldh_jax.core.distributed`):
     the batch is padded to a multiple of their count with copies of map 0, each device
     simulates its own block, and the padding is cut off the results.
     """
@@ -189,7 +189,7 @@ def rollout_in_batches(policy: SteerFn, maps: list, cfg: RolloutConfig = Rollout
     batch's maps, their stacked Problem [batch], RolloutResult [batch]); cut the padding
     with ``[:len(maps_of_batch)]``.
     """
-    from ldh_jax.problem import stack_problems
+    from ldh_jax.instances.problem import stack_problems
 
     fn = make_rollout_fn(policy, cfg)
     cap = max(1, max(m.num_obstacles for m in maps))

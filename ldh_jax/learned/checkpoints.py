@@ -13,8 +13,8 @@ both load here; the best step by validation loss is used when metrics were saved
 ``DistanceFn``: Observation [...] -> cost-to-go [...] (>= 0).
 Both are jitted functions of the observation only, so the planner can call them inside
 its own ``jit``/``vmap`` with one network call per step. A loaded head is a
-:class:`HeadFn`, which is also a :class:`ldh_jax.types.SplitHead`: its ``encode`` and
-``psi`` let the planner cache each tree node's set encodings (see :mod:`ldh_jax.models`).
+:class:`HeadFn`, which is also a :class:`ldh_jax.learned.types.SplitHead`: its ``encode`` and
+``psi`` let the planner cache each tree node's set encodings (see :mod:`ldh_jax.learned.models`).
 """
 
 from __future__ import annotations
@@ -33,10 +33,10 @@ import jax.numpy as jnp
 import orbax.checkpoint as ocp
 from flax import struct
 
-from ldh_jax.errors import InputError
-from ldh_jax.models import ModelConfig, abstract_state, apply_params, encode_params, head_params
-from ldh_jax.observation import Observation, ObservationConfig
-from ldh_jax.types import DistanceFn, SteerFn
+from ldh_jax.core.errors import InputError
+from ldh_jax.learned.models import ModelConfig, abstract_state, apply_params, encode_params, head_params
+from ldh_jax.learned.observation import Observation, ObservationConfig
+from ldh_jax.learned.types import DistanceFn, SteerFn
 
 PARAMS, TRAIN, META = "params", "train", "meta"
 CHECKPOINT_SUBDIR = "checkpoints"  # inside a training workdir
@@ -71,7 +71,7 @@ class HeadFn:
 
     The parameters are its leaves, so inside the planner's jitted kernel they are traced
     arguments, not constants baked into it; the model config is static, so heads with the
-    same config share one compiled kernel. Shapes as in :class:`ldh_jax.types.SplitHead`.
+    same config share one compiled kernel. Shapes as in :class:`ldh_jax.learned.types.SplitHead`.
     """
 
     model_cfg: ModelConfig = struct.field(pytree_node=False)

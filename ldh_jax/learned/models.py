@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
-from ldh_jax.observation import ELEMENT_DIM, Observation, ObservationConfig
+from ldh_jax.learned.observation import ELEMENT_DIM, Observation, ObservationConfig
 
 KINDS = ("steer", "distance")
 

@@ -21,9 +21,9 @@ import numpy as np
 import yaml
 from flax import struct
 
-from ldh_jax.errors import InputError, check_finite
-from ldh_jax.fileio import atomic_write_text
-from ldh_jax.robots import DEFAULT_GOAL_RADIUS, ROBOT_TYPES
+from ldh_jax.core.errors import InputError, check_finite
+from ldh_jax.core.fileio import atomic_write_text
+from ldh_jax.instances.robots import DEFAULT_GOAL_RADIUS, ROBOT_TYPES
 
 PARAMETER_KEYS = ("robot_radius", "max_velocity", "max_acceleration", "goal_radius")
 MAX_ROBOTS = 1024  # far above what joint-space planning handles; a guard against runaway files
@@ -178,9 +178,14 @@ def _meta(value: Any, source: str) -> dict:
     return {str(k): v for k, v in value.items()}
 
 
+def point_box_distances(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Host-side distance from one point [2] to each box ([M, 2] corners) -> [M]."""
+    d = np.maximum(np.maximum(lo - p, p - hi), 0.0)
+    return np.sqrt(np.sum(d * d, axis=-1))
+
+
 def check_endpoints(inst: Instance, source: str | None = None) -> None:
     """Starts and goals must lie inside the workspace, off obstacles, apart, within v_max."""
-    from ldh_jax import geometry  # local import: geometry imports nothing from here
 
     for kind, states in (("start", inst.starts), ("goal", inst.goals)):
         for i in range(inst.num_robots):
@@ -191,7 +196,7 @@ def check_endpoints(inst: Instance, source: str | None = None) -> None:
             if np.linalg.norm(v) > inst.max_velocity[i] + 1e-9:
                 raise InputError(source, f, f"speed {np.linalg.norm(v):.3g} exceeds max_velocity {inst.max_velocity[i]:g}")
             if inst.num_obstacles:
-                d = geometry.np_point_box_distance(p, inst.box_lo, inst.box_hi)
+                d = point_box_distances(p, inst.box_lo, inst.box_hi)
                 k = int(np.argmin(d))
                 if d[k] < r:
                     raise InputError(source, f, f"robot disc at {p.tolist()} collides with environment.obstacles[{k}]")

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from ldh_jax import geometry
+from ldh_jax.exact import geometry
 
 PARKED_UNTIL = 1e9  # seconds: the parked tail is a segment that lasts "forever"
 

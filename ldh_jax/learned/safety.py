@@ -40,9 +40,9 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from ldh_jax.dynamics import clip_norm
-from ldh_jax.observation import Observation
-from ldh_jax.types import SteerFn
+from ldh_jax.exact.dynamics import clip_norm
+from ldh_jax.learned.observation import Observation
+from ldh_jax.learned.types import SteerFn
 
 _INACTIVE = 1e6  # bound of a constraint that does not bind (not closing, or a padded slot)
 

@@ -16,8 +16,8 @@ from typing import Callable, Protocol, runtime_checkable
 
 import jax
 
-from ldh_jax.observation import Observation
-from ldh_jax.problem import Problem
+from ldh_jax.learned.observation import Observation
+from ldh_jax.instances.problem import Problem
 
 SteerFn = Callable[[Observation], jax.Array]  # obs [...] -> u [..., 2]
 DistanceFn = Callable[[Observation], jax.Array]  # obs [...] -> cost-to-go [...]
@@ -32,7 +32,7 @@ class SplitHead(Protocol):
     ``encode`` reads only the obstacle and neighbour sets (never the goal part or the
     velocity) and gives ``[..., encoding_width]``; ``psi`` maps (enc, goal [..., 4],
     velocity [..., 2]) to the head's output. Both must be pure and jit/vmap-able, and the
-    object a pytree whose leaves are its parameters (e.g. :class:`ldh_jax.heads.HeadFn`).
+    object a pytree whose leaves are its parameters (e.g. :class:`ldh_jax.learned.checkpoints.HeadFn`).
     """
 
     encoding_width: int

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 
 def point_box_distance(p: jnp.ndarray, lo: jnp.ndarray, hi: jnp.ndarray) -> jnp.ndarray:
@@ -105,9 +104,3 @@ def segment_clearances(p0, p1, radius, box_lo, box_hi, box_mask, workspace_min, 
         jnp.min(ends - workspace_min, axis=(0, 2)), jnp.min(workspace_max - ends, axis=(0, 2))
     ) - radius
     return obstacle, pair, wall
-
-
-def np_point_box_distance(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Host-side distance from one point [2] to each box ([M, 2] corners) -> [M]."""
-    d = np.maximum(np.maximum(lo - p, p - hi), 0.0)
-    return np.sqrt(np.sum(d * d, axis=-1))

@@ -3,7 +3,7 @@
 Robots are planned one at a time, in index order, each with the same batched RRT (and the
 same variant bindings) in its own 4+1-D space. Robot i treats the trajectories already
 planned for robots 0..i-1 as moving obstacles, checked exactly in time
-(:mod:`ldh_jax.moving`); robots not yet planned are ignored. Each robot must reach its own
+(:mod:`ldh_jax.exact.moving`); robots not yet planned are ignored. Each robot must reach its own
 goal region, ||x^i - g^i||^2 <= goal_radius (0.2 by default). A map fails as soon as one of
 its robots fails. All maps advance together: stage i is one batch of single-robot problems.
 
@@ -20,12 +20,12 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from ldh_jax.moving import from_trajectories
+from ldh_jax.exact.moving import from_trajectories
 from ldh_jax.planner.config import PlannerConfig, PlanOptions, plan_options
 from ldh_jax.planner.engine import MapResult, plan_batch
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
-from ldh_jax.problem import Instance, jax_tree_stack
-from ldh_jax.solution import RobotTrajectory, Solution
+from ldh_jax.instances.problem import Instance, jax_tree_stack
+from ldh_jax.instances.solution import RobotTrajectory, Solution
 
 
 def robot_instance(inst: Instance, i: int) -> Instance:
@@ -111,7 +111,7 @@ def _plan_part(insts, config, options: PlanOptions, steer_fn, distance_fn) -> li
     out = []
     for m, inst in enumerate(insts):
         ok = m not in failed
-        meta = {"planner": "ldh_jax.sequential", "seed": options.seed, "iterations": iters[m], "nodes": nodes[m]}
+        meta = {"planner": "ldh_jax.planner.sequential", "seed": options.seed, "iterations": iters[m], "nodes": nodes[m]}
         # Robots not planned (after a failure) stay at their starts in the partial plan.
         robots = tuple(trajs[m]) + tuple(
             RobotTrajectory(inst.starts[j:j + 1], np.zeros((0, 2)), np.zeros(0))

@@ -11,8 +11,8 @@ import json
 import os
 from typing import Iterable, Mapping
 
-from ldh_jax.errors import InputError
-from ldh_jax.fileio import atomic_write_csv, atomic_write_text
+from ldh_jax.core.errors import InputError
+from ldh_jax.core.fileio import atomic_write_csv, atomic_write_text
 
 RESULT_FIELDS = (
     "map",  # instance name (file stem)

@@ -90,12 +90,12 @@ def cli_main(*extra: type[BaseException]) -> Callable[[Callable[..., int]], Call
     becomes the line ``interrupted`` and status 130, without a traceback (run as a program,
     the process then ends at once: :func:`exit_now`). Before ``main``
     runs, JAX's persistent compilation cache is configured from the environment
-    (:mod:`ldh_jax.compile_cache`), so every command reuses the shapes compiled before."""
+    (:mod:`ldh_jax.core.compile_cache`), so every command reuses the shapes compiled before."""
 
     def wrap(main: Callable[..., int]) -> Callable[..., int]:
         @functools.wraps(main)
         def run(*args, **kwargs) -> int:
-            from ldh_jax import compile_cache
+            from ldh_jax.core import compile_cache
 
             try:
                 with _sigint_noted():

@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from ldh_jax.errors import InputError
-from ldh_jax.fileio import atomic_write_text
+from ldh_jax.core.errors import InputError
+from ldh_jax.core.fileio import atomic_write_text
 
 GOAL_MODES = ("joint", "per_robot")
 

@@ -11,9 +11,9 @@ from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
-from ldh_jax.fileio import atomic_save_figure, atomic_write_with  # noqa: E402
-from ldh_jax.problem import Instance  # noqa: E402
-from ldh_jax.solution import Solution, positions_at  # noqa: E402
+from ldh_jax.core.fileio import atomic_save_figure, atomic_write_with  # noqa: E402
+from ldh_jax.instances.problem import Instance  # noqa: E402
+from ldh_jax.instances.solution import Solution, positions_at  # noqa: E402
 
 
 def _colors(n):

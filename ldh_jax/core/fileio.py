@@ -112,7 +112,7 @@ def atomic_save_npz(path: str | os.PathLike, **arrays) -> None:
 
 def read_json(path: str | os.PathLike, what: str = "file") -> Any:
     """The JSON document at ``path``; a missing or malformed one is an InputError naming it (``what`` it is)."""
-    from ldh_jax.errors import InputError
+    from ldh_jax.core.errors import InputError
 
     try:
         with open(path) as fh:

@@ -3,15 +3,15 @@
 Per robot, with state rows ``[x, y, vx, vy]`` and control ``a``:
     p' = p + v * dt,   v' = v + a * dt.
 Within an edge the position moves linearly with the *old* velocity, which is what makes
-the swept checks in :mod:`ldh_jax.geometry` exact.
+the swept checks in :mod:`ldh_jax.exact.geometry` exact.
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ldh_jax import geometry
-from ldh_jax.problem import Problem
+from ldh_jax.exact import geometry
+from ldh_jax.instances.problem import Problem
 
 # Relative slack on the norm bounds, so that a control clipped to exactly a_max (or a
 # velocity landing exactly on v_max) is not rejected by float rounding.

@@ -1,9 +1,9 @@
 """Reference validator: float64 NumPy, closed form, sharing no code with the JAX kernels.
 
-:func:`ldh_jax.validate.validate` runs this beside the jitted float32 checks of
-:mod:`ldh_jax.geometry` and :mod:`ldh_jax.dynamics`, so a bug in a kernel that the planner
+:func:`ldh_jax.exact.validator.validate` runs this beside the jitted float32 checks of
+:mod:`ldh_jax.exact.geometry` and :mod:`ldh_jax.exact.dynamics`, so a bug in a kernel that the planner
 and the JAX validator share cannot pass a plan alone. It reads only the host-side data
-(:class:`ldh_jax.problem.Instance`, :class:`ldh_jax.solution.Solution`) and re-derives
+(:class:`ldh_jax.instances.problem.Instance`, :class:`ldh_jax.instances.solution.Solution`) and re-derives
 everything else: time grid, positions, clearances, cost.
 
 Motion model, as the solution format defines it: robot i is at its stored state at its own
@@ -35,8 +35,8 @@ import dataclasses
 
 import numpy as np
 
-from ldh_jax.problem import Instance
-from ldh_jax.solution import RobotTrajectory, Solution
+from ldh_jax.instances.problem import Instance
+from ldh_jax.instances.solution import RobotTrajectory, Solution
 
 START_TOL = 1e-4  # m and m/s: start states must match the instance
 DYNAMICS_TOL = 1e-4  # absolute, per state component: stored states vs. the Euler step

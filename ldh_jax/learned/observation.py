@@ -12,7 +12,7 @@ For robot i at joint state x (and a per-robot "goal", which in the planner is x_
   closest points;
 * ``velocity``: the robot's own velocity v^i. In the planner the goal part is x_rand, whose
   velocity is random, so the goal part alone does not tell a head how fast the robot moves;
-  the safety layer (:mod:`ldh_jax.safety`) needs it for its braking distances.
+  the safety layer (:mod:`ldh_jax.learned.safety`) needs it for its braking distances.
 
 Sets are padded to ``max_neighbors``/``max_obstacles``, nearest first, with boolean masks.
 Everything is pure JAX: jit- and vmap-able over robots and maps.
@@ -26,8 +26,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from ldh_jax.dynamics import clip_norm
-from ldh_jax.problem import Problem
+from ldh_jax.exact.dynamics import clip_norm
+from ldh_jax.instances.problem import Problem
 
 ELEMENT_DIM = 4  # every set element and the goal part are [dx, dy, dvx, dvy]
 
