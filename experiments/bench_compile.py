@@ -1,6 +1,6 @@
 """What compilation costs per robot count, and what coarser prefix tiers save.
 
-``python -m experiments.bench_compile [--robots 4 8 16] [--growth 2 4] --out FILE.json``
+``python -m experiments.bench_compile [--robots 4 8 16] [--growth 2 4] --out DIR``
 
 Each configuration (robot count, variant, tier growth) runs in a fresh process with the
 persistent compilation cache off, so every kernel is compiled by XLA. It plans the same
@@ -108,7 +108,9 @@ def main(argv=None) -> int:
     ap.add_argument("--growth", type=int, nargs="+", default=[2, 4], help="tier growths to compare")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), help="planner variants (learned heads)")
     ap.add_argument("--maps", type=int, default=3, help="maps per configuration (one batch)")
-    ap.add_argument("--out", default=None, help="JSON file to write")
+    ap.add_argument("--out", default=None, metavar="DIR",
+                    help="folder for compile.json (e.g. docs/results/bench); none: print only")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.worker is not None:
@@ -117,13 +119,14 @@ def main(argv=None) -> int:
         return 0
     if min(a.growth) < 2 or a.maps < 1:
         raise InputError(None, "--growth/--maps", "need growths >= 2 and maps >= 1")
-    rows = run(a.robots, a.growth, tuple(a.variants), a.maps)
+    rows = run(a.robots, a.growth, tuple(a.variants), a.maps, progress=not a.no_progress)
     if a.out:
         import jax
 
         machine = f"{platform.machine()}, {os.cpu_count()} cores, {jax.devices()[0].device_kind}"
-        atomic_write_json(a.out, {"machine": machine, "rows": rows})
-        print(f"wrote {a.out}")
+        path = os.path.join(a.out, "compile.json")
+        atomic_write_json(path, {"machine": machine, "rows": rows})
+        print(f"wrote {path}")
     return 0
 
 

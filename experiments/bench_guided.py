@@ -349,7 +349,7 @@ def guided_table(args, plain_rows, steps: int) -> tuple[list[dict], dict]:
           f"{'near ms':>8} {'heads ms':>8} {'edge ms':>8} {'ins ms':>7} {'scan bound it/s':>15}")
     # Finished configurations are kept in OUT.partial.json as they end: a crashed or interrupted
     # run resumes there (the same settings only), and the final JSON replaces it at the end.
-    partial = args.out + ".partial.json"
+    partial = args.file + ".partial.json"
     settings = {"robots": args.robots, "live": args.live, "variants": args.variants, "paths": args.paths,
                 "trees": args.trees, "grown_max_robots": args.grown_max_robots, "steps": steps}
     rows = []

@@ -93,7 +93,7 @@ def main_job_markdown(timing: dict) -> str:
 @cli_main()
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.bench_main_job", description=__doc__.split("\n")[0])
-    ap.add_argument("--out", required=True, help="folder for first/, second/ and timing.json")
+    ap.add_argument("--out", metavar="DIR", required=True, help="folder for first/, second/ and timing.json")
     ap.add_argument("extra", nargs="*", help="flags passed on to experiments.evaluate (after --)")
     a = ap.parse_args(argv)
     if os.path.exists(a.out) and not os.path.isdir(a.out):

@@ -1,6 +1,6 @@
 """Planner throughput with the map axis sharded over 1 vs several devices.
 
-``python -m experiments.bench_sharding [--batches 16 64] [--devices 1 2] [--out runs/bench_sharding.json]``
+``python -m experiments.bench_sharding [--batches 16 64] [--devices 1 2] [--out DIR]``
 
 Measures expansions/s of the engine's chunk (plain RRT, N=4 paper maps, trees below 1k
 nodes, compile excluded; the same measurement as ``bench_throughput``) for each batch
@@ -69,7 +69,7 @@ def main(argv=None) -> int:
     ap.add_argument("--batches", type=int, nargs="+", default=[16, 64], help="batch sizes")
     ap.add_argument("--devices", type=int, nargs="+", default=[1, 2], help="device counts")
     ap.add_argument("--robots", type=int, default=4, help="robot count")
-    ap.add_argument("--out", default="runs/bench_sharding.json", help="JSON file to write")
+    ap.add_argument("--out", default="runs/bench", metavar="DIR", help="folder for sharding.json")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
@@ -102,7 +102,7 @@ def main(argv=None) -> int:
               "table": table, "raw": plain + sharded}
     from experiments.bench_throughput import write_json  # imports JAX but starts no backend
 
-    write_json(args.out, result)
+    write_json(os.path.join(args.out, "sharding.json"), result)
     return 0
 
 

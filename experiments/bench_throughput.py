@@ -1,6 +1,6 @@
 """Throughput of the batched planner kernel: plain RRT, and all four variants at real tree sizes.
 
-``python -m experiments.bench_throughput [--quick] [--out runs/bench_throughput.json]``
+``python -m experiments.bench_throughput [--quick] [--sections plain guided extend] [--out DIR] [--name NAME]``
 
 Prints and writes:
 
@@ -170,7 +170,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.bench_throughput", description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true",
                     help="plain: B in {1, 16}, N = 4; guided: N = 4, 8, 1k and 30k nodes, NONE and BOTH, B = 1")
-    ap.add_argument("--out", default="runs/bench_throughput.json", help="JSON file to write")
+    ap.add_argument("--out", default="runs/bench", metavar="DIR", help="folder for NAME.json (a rerun of guided resumes)")
+    ap.add_argument("--name", default=None,
+                    help="file name without .json (default: the sections joined by _, e.g. plain_guided)")
     ap.add_argument("--steps-per-call", type=int, default=None,
                     help=f"static steps per jitted call (default: the engine's for this backend, {steps_per_call()})")
     ap.add_argument("--sections", nargs="+", default=["plain", "guided"], choices=("plain", "guided", "extend"),
@@ -199,6 +201,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     STEPS = args.steps_per_call or steps_per_call()
     sections = set(args.sections)
+    args.file = os.path.join(args.out, (args.name or "_".join(dict.fromkeys(args.sections))) + ".json")
     args.robots = args.robots or ([4, 8] if args.quick else [4, 8, 16])
     args.live = args.live or ([1000, 30000] if args.quick else [1000, 10000, 30000])
     args.variants = args.variants or (["NONE", "BOTH"] if args.quick else list(VARIANTS))
@@ -226,9 +229,9 @@ def main(argv=None) -> int:
         from experiments.bench_extend import extend_rows
 
         result["extend"] = extend_rows(args.robots, args.extend_maps, args.extend_seconds)
-    write_json(args.out, result)
-    if os.path.exists(args.out + ".partial.json"):
-        os.remove(args.out + ".partial.json")
+    write_json(args.file, result)
+    if os.path.exists(args.file + ".partial.json"):
+        os.remove(args.file + ".partial.json")
     return 0
 
 

@@ -1,19 +1,30 @@
-"""The paper's claims beside ours, computed from results files, with bootstrap intervals.
+"""The paper's claims beside ours, from results files, with bootstrap intervals; and the docs' generated sections.
 
 ``python -m experiments.claims RUN_DIR...`` reads ``RUN_DIR/results.csv`` (or CSV files
 named directly) and ``RUN_DIR/settings.json`` (the budget, when present) and writes
-``RUN_DIR/claims.md`` (the first RUN_DIR): success per cell, the relative nodes, cost,
-time and failure rate of BOTH vs STEER, BOTH vs DISTANCE and sequential BOTH vs NONE,
+``claims.md`` in the first RUN_DIR (or ``--out DIR``): success per cell, the relative nodes,
+cost, time and failure rate of BOTH vs STEER, BOTH vs DISTANCE and sequential BOTH vs NONE,
 and the paper's claims beside ours.
 
-``python -m experiments.claims --readme README.md`` regenerates the README's sections
-between ``<!-- results:begin DIR -->`` / ``<!-- results:end -->`` and
-``<!-- claims:begin DIR -->`` / ``<!-- claims:end -->`` from the committed run folder DIR
-(relative to the README), those between ``<!-- sweep:begin DIR -->`` / ``<!-- sweep:end -->``
-from a committed beta sweep (:func:`experiments.sweep.markdown_grid`), and those between
-``<!-- bench:begin FILE -->`` / ``<!-- bench:end -->`` from a committed benchmark JSON
-(:func:`experiments.bench_report.markdown_guided`; ``plain:begin`` for the plain-RRT table,
-:func:`~experiments.bench_report.markdown_plain`); ``--check`` exits 1 instead of writing when they differ.
+``python -m experiments.claims --docs`` regenerates every generated part of the
+documentation: the marked sections of ``README.md``, of every ``docs/**/*.md`` and of the
+heads' card (``ldh_jax/pretrained/CARD.md``), and every committed run's ``claims.md``
+(``docs/results/**/claims.md`` beside a ``results.csv``); ``--readme FILE...`` does it for
+the files named. With ``--check`` nothing is written, and the exit status is 1 when any of
+them is out of date. A section lies between ``<!-- KIND:begin SOURCE -->`` and
+``<!-- KIND:end -->``; SOURCE is a path relative to the repository (``--root``) in every
+file, and the links the text holds are relative to the file it lives in. The kinds:
+
+* ``results``, ``claims``, ``paper`` (a committed run folder): its summary table; the claims
+  and every comparison; the claims alone;
+* ``policy`` (a run folder with POLICY cells): the planner beside the policy alone;
+* ``sweep`` (a committed β sweep): :func:`experiments.sweep.markdown_grid`;
+* ``bench``, ``plain``, ``ratios`` (a guided or plain benchmark JSON, a folder of guided
+  ones): :mod:`experiments.bench_report`;
+* ``extend``, ``compile``, ``mainjob``, ``firstplan`` (a benchmark JSON): the function of the
+  benchmark that wrote it (:data:`JSON_SECTIONS`);
+* ``heads`` (no SOURCE; ``docs/results/heads`` and ``docs/results/closed_loop``):
+  :func:`experiments.heads_report.report`.
 
 Every comparison is computed two ways: over all maps of the two cells (nodes and time of
 an unsolved map count with what it spent; cost over each variant's solved maps), and
@@ -28,6 +39,8 @@ read off the interval: **matches** (the interval lies above 0 and holds the pape
 from __future__ import annotations
 
 import argparse
+import contextlib
+import glob
 import importlib
 import json
 import math
@@ -35,16 +48,17 @@ import os
 import re
 import sys
 from collections import defaultdict
-from typing import Callable, Optional, Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
 from experiments.report import _num, map_time, markdown_table
-from ldh_jax.errors import InputError, cli_main
-from ldh_jax.results import read_results
+from experiments.tables import RESAMPLES, SEED, bootstrap, budget_of, rate_ci, whole
+from experiments.tables import solved as _solved
+from ldh_jax.core.errors import InputError, cli_main
+from ldh_jax.instances.results import read_results
 
-RESAMPLES = 2000
-SEED = 0
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the repository
 MIN_MAPS = 5  # fewer maps in a comparison give no verdict
 PAPER_CONFIG = "n4_d10"  # where the paper states its 4-robot, 10% numbers
 PAPER_BUDGET = "600 s per map"
@@ -65,9 +79,12 @@ PAPER = {
     ("sequential BOTH vs NONE", "nodes"): 88.0, ("sequential BOTH vs NONE", "failure rate"): 93.0,
 }
 
-SECTION = re.compile(r"(<!-- (results|claims|sweep|bench|plain|ratios|extend|compile|mainjob|policy):begin (\S+) -->\n)"
-                     r"(.*?)(<!-- \2:end -->)",
-                     re.S)
+KINDS = ("results", "claims", "paper", "policy", "sweep", "bench", "plain", "ratios", "extend", "compile", "mainjob",
+         "firstplan", "heads")
+# Groups: 1 the begin line, 2 the kind, 3 its source (none for heads), 4 the old text, 5 the end line.
+SECTION = re.compile(r"(<!-- (" + "|".join(KINDS) + r"):begin(?: (\S+))? -->\n)(.*?)(<!-- \2:end -->)", re.S)
+# The heads' report reads these folders (relative to the repository) and names them in its text.
+HEADS_SOURCES = ("docs/results/heads", "docs/results/closed_loop")
 
 
 def load_rows(paths: Sequence[str]) -> list[dict]:
@@ -81,31 +98,11 @@ def load_rows(paths: Sequence[str]) -> list[dict]:
     return rows
 
 
-def budget_of(run_dir: str) -> str:
-    """The per-map budget recorded in RUN_DIR/settings.json, in words."""
-    path = os.path.join(run_dir, "settings.json")
-    if not os.path.exists(path):
-        return "not recorded"
-    with open(path) as fh:
-        s = json.load(fh)
-    parts = []
-    if s.get("time_limit"):
-        share = "share" in str(s.get("time_budget", ""))
-        parts.append(f"{s['time_limit']:g} s per map" + (" (its own share)" if share else " (one batch's clock)"))
-    if s.get("max_iterations"):
-        parts.append(f"{s['max_iterations']} expansions per map")
-    return ", ".join(parts) or "none"
-
-
 def _by_cell(rows) -> dict:
     cells = defaultdict(dict)
     for r in rows:
         cells[(r.get("config", f"n{r['n_robots']}"), r.get("planner", ""), r["variant"])][r["map"]] = r
     return cells
-
-
-def _solved(r) -> bool:
-    return _num(r["success"]) > 0
 
 
 def _values(rs, metric: str) -> tuple[np.ndarray, np.ndarray]:
@@ -137,21 +134,6 @@ def _reduction(a, b, idx: np.ndarray, metric: str, paired: bool) -> float:
     return 100.0 * (1.0 - ma / mb)
 
 
-def bootstrap(stat: Callable[[np.ndarray], float], n: int, resamples: int = RESAMPLES,
-              seed: int = SEED) -> tuple[float, float, float]:
-    """(estimate, 2.5th, 97.5th percentile) of ``stat(index)`` over map indices 0..n-1."""
-    if n == 0:
-        return math.nan, math.nan, math.nan
-    rng = np.random.default_rng(seed)
-    est = stat(np.arange(n))
-    draws = np.array([stat(rng.integers(0, n, n)) for _ in range(resamples)])
-    draws = draws[np.isfinite(draws)]
-    if not len(draws) or not math.isfinite(est):
-        return est, math.nan, math.nan
-    lo, hi = np.percentile(draws, [2.5, 97.5])
-    return est, float(lo), float(hi)
-
-
 def compare(cells: dict, config: str, a: tuple, b: tuple, metric: str, paired: bool) -> dict:
     """A's reduction against B in ``metric`` on ``config``, over all shared maps or paired."""
     ra, rb = cells.get((config, *a)), cells.get((config, *b))
@@ -181,22 +163,11 @@ def verdict(c: dict, paper: Optional[float]) -> str:
     return "matches" if paper is not None and c["lo"] <= paper <= c["hi"] else "same direction"
 
 
-def _int(x: float) -> str:
-    text = f"{x:.0f}"
-    return "0" if text == "-0" else text
-
-
 def _pct(c: dict) -> str:
     if not math.isfinite(c["est"]):
         return "–"
-    ci = f" [{_int(c['lo'])}, {_int(c['hi'])}]" if math.isfinite(c["lo"]) else ""
-    return f"{_int(c['est'])}%{ci} (n={c['maps']})"
-
-
-def rate_ci(rs: list[dict]) -> str:
-    ok = np.array([_solved(r) for r in rs], float)
-    est, lo, hi = bootstrap(lambda idx: float(ok[idx].mean()), len(ok))
-    return f"{_int(100 * est)}% [{_int(100 * lo)}, {_int(100 * hi)}]"
+    ci = f" [{whole(c['lo'])}, {whole(c['hi'])}]" if math.isfinite(c["lo"]) else ""
+    return f"{whole(c['est'])}%{ci} (n={c['maps']})"
 
 
 def success_table(rows) -> str:
@@ -260,7 +231,7 @@ def claims_table(rows, budget: str) -> str:
 
 
 def sections(run_dir: str, link_from: Optional[str] = None) -> dict[str, str]:
-    """The generated text of one run folder: ``results`` (summary table) and ``claims``.
+    """The generated text of one run folder: ``results`` (summary table), ``claims`` and ``paper``.
 
     ``link_from`` is the folder that the text will live in (for the Fig. 3 link).
     """
@@ -272,15 +243,22 @@ def sections(run_dir: str, link_from: Optional[str] = None) -> dict[str, str]:
         rel = os.path.relpath(fig, link_from or run_dir).replace(os.sep, "/")
         link = f"\nFig. 3 of this run (means, one standard deviation): [`{rel}`]({rel})\n"
     results = f"Budget: {budget}. Time is each map's own share (`map_seconds`).\n\n{markdown_table(rows)}{link}"
-    claims = (f"{claims_table(rows, budget)}\nEvery comparison of this run, per configuration:\n\n"
-              f"{comparison_table(rows)}")
-    return {"results": results, "claims": claims}
+    paper = claims_table(rows, budget)
+    claims = f"{paper}\nEvery comparison of this run, per configuration:\n\n{comparison_table(rows)}"
+    return {"results": results, "claims": claims, "paper": paper}
 
 
-def claims_markdown(paths: Sequence[str]) -> str:
+def shown(path: str, root: str = ROOT) -> str:
+    """``path`` as a generated file names it: relative to the repository when it lies inside, else as given."""
+    rel = os.path.relpath(os.path.abspath(path), root)
+    return path if rel == ".." or rel.startswith(".." + os.sep) else rel.replace(os.sep, "/")
+
+
+def claims_markdown(paths: Sequence[str], root: str = ROOT) -> str:
     rows = load_rows(paths)
     budget = budget_of(paths[0]) if os.path.isdir(paths[0]) else "not recorded"
-    return (f"# Claims beside the paper\n\nGenerated by `python -m experiments.claims` from {', '.join(paths)}. "
+    sources = ", ".join(shown(p, root) for p in paths)
+    return (f"# Claims beside the paper\n\nGenerated by `python -m experiments.claims` from {sources}. "
             f"Budget: {budget}. Intervals: 95% percentile bootstrap over maps ({RESAMPLES} resamples, seed {SEED}).\n\n"
             f"## The paper's claims\n\n{claims_table(rows, budget)}\n## Success per cell\n\n{success_table(rows)}\n"
             f"## Every comparison\n\n{comparison_table(rows)}")
@@ -291,70 +269,136 @@ JSON_SECTIONS = {
     "extend": ("experiments.bench_extend", "extend_markdown"),  # bench_throughput --sections extend
     "compile": ("experiments.bench_compile", "compile_markdown"),
     "mainjob": ("experiments.bench_main_job", "main_job_markdown"),  # OUT/timing.json
+    "firstplan": ("experiments.bench_first_plan", "first_plan_markdown"),  # OUT/timing.json
 }
 
 
-def render_readme(text: str, root: str) -> str:
-    """``text`` with every marked section regenerated from the folder it names (relative to ``root``)."""
+def _heads(root: str) -> str:
+    """The heads' report (:func:`experiments.heads_report.report`), naming its files relative to ``root``."""
+    from experiments.heads_report import report
+
+    with contextlib.chdir(root):  # the report names the folders by the paths it is given
+        return report(*HEADS_SOURCES)
+
+
+def render_readme(text: str, root: str, link_from: Optional[str] = None) -> str:
+    """``text`` with every marked section regenerated from the source it names.
+
+    Sources are relative to ``root``; the links in the text are relative to ``link_from``
+    (the folder of the file the text is from; default ``root``).
+    """
+    link_from = link_from or root
     cache: dict[str, dict] = {}
 
-    def fill(m: re.Match) -> str:
-        directory = m.group(3)
-        if m.group(2) == "sweep":
+    def body(kind: str, source: Optional[str]) -> str:
+        if kind == "heads":
+            return _heads(root)
+        if source is None:
+            raise InputError(None, f"<!-- {kind}:begin -->", "names no source file or folder")
+        path = os.path.join(root, source)
+        if kind == "sweep":
             from experiments.sweep import markdown_grid
 
-            return m.group(1) + markdown_grid(os.path.join(root, directory), link_from=root) + m.group(5)
-        if m.group(2) == "bench":  # a benchmark JSON (experiments.bench_throughput --sections guided)
-            from experiments.bench_report import markdown_guided
+            return markdown_grid(path, link_from=link_from)
+        if kind in ("bench", "plain", "ratios"):  # bench_throughput's guided or plain JSON, or a folder of guided
+            from experiments import bench_report
 
-            return m.group(1) + markdown_guided(os.path.join(root, directory)) + m.group(5)
-        if m.group(2) == "ratios":  # a folder of guided benchmark JSONs: repeated runs' ratios
-            from experiments.bench_report import markdown_ratios
-
-            return m.group(1) + markdown_ratios(os.path.join(root, directory)) + m.group(5)
-        if m.group(2) in JSON_SECTIONS:  # a benchmark JSON, rendered by its benchmark's own function
-            module, name = JSON_SECTIONS[m.group(2)]
+            render = {"bench": bench_report.markdown_guided, "plain": bench_report.markdown_plain,
+                      "ratios": bench_report.markdown_ratios}[kind]
+            return render(path)
+        if kind in JSON_SECTIONS:  # a benchmark JSON, rendered by its benchmark's own function
+            module, name = JSON_SECTIONS[kind]
             render = getattr(importlib.import_module(module), name)
-            with open(os.path.join(root, directory)) as fh:
-                return m.group(1) + render(json.load(fh)) + m.group(5)
-        if m.group(2) == "policy":  # a run folder with POLICY cells: the planner beside the policy alone
+            with open(path) as fh:
+                return render(json.load(fh))
+        if kind == "policy":  # a run folder with POLICY cells: the planner beside the policy alone
             from experiments.report import policy_table
 
-            return m.group(1) + policy_table(read_results(os.path.join(root, directory, "results.csv"))) + m.group(5)
-        if m.group(2) == "plain":  # a benchmark JSON (experiments.bench_throughput --sections plain)
-            from experiments.bench_report import markdown_plain
+            return policy_table(read_results(os.path.join(path, "results.csv")))
+        if source not in cache:
+            cache[source] = sections(path, link_from=link_from)
+        return cache[source][kind]
 
-            return m.group(1) + markdown_plain(os.path.join(root, directory)) + m.group(5)
-        if directory not in cache:
-            cache[directory] = sections(os.path.join(root, directory), link_from=root)
-        return m.group(1) + cache[directory][m.group(2)] + m.group(5)
+    return SECTION.sub(lambda m: m.group(1) + body(m.group(2), m.group(3)) + m.group(5), text)
 
-    return SECTION.sub(fill, text)
+
+def doc_files(root: str = ROOT) -> list[str]:
+    """The files ``--docs`` regenerates: README.md, every docs/**/*.md and the heads' card (those that exist)."""
+    docs = sorted(glob.glob(os.path.join(root, "docs", "**", "*.md"), recursive=True))
+    files = [os.path.join(root, "README.md"), *docs, os.path.join(root, "ldh_jax", "pretrained", "CARD.md")]
+    return [f for f in files if os.path.isfile(f)]
+
+
+def run_claims(root: str = ROOT) -> list[str]:
+    """The committed ``claims.md`` files that ``--docs`` regenerates: those beside a results.csv under docs/results."""
+    found = glob.glob(os.path.join(root, "docs", "results", "**", "claims.md"), recursive=True)
+    return sorted(f for f in found if os.path.isfile(os.path.join(os.path.dirname(f), "results.csv")))
+
+
+def regenerate(files: Sequence[str], claims_files: Sequence[str], root: str, check: bool) -> list[str]:
+    """Regenerate ``files``' sections and the ``claims.md`` of the run folders ``claims_files`` lie in.
+
+    Returns the files that were out of date; with ``check`` none is written.
+    """
+    from ldh_jax.core.fileio import atomic_write_text
+
+    stale = []
+    for path in files:
+        with open(path, encoding="utf-8") as fh:
+            text = fh.read()
+        new = render_readme(text, root, link_from=os.path.dirname(os.path.abspath(path)))
+        if new != text:
+            stale.append(path)
+            if not check:
+                atomic_write_text(path, new)
+    for path in claims_files:
+        with open(path, encoding="utf-8") as fh:
+            text = fh.read()
+        new = claims_markdown([os.path.dirname(os.path.abspath(path))], root)  # names its folder relative to root
+        if new != text:
+            stale.append(path)
+            if not check:
+                atomic_write_text(path, new)
+    return stale
 
 
 @cli_main(OSError)
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.claims", description=__doc__.split("\n")[0])
     ap.add_argument("runs", nargs="*", help="run folders (results.csv, settings.json) or results CSV files")
-    ap.add_argument("--out", default=None, help="markdown file (default: claims.md in the first run folder)")
-    ap.add_argument("--readme", default=None, help="regenerate this file's marked sections")
-    ap.add_argument("--check", action="store_true", help="with --readme: exit 1 if they are out of date")
+    ap.add_argument("--out", default=None, metavar="DIR",
+                    help="folder for claims.md (default: the first run folder)")
+    ap.add_argument("--docs", action="store_true",
+                    help="regenerate README.md, docs/**/*.md, ldh_jax/pretrained/CARD.md and docs/results/**/claims.md")
+    ap.add_argument("--readme", nargs="+", default=None, metavar="FILE",
+                    help="regenerate these files' marked sections")
+    ap.add_argument("--root", default=ROOT,
+                    help="the folder that section sources are relative to (default: this repository)")
+    ap.add_argument("--check", action="store_true",
+                    help="with --docs or --readme: write nothing, exit 1 if any file is out of date")
     a = ap.parse_args(argv)
-    from ldh_jax.fileio import atomic_write_text
+    from ldh_jax.core.fileio import atomic_write_text
 
-    if a.readme:
-        with open(a.readme) as fh:
-            text = fh.read()
-        new = render_readme(text, os.path.dirname(os.path.abspath(a.readme)))
+    if a.check and not (a.docs or a.readme):
+        raise InputError(None, "--check", "needs --docs or --readme")
+    if a.docs or a.readme:
+        root = os.path.abspath(a.root)
+        files = list(a.readme or []) + (doc_files(root) if a.docs else [])
+        stale = regenerate(files, run_claims(root) if a.docs else [], root, a.check)
         if a.check:
-            print("up to date" if new == text else f"{a.readme}: generated sections are out of date")
-            return 0 if new == text else 1
-        atomic_write_text(a.readme, new)
-        print(f"regenerated {len(SECTION.findall(text))} sections of {a.readme}")
+            for path in stale:
+                print(f"{shown(path, root)}: generated text is out of date (python -m experiments.claims --docs)")
+            print("up to date" if not stale else f"{len(stale)} files out of date")
+            return 1 if stale else 0
+        for path in stale:
+            print(f"regenerated {shown(path, root)}")
+        print(f"{len(stale)} files regenerated, the others were up to date")
     if a.runs:
         md = claims_markdown(a.runs)
-        out = a.out or os.path.join(a.runs[0] if os.path.isdir(a.runs[0]) else os.path.dirname(a.runs[0]),
-                                    "claims.md")
+        folder = a.out or (a.runs[0] if os.path.isdir(a.runs[0]) else os.path.dirname(a.runs[0]))
+        if os.path.exists(folder) and not os.path.isdir(folder):
+            raise InputError(None, "--out", f"{folder} is not a folder")
+        out = os.path.join(folder, "claims.md")
         atomic_write_text(out, md)
         print(md)
         print(f"wrote {out}")

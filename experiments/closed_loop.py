@@ -149,7 +149,7 @@ def closed_loop_table(out: str, policies, safety, robots, densities, maps: int, 
 @cli_main()
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.closed_loop", description=__doc__.split("\n")[0])
-    ap.add_argument("--out", required=True, help="output folder (resumable)")
+    ap.add_argument("--out", metavar="DIR", required=True, help="output folder (resumable)")
     ap.add_argument("--maps", type=int, default=100, help="held-out maps per (robots, density)")
     ap.add_argument("--robots", type=int, nargs="+", default=[4, 8, 16], help="robot counts")
     ap.add_argument("--density", type=float, nargs="+", default=[0.1, 0.2],

@@ -459,7 +459,7 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
     ap.add_argument("--devices", type=int, default=None, help="local devices to shard maps over (default: all)")
     ap.add_argument("--nn", default=None, choices=NN_SEARCHES,
                     help="nearest-node search (same plans; default: per backend)")
-    ap.add_argument("--out", default="runs/eval", help="output folder (resumable)")
+    ap.add_argument("--out", metavar="DIR", default="runs/eval", help="output folder (resumable)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
     compile_cache.add_argument(ap)
     a = ap.parse_args(argv)

@@ -74,7 +74,8 @@ def main(argv=None) -> int:
                     help="seconds of its own share of the machine per map (machine-dependent)")
     ap.add_argument("--max-iterations", type=int, default=None,
                     help="expansions per map (results identical for a seed on any batch or device count)")
-    ap.add_argument("--out", default="runs/figures", help="output folder")
+    ap.add_argument("--out", default="runs/figures", metavar="DIR", help="output folder")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bars")
     a = ap.parse_args(argv)
     if a.map:
         inst = load_instance(a.map)
@@ -83,7 +84,7 @@ def main(argv=None) -> int:
     for v in a.variants:
         if v not in VARIANTS:
             raise InputError(None, "--variants", f"unknown variant {v!r} (known: {', '.join(VARIANTS)})")
-    table = make_figures(inst, a.out, a.variants, a.seed, a.time_limit, a.max_iterations, progress=True)
+    table = make_figures(inst, a.out, a.variants, a.seed, a.time_limit, a.max_iterations, progress=not a.no_progress)
     for row in table:
         print(row)
     print(f"wrote {a.out}/fig2.png")

@@ -10,7 +10,7 @@
 #                              pick BACKEND_DEFAULTS["gpu"] in ldh_jax/planner/config.py from these)
 #   bench_throughput.txt/.json the full table (B in {1,16,64,256} x N in {4,8,16}, capacity, tiers,
 #                              peak memory after B=100 x N=16 x C=50k) with the engine's GPU defaults
-#   bench_sharding.txt/.json   1 vs all local GPUs, only where there are several
+#   bench_sharding.txt, sharding.json   1 vs all local GPUs, only where there are several
 # Each step has its own timeout, so a slow one leaves the others' files.
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -25,15 +25,15 @@ export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1
 } 2>&1 | tee "$OUT/env.txt"
 
 for S in 32 128 512; do
-  timeout 120 $PY -m experiments.bench_throughput --quick --steps-per-call "$S" --out "$OUT/steps_$S.json" \
+  timeout 120 $PY -m experiments.bench_throughput --quick --steps-per-call "$S" --out "$OUT" --name "steps_$S" \
     2>&1 | tee "$OUT/steps_$S.txt"
 done
 
-timeout 300 $PY -m experiments.bench_throughput --out "$OUT/bench_throughput.json" 2>&1 | tee "$OUT/bench_throughput.txt"
+timeout 300 $PY -m experiments.bench_throughput --out "$OUT" --name bench_throughput 2>&1 | tee "$OUT/bench_throughput.txt"
 
 n=$($PY -c "import jax; print(jax.local_device_count())" 2>/dev/null || echo 1)
 if [ "$n" -gt 1 ]; then
-  timeout 240 $PY -m experiments.bench_sharding --devices 1 "$n" --batches 64 256 --out "$OUT/bench_sharding.json" \
+  timeout 240 $PY -m experiments.bench_sharding --devices 1 "$n" --batches 64 256 --out "$OUT" \
     2>&1 | tee "$OUT/bench_sharding.txt"
 fi
 ls -l "$OUT"

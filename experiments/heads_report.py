@@ -1,14 +1,15 @@
 """The learned heads' numbers in one markdown report, from committed files only.
 
 ``python -m experiments.heads_report [--heads docs/results/heads] [--closed-loop docs/results/closed_loop]
-[--readme README.md]``
+[--readme docs/heads.md]``
 
 Reads the data manifest (``train.data``), the steer and distance training summaries
 (``train.steer``, ``train.distance``), the DAgger round's manifest and its closed-loop
 comparison, and the closed-loop table (``experiments.closed_loop``), and writes
 ``HEADS/heads.md``. With ``--readme`` (and ``--card``) it also replaces that file's section
 between ``<!-- heads:begin -->`` and ``<!-- heads:end -->`` with the same text, so the
-README's and the card's numbers are the files' numbers (``tests/test_heads_report.py``
+numbers of docs/heads.md and the card are the files' numbers (``python -m experiments.claims --docs``
+does the same for every generated section) (``tests/test_heads_report.py``
 checks that they agree).
 """
 

@@ -1,6 +1,6 @@
 """The swap example: joint-space planning succeeds where sequential planning is trapped.
 
-``python -m experiments.swap [--variant NONE] [--seed 1] [--out runs/swap]``
+``python -m experiments.swap [--variant NONE] [--seed 0] [--out runs/swap]``
 
 Two robots share a one-lane corridor with a single alcove
 (``experiments/instances/swap_alcove.yaml``). The joint planner finds the alcove
@@ -27,7 +27,7 @@ INSTANCE = os.path.join(os.path.dirname(__file__), "instances", "swap_alcove.yam
 ALCOVE_Y = 0.95  # the corridor's ceiling: a centre above it is inside the alcove
 
 
-def run_swap(out: str, variant: str = "NONE", seed: int = 1, time_limit: float = 120.0,
+def run_swap(out: str, variant: str = "NONE", seed: int = 0, time_limit: float = 120.0,
              max_iterations: int | None = 600_000, heads=None, progress: bool = False) -> list[dict]:
     """Plan the swap with both planners; returns one table row per planner."""
     from ldh_jax.instances import viz
@@ -94,12 +94,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.swap", description=__doc__.split("\n")[0])
     ap.add_argument("--variant", default="NONE", choices=("NONE", "STEER", "DISTANCE", "BOTH"),
                     help="joint planner variant")
-    ap.add_argument("--seed", type=int, default=1, help="planner seed")
+    ap.add_argument("--seed", type=int, default=0, help="planner RNG seed")
     ap.add_argument("--time-limit", type=float, default=120.0, help="seconds per planner")
     ap.add_argument("--max-iterations", type=int, default=600_000, help="expansions per planner")
-    ap.add_argument("--out", default="runs/swap", help="output folder")
+    ap.add_argument("--out", default="runs/swap", metavar="DIR", help="output folder")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bars")
     a = ap.parse_args(argv)
-    rows = run_swap(a.out, a.variant, a.seed, a.time_limit, a.max_iterations, progress=True)
+    rows = run_swap(a.out, a.variant, a.seed, a.time_limit, a.max_iterations, progress=not a.no_progress)
     print(table(rows))
     print(f"wrote {a.out}/swap.png, swap.gif, swap.md")
     return 0

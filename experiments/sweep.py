@@ -19,12 +19,13 @@ import sys
 
 import numpy as np
 
-from ldh_jax.errors import InputError, cli_main
+from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.generate import EVAL_SEED
-from ldh_jax.results import read_results, write_results
+from ldh_jax.instances.results import read_results, write_results
 
 from experiments import report
 from experiments.evaluate import EvalConfig, check_settings, config_name, maps_for, plan_options
+from experiments.tables import budget_of, rate_ci
 
 
 def point_name(bs: float, bd: float) -> str:
@@ -43,7 +44,7 @@ def sweep(beta_s, beta_d, cfg: EvalConfig, out: str, progress=True, log=print, h
     cfgname = config_name(n, d)
     insts, _ = maps_for(cfg, out, n, d)
     if heads is None:
-        from ldh_jax import heads as heads_mod
+        from ldh_jax.learned import checkpoints as heads_mod
 
         heads = (heads_mod.load_steer(cfg.steer), heads_mod.load_distance(cfg.distance))
     steer_fn, distance_fn = heads
@@ -95,8 +96,6 @@ def markdown_grid(run_dir: str, link_from: str | None = None) -> str:
 
     Reads RUN_DIR/sweep.csv and RUN_DIR/settings.json; links RUN_DIR/heatmaps.png.
     """
-    from experiments.claims import budget_of, rate_ci
-
     path = os.path.join(run_dir, "sweep.csv")
     if not os.path.exists(path):
         raise InputError(path, None, "no such sweep file")
@@ -131,7 +130,7 @@ def heatmaps(rows, beta_s, beta_d, path: str, title: str = "") -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ldh_jax.viz import save_figure
+    from ldh_jax.instances.viz import save_figure
 
     g = grid(rows, beta_s, beta_d)
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), layout="constrained")
@@ -169,7 +168,7 @@ def main(argv=None) -> int:
     ap.add_argument("--steer", default=None, help="steer checkpoint (default: the shipped head)")
     ap.add_argument("--distance", default=None, help="distance checkpoint (default: the shipped head)")
     ap.add_argument("--devices", type=int, default=None, help="local devices to shard maps over (default: all)")
-    ap.add_argument("--out", default="runs/sweep", help="output folder (resumable)")
+    ap.add_argument("--out", metavar="DIR", default="runs/sweep", help="output folder (resumable)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = ap.parse_args(argv)
     cfg = EvalConfig(robots=(a.robots,), densities=(a.density,), maps=a.maps, time_limit=a.time_limit,

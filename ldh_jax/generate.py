@@ -227,7 +227,7 @@ def main(argv=None) -> int:
     ap.add_argument("--clearance", type=float, default=CLEARANCE,
                     help="free placement: least gap between a robot's disc and any box or wall [m]")
     ap.add_argument("--gap", type=float, default=GAP, help="free placement: least gap between two robots' discs [m]")
-    ap.add_argument("--out", required=True, help="output folder")
+    ap.add_argument("--out", metavar="DIR", required=True, help="output folder")
     args = ap.parse_args(argv)
     if args.clearance < 0 or args.gap < 0:
         raise InputError(None, "--clearance/--gap", "must be >= 0")

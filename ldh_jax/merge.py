@@ -102,7 +102,7 @@ def merged_summary(rows: Sequence[dict], summaries: Sequence[dict]) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m ldh_jax.merge", description=__doc__.split("\n")[0])
     ap.add_argument("dirs", nargs="+", help="output folders of ldh_jax.plan runs")
-    ap.add_argument("--out", default=None, help="join every folder's parts into this one")
+    ap.add_argument("--out", metavar="DIR", default=None, help="join every folder's parts into this one")
     args = ap.parse_args(argv)
     rows = merge(args.dirs, args.out)
     solved = sum(r["success"] in ("1", "True") for r in rows)

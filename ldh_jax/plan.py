@@ -112,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="heuristics bound to STEER/DISTANCE/BOTH (learned: the shipped heads, or --steer/--distance)")
     ap.add_argument("--steer", default=None, help="steer checkpoint for --heuristics learned (default: shipped)")
     ap.add_argument("--distance", default=None, help="distance checkpoint for --heuristics learned (default: shipped)")
-    ap.add_argument("--steer-safety", default=None, choices=("off", "on"),
+    ap.add_argument("--safety", default=None, choices=("on", "off"),
                     help="put H_s behind the safety layer (ldh_jax.learned.safety); every edge is still checked exactly "
                          "(default: on for STEER+/BOTH+, measured better at every team size; off for the paper's)")
     ap.add_argument("--time-limit", type=float, default=60.0,
@@ -128,16 +128,16 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0, help="planner RNG seed")
     ap.add_argument("--devices", type=int, default=None, help="local devices to shard maps over (default: all)")
     ap.add_argument("--nn", default=None, choices=NN_SEARCHES,
-                    help="nearest-node search: brute-force scan, the scan of several steps at once (ahead) or the exact "
-                         "index; same plans (default: per backend)")
-    ap.add_argument("--out", required=True, help="output folder")
+                    help="nearest-node search: the brute-force scan or the search of several steps at once (ahead); "
+                         "same plans (default: per backend)")
+    ap.add_argument("--out", required=True, metavar="DIR", help="output folder (a rerun resumes)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     compile_cache.add_argument(ap)
     return ap
 
 
 # Arguments that decide what a finished row holds: a rerun into the same folder must repeat them.
-SETTINGS = ("variant", "heuristics", "steer", "distance", "steer_safety", "seed", "time_limit", "batch_time_limit",
+SETTINGS = ("variant", "heuristics", "steer", "distance", "safety", "seed", "time_limit", "batch_time_limit",
             "max_iterations", "capacity", "extend_steps", "truncate")
 
 
@@ -155,12 +155,12 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
     for flag, value in (("--time-limit", args.time_limit), ("--batch-time-limit", args.batch_time_limit)):
         if value < 0:
             raise InputError(None, flag, f"must be >= 0, got {value}")
-    if args.steer_safety is None:
-        args.steer_safety = "on" if args.variant in EXTENDED_VARIANTS else "off"
+    if args.safety is None:
+        args.safety = "on" if args.variant in EXTENDED_VARIANTS else "off"
     if args.variant != "NONE" and heuristics is None:
         heuristics = HEURISTICS[args.heuristics](args.steer, args.distance)
     steer_fn, distance_fn = heuristics or (None, None)
-    if steer_fn is not None and args.steer_safety == "on":
+    if steer_fn is not None and args.safety == "on":
         from ldh_jax.learned.safety import with_safety
 
         steer_fn = with_safety(steer_fn)

@@ -6,7 +6,7 @@ import os
 import pytest
 
 from experiments import claims
-from ldh_jax.results import write_results
+from ldh_jax.instances.results import write_results
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -63,28 +63,66 @@ def test_cli_writes_claims_beside_the_run_and_regenerates_marked_sections(tmp_pa
     text = (run / "claims.md").read_text()
     assert "5 s per map (its own share)" in text
     assert "| BOTH vs STEER: nodes | n4_d10 | 67.7% lower | 600 s per map | 50%" in text
+    # A generated file names its run folder relative to the repository, never by the machine's absolute path.
+    assert "from docs/results/tiny." in claims.claims_markdown([str(run)], root=str(tmp_path))
     readme = tmp_path / "README.md"
+    page = tmp_path / "docs" / "page.md"  # sources stay relative to the root; links, to the file
     stale = ("# x\n<!-- results:begin docs/results/tiny -->\nold\n<!-- results:end -->\n"
              "<!-- claims:begin docs/results/tiny -->\nold\n<!-- claims:end -->\n")
     readme.write_text(stale)
-    assert claims.main(["--readme", str(readme), "--check"]) == 1
-    assert claims.main(["--readme", str(readme)]) == 0
+    page.write_text("<!-- paper:begin docs/results/tiny -->\nold\n<!-- paper:end -->\n")
+    files = ["--readme", str(readme), str(page), "--root", str(tmp_path)]
+    assert claims.main([*files, "--check"]) == 1
+    assert claims.main(files) == 0
     new = readme.read_text()
     assert "old" not in new and "| n4_d10 | joint | BOTH | 4/6 |" in new and "67.7% lower" in new
-    assert claims.main(["--readme", str(readme), "--check"]) == 0
+    assert "Every comparison of this run" in new
+    paper = page.read_text()
+    assert "67.7% lower" in paper and "Every comparison" not in paper  # the claims alone
+    assert claims.main([*files, "--check"]) == 0
+    assert claims.main(["--check"]) == 2  # nothing to check: a one-line error
 
 
-def test_the_readmes_generated_sections_agree_with_the_committed_results():
-    with open(os.path.join(ROOT, "README.md")) as fh:
-        text = fh.read()
-    marked = claims.SECTION.findall(text)
-    kinds = {"results", "claims", "sweep", "bench", "plain", "ratios", "extend", "compile", "mainjob", "policy"}
-    assert {m[1] for m in marked} == kinds, "README lost its generated sections"
-    for _, kind, directory, _, _ in marked:  # a bench or plain marker names its JSON file, ratios a folder of them
-        if kind == "ratios":
-            assert any(f.endswith(".json") for f in os.listdir(os.path.join(ROOT, directory))), directory
-            continue
-        path = os.path.join(ROOT, directory) if kind in ("bench", "plain", "extend", "compile", "mainjob") else os.path.join(
-            ROOT, directory, "sweep.csv" if kind == "sweep" else "results.csv")
-        assert os.path.isfile(path), directory
-    assert claims.render_readme(text, ROOT) == text, "run python -m experiments.claims --readme README.md"
+def test_figure_links_are_relative_to_the_file_they_live_in(tmp_path):
+    run = tmp_path / "docs" / "results" / "tiny"
+    write_results(run / "results.csv", [_row(m, "BOTH", True, 10, 1.0, 1.0) for m in range(2)])
+    (run / "fig3.png").write_bytes(b"png")
+    text = "<!-- results:begin docs/results/tiny -->\n<!-- results:end -->\n"
+    assert "](docs/results/tiny/fig3.png)" in claims.render_readme(text, str(tmp_path))
+    assert "](tiny/fig3.png)" in claims.render_readme(text, str(tmp_path), link_from=str(tmp_path / "docs" / "results"))
+
+
+def test_claims_and_sweep_do_not_import_each_other():
+    import ast
+
+    def imported(module: str) -> set[str]:
+        with open(os.path.join(ROOT, "experiments", f"{module}.py")) as fh:
+            tree = ast.parse(fh.read())
+        return {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module} | {
+            a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+
+    assert "experiments.claims" not in imported("sweep")
+    assert "experiments.sweep" in imported("claims")  # one way only: claims renders the sweep's sections
+
+
+def test_every_generated_section_of_the_docs_agrees_with_the_committed_files():
+    files = claims.doc_files(ROOT)
+    rel = {os.path.relpath(f, ROOT).replace(os.sep, "/") for f in files}
+    assert {"README.md", "docs/planner.md", "docs/benchmarks.md", "docs/heads.md", "docs/results/README.md",
+            "ldh_jax/pretrained/CARD.md"} <= rel
+    marked = []
+    for path in files:
+        with open(path, encoding="utf-8") as fh:
+            marked += claims.SECTION.findall(fh.read())
+    assert {m[1] for m in marked} == set(claims.KINDS), "the docs lost a kind of generated section"
+    for _, kind, source, _, _ in marked:  # a JSON kind names its file, ratios a folder of JSONs, heads nothing
+        if kind == "heads":
+            assert not source
+        elif kind == "ratios":
+            assert any(f.endswith(".json") for f in os.listdir(os.path.join(ROOT, source))), source
+        elif kind in ("bench", "plain", *claims.JSON_SECTIONS):
+            assert os.path.isfile(os.path.join(ROOT, source)), source
+        else:
+            assert os.path.isfile(os.path.join(ROOT, source, "sweep.csv" if kind == "sweep" else "results.csv")), source
+    stale = claims.regenerate(files, claims.run_claims(ROOT), ROOT, check=True)
+    assert not stale, f"{stale}: run python -m experiments.claims --docs"

@@ -69,7 +69,7 @@ def test_dagger_cli_writes_relabelled_shards_resumes_and_trains(tmp_path, capsys
     write_synthetic_shards(str(data))
     both = load_dataset([str(data), str(out / "shards")])
     assert both.size == load_dataset(str(data)).size + len(target)
-    assert steer_cli.main(["--data", str(data), str(out), "--workdir", str(tmp_path / "w"), "--epochs", "1",
+    assert steer_cli.main(["--data", str(data), str(out), "--out", str(tmp_path / "w"), "--epochs", "1",
                            "--eval-maps", "0"]) == 0
 
 

@@ -190,7 +190,7 @@ def test_plan_cli_runs_both_plus_behind_the_layer_by_default(both_plus, maps, tm
     assert plan.main([*files, "--variant", "BOTH+", "--max-iterations", "300", "--capacity", "8192", "--batch", "1",
                       "--time-limit", "0", "--out", str(out), "--no-progress"]) == 0
     settings = json.loads((out / "settings.json").read_text())
-    assert (settings["steer_safety"], settings["variant"], settings["extend_steps"]) == ("on", "BOTH+", 0)
+    assert (settings["safety"], settings["variant"], settings["extend_steps"]) == ("on", "BOTH+", 0)
     rows = {r["map"]: r for r in read_results(str(out / "results.csv"))}
     for r in both_plus:  # the same plans as the library call in a batch of 3
         assert (int(rows[r.name]["iterations"]), int(rows[r.name]["nodes"])) == (r.iterations, r.nodes)

@@ -1,4 +1,4 @@
-"""The README's heads section is the committed files' report (experiments.heads_report)."""
+"""The heads section of docs/heads.md and the CARD is the committed files' report (experiments.heads_report)."""
 
 from __future__ import annotations
 
@@ -12,17 +12,17 @@ from ldh_jax.core.errors import InputError
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def test_readme_heads_section_matches_the_committed_files(monkeypatch):
+def test_docs_heads_section_matches_the_committed_files(monkeypatch):
     monkeypatch.chdir(ROOT)  # the report names the files by the paths it is given
     body = heads_report.report("docs/results/heads", "docs/results/closed_loop")
-    with open("README.md") as fh:
-        readme = fh.read()
-    assert heads_report.replace_section(readme, body) == readme, "run python -m experiments.heads_report --readme README.md"
+    with open(os.path.join("docs", "heads.md")) as fh:
+        doc = fh.read()
+    assert heads_report.replace_section(doc, body) == doc, "run python -m experiments.claims --docs"
     with open(os.path.join("docs", "results", "heads", "heads.md")) as fh:
         assert fh.read() == body
     with open(os.path.join("ldh_jax", "pretrained", "CARD.md")) as fh:
         card = fh.read()
-    assert heads_report.replace_section(card, body) == card, "regenerate with --card ldh_jax/pretrained/CARD.md"
+    assert heads_report.replace_section(card, body) == card, "run python -m experiments.claims --docs"
 
 
 def test_missing_file_is_one_line_naming_it(tmp_path):

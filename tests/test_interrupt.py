@@ -53,7 +53,7 @@ def _check_nothing_partial(workdir: str) -> list[int]:
 def test_sigint_mid_training_leaves_whole_files_and_a_rerun_resumes(tmp_path):
     data, work = tmp_path / "data", tmp_path / "w"
     write_synthetic_shards(str(data), maps=2, per_map=40)
-    cmd = [sys.executable, "-m", "train.steer", "--data", str(data), "--workdir", str(work),
+    cmd = [sys.executable, "-m", "train.steer", "--data", str(data), "--out", str(work),
            "--epochs", str(EPOCHS), "--eval-maps", "0"]
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

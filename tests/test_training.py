@@ -53,7 +53,7 @@ TINY = TrainConfig(batch_size=64, epochs=4, plateau_patience=1)
 
 def test_one_epoch_smoke_through_the_cli(shards, tmp_path):
     w = tmp_path / "w"
-    assert steer_cli.main(["--data", shards, "--workdir", str(w), "--epochs", "1", "--eval-maps", "0"]) == 0
+    assert steer_cli.main(["--data", shards, "--out", str(w), "--epochs", "1", "--eval-maps", "0"]) == 0
     rows = [json.loads(line) for line in open(w / "metrics.jsonl")]
     assert len(rows) == 1 and np.isfinite(rows[0]["val_loss"])
     assert (w / "loss.png").stat().st_size > 0
@@ -104,12 +104,12 @@ def test_model_that_does_not_fit_the_data(shards, tmp_path):
 
 
 def test_missing_and_corrupt_shards(tmp_path, capsys):
-    assert steer_cli.main(["--data", str(tmp_path / "none"), "--workdir", str(tmp_path / "w")]) == 2
+    assert steer_cli.main(["--data", str(tmp_path / "none"), "--out", str(tmp_path / "w")]) == 2
     assert "no data shards" in capsys.readouterr().err
     bad = tmp_path / "bad"
     bad.mkdir()
     (bad / "x.npz").write_bytes(b"PK\x03\x04 not really a zip")
-    assert steer_cli.main(["--data", str(bad), "--workdir", str(tmp_path / "w")]) == 2
+    assert steer_cli.main(["--data", str(bad), "--out", str(tmp_path / "w")]) == 2
     assert "corrupt" in capsys.readouterr().err
 
 

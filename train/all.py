@@ -35,13 +35,13 @@ from train.rollout import EVAL_SEED, format_eval
 from train.trainer import CONFIGS
 
 
-def run_data(out: str, robots, densities, maps: int, seed: int, workers: int) -> str:
+def run_data(out: str, robots, densities, maps: int, seed: int, workers: int, progress: bool = True) -> str:
     try:
         from train import data as data_mod
     except ImportError as err:
         raise InputError(None, "train.data", f"the expert data pipeline is not available ({err}); pass --data DIR") from None
     argv = ["--robots", *map(str, robots), "--density", *map(str, densities), "--maps", str(maps),
-            "--out", out, "--seed", str(seed), "--workers", str(workers)]
+            "--out", out, "--seed", str(seed), "--workers", str(workers)] + ([] if progress else ["--no-progress"])
     rc = data_mod.main(argv)
     if rc:
         raise InputError(out, None, f"train.data exited with status {rc}")
@@ -50,7 +50,7 @@ def run_data(out: str, robots, densities, maps: int, seed: int, workers: int) ->
 
 def run_all(out: str, *, data: str | None, robots, densities, maps: int, config: str, seed: int, workers: int,
             eval_maps: int, distance_maps: int, heldout_maps: int, epochs: int | None, export: str | None,
-            dagger_rounds: int = 0, dagger_maps: int = 250) -> dict:
+            dagger_rounds: int = 0, dagger_maps: int = 250, progress: bool = True) -> dict:
     from train.distance import train_distance
     from train.rollout import run_files
     from train.steer import train_steer
@@ -61,12 +61,12 @@ def run_all(out: str, *, data: str | None, robots, densities, maps: int, config:
     over = {} if epochs is None else {"epochs": epochs}
     timings = {}
     t = time.perf_counter()
-    data_dir = data or run_data(os.path.join(out, "data"), robots, densities, maps, seed, workers)
+    data_dir = data or run_data(os.path.join(out, "data"), robots, densities, maps, seed, workers, progress)
     timings["data"] = time.perf_counter() - t
 
     t = time.perf_counter()
     steer_w = os.path.join(out, "steer")
-    steer = train_steer(data_dir, steer_w, config, seed, eval_maps=eval_maps, **over)
+    steer = train_steer(data_dir, steer_w, config, seed, eval_maps=eval_maps, progress=progress, **over)
     timings["steer"] = time.perf_counter() - t
 
     dirs = [data_dir]
@@ -76,10 +76,10 @@ def run_all(out: str, *, data: str | None, robots, densities, maps: int, config:
         t = time.perf_counter()
         dag = os.path.join(out, f"dagger{r}")
         build_dagger(steer_w, dag, DaggerConfig(robots=tuple(robots), densities=tuple(densities), maps=dagger_maps,
-                                                seed=DaggerConfig.seed + r - 1), workers)
+                                                seed=DaggerConfig.seed + r - 1), workers, progress)
         dirs.append(os.path.join(dag, "shards"))
         steer_w = os.path.join(out, f"steer{r}")
-        steer = train_steer(dirs, steer_w, config, seed, eval_maps=eval_maps, **over)
+        steer = train_steer(dirs, steer_w, config, seed, eval_maps=eval_maps, progress=progress, **over)
         timings[f"dagger{r}"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -98,7 +98,7 @@ def run_all(out: str, *, data: str | None, robots, densities, maps: int, config:
     t = time.perf_counter()
     configs = tuple((n, d) for n in robots for d in densities)
     dist = train_distance(steer_w, os.path.join(out, "distance"), config, seed, maps=distance_maps,
-                          heldout_maps=heldout_maps, configs=configs, **over)
+                          heldout_maps=heldout_maps, configs=configs, progress=progress, **over)
     timings["distance"] = time.perf_counter() - t
 
     summary = {
@@ -161,7 +161,7 @@ def card_text(steer: dict, dist: dict, models: dict | None = None) -> str:
     lines = [
         "# Shipped heads: steer and distance (Deep Sets, Flax NNX)",
         "",
-        f"Loaded by `ldh_jax.learned.checkpoints.load_default_heads()`. Architecture: {arch}",
+        f"Loaded by `ldh_jax.load_default_heads()`. Architecture: {arch}",
         "(Ψ reads both set encodings, the goal part and the robot's own velocity), ReLU, masked sums over",
         "≤ 6 neighbours (relative state) and ≤ 6 obstacles (box centre relative to the robot, and half-size;",
         "walls as zero-size boxes at their closest points), r_sense 3 m.",
@@ -193,7 +193,7 @@ def card_text(steer: dict, dist: dict, models: dict | None = None) -> str:
     ]
     if dist.get("safety"):
         lines.append("- The steer rollouts ran behind the safety layer (`ldh_jax.learned.safety`), as H_s does in the planner"
-                     " with `--steer-safety on`.")
+                     " with `--safety on`.")
     if "spearman" in dist:
         lines.append(f"- Spearman rank correlation on {dist['heldout_points']} held-out rollout points:"
                      f" {dist['spearman']:.3f}.")
@@ -205,9 +205,9 @@ def card_text(steer: dict, dist: dict, models: dict | None = None) -> str:
         "",
         "## Data, training and closed-loop results",
         "",
-        "How the heads were made and what they do alone, generated by `python -m experiments.heads_report --readme",
-        "README.md --card ldh_jax/pretrained/CARD.md` from `docs/results/heads/` and `docs/results/closed_loop/`",
-        "(commands in the README, \"Expert, data and learned heads\"):",
+        "How the heads were made and what they do alone, generated by `python -m experiments.claims --docs` from",
+        "`docs/results/heads/` and `docs/results/closed_loop/` (the expert, the data, the training and the commands:",
+        "[`docs/heads.md`](../../docs/heads.md)):",
         "",
         "<!-- heads:begin -->",
         "<!-- heads:end -->",
@@ -222,7 +222,7 @@ def _summary(workdir: str) -> dict:
 @cli_main()
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.all", description=__doc__.split("\n")[0])
-    ap.add_argument("--out", required=True, help="output folder of every stage (resumable)")
+    ap.add_argument("--out", metavar="DIR", required=True, help="output folder of every stage (resumable)")
     ap.add_argument("--data", default=None, help="existing expert shards (skips the data stage)")
     ap.add_argument("--robots", type=int, nargs="+", default=[4, 8], help="robot counts of the data")
     ap.add_argument("--density", type=float, nargs="+", default=[0.1, 0.2], help="obstacle densities of the data")
@@ -240,6 +240,7 @@ def main(argv=None) -> int:
     ap.add_argument("--export", default=None, help="write the heads and CARD.md here (e.g. ldh_jax/pretrained)")
     ap.add_argument("--export-only", nargs=2, metavar=("STEER_W", "DISTANCE_W"), default=None,
                     help="only export two finished workdirs (train.steer / train.distance) to --export")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = ap.parse_args(argv)
     if args.export_only:
         if not args.export:
@@ -251,7 +252,8 @@ def main(argv=None) -> int:
     s = run_all(args.out, data=args.data, robots=args.robots, densities=args.density, maps=args.maps,
                 config=args.config, seed=args.seed, workers=args.workers, eval_maps=args.eval_maps,
                 distance_maps=args.distance_maps, heldout_maps=args.heldout_maps, epochs=args.epochs,
-                export=args.export, dagger_rounds=args.dagger_rounds, dagger_maps=args.dagger_maps)
+                export=args.export, dagger_rounds=args.dagger_rounds, dagger_maps=args.dagger_maps,
+                progress=not args.no_progress)
     st, di = s["steer"], s["distance"]
     print(f"steer: {st['points']} points, val MSE {st['best_val_loss']:.4g}")
     if "closed_loop" in st:

@@ -174,7 +174,7 @@ def build_dagger(steer: str, out_dir: str, cfg: DaggerConfig, workers: int = 1, 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.dagger", description=__doc__.split("\n")[0])
     ap.add_argument("--steer", required=True, help="steer workdir or checkpoint whose states are labelled")
-    ap.add_argument("--out", required=True, help="output folder of the relabelled shards")
+    ap.add_argument("--out", metavar="DIR", required=True, help="output folder of the relabelled shards")
     ap.add_argument("--robots", type=int, nargs="+", default=list(DaggerConfig.robots),
                     help="robot counts of the rollout maps")
     ap.add_argument("--density", type=float, nargs="+", default=list(DaggerConfig.densities),
@@ -184,7 +184,8 @@ def main(argv=None) -> int:
                     help="visited states per rollout at uniform steps")
     ap.add_argument("--end-states", type=int, default=DaggerConfig.end_states,
                     help="visited states per rollout 0.5-4 s before its end")
-    ap.add_argument("--safety", action="store_true", help="roll the policy out with the safety layer")
+    ap.add_argument("--safety", default="off", choices=("on", "off"),
+                    help="roll the policy out behind the safety layer (off: the raw head, whose failures DAgger relabels)")
     ap.add_argument("--only-failed", action="store_true",
                     help="label only failed rollouts (the states where the policy stalls or is about to crash)")
     ap.add_argument("--before-end", type=float, nargs=2, default=list(DaggerConfig.before_end), metavar=("LO", "HI"),
@@ -201,7 +202,7 @@ def main(argv=None) -> int:
         raise InputError(None, "--workers", f"must be >= 0, got {args.workers}")
     cfg = DaggerConfig(robots=tuple(args.robots), densities=tuple(args.density), maps=args.maps,
                        seed=args.seed, uniform_states=args.uniform_states, end_states=args.end_states,
-                       safety=args.safety, only_failed=args.only_failed, before_end=tuple(args.before_end))
+                       safety=args.safety == "on", only_failed=args.only_failed, before_end=tuple(args.before_end))
     if not 0 <= cfg.before_end[0] <= cfg.before_end[1]:
         raise InputError(None, "--before-end", f"need 0 <= LO <= HI, got {list(cfg.before_end)}")
     manifest = build_dagger(args.steer, args.out, cfg, args.workers, progress=not args.no_progress)

@@ -3,9 +3,10 @@
 ``python -m train.data --robots 4 8 16 --density 0.1 0.2 --maps N --out DIR --seed 0
 --workers W --shard i/n`` generates N paper maps per (robots, density) configuration, runs
 the expert on them in W worker processes (spawn start method: JAX does not survive a fork
-after it has initialised), samples every robot's state and acceleration every 0.5 s,
-computes the observations with the shared :mod:`ldh_jax.observation` module (vmapped JAX)
-and writes one shard of ``maps_per_shard`` maps at a time with :mod:`train.shards`.
+after it has initialised), samples every robot's state and acceleration every
+``--sample-period`` seconds (default 0.1 s, the closed loop's step), computes the
+observations with the shared :mod:`ldh_jax.learned.observation` module (vmapped JAX) and writes
+one shard of ``maps_per_shard`` maps at a time with :mod:`train.shards`.
 
 Resumable: a shard that exists is complete (atomic writes) and is skipped on a rerun.
 ``--shard i/n`` keeps every n-th shard, so a cluster array job can split the work.
@@ -31,12 +32,12 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from ldh_jax.errors import InputError, cli_main
+from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.expert import ExpertConfig, solve_expert
-from ldh_jax.fileio import atomic_write_text
+from ldh_jax.core.fileio import atomic_write_text
 from ldh_jax.generate import generate_maps
-from ldh_jax.observation import Observation, ObservationConfig, observe
-from ldh_jax.problem import Instance, to_problem
+from ldh_jax.learned.observation import Observation, ObservationConfig, observe
+from ldh_jax.instances.problem import Instance, to_problem
 from train.shards import list_shards, write_shard
 
 SETTINGS_FILE = "settings.json"
@@ -432,7 +433,7 @@ def main(argv=None) -> int:
     ap.add_argument("--density", type=float, nargs="+", default=list(DataConfig.densities),
                     help="obstacle densities of the maps")
     ap.add_argument("--maps", type=int, default=DataConfig.maps, help="maps per (robots, density)")
-    ap.add_argument("--out", required=True, help="output folder of the shards (resumable)")
+    ap.add_argument("--out", metavar="DIR", required=True, help="output folder of the shards (resumable)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the maps")
     ap.add_argument("--workers", type=int, default=1, help="expert worker processes (0: in this process)")
     ap.add_argument("--shard", default="0/1", help="i/n: this job's share of the shards")

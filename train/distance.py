@@ -1,6 +1,6 @@
 """Train the distance head on cost-to-go labels from closed-loop steer rollouts.
 
-``python -m train.distance --steer W --workdir W2 [--maps M] [--config small|paper]``
+``python -m train.distance --steer W --out W2 [--maps M] [--config small|paper]``
 
 1. Roll out the trained steer policy alone on generated training maps (batched in JAX,
    :mod:`ldh_jax.learned.policy`).
@@ -206,7 +206,7 @@ def train_distance(steer: str, workdir: str, config: str = "small", seed: int = 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.distance", description="Train the distance head.")
     ap.add_argument("--steer", required=True, help="steer workdir or checkpoint")
-    ap.add_argument("--workdir", required=True, help="training folder (checkpoints, metrics; a rerun resumes)")
+    ap.add_argument("--out", required=True, metavar="DIR", help="training folder (checkpoints, metrics; a rerun resumes)")
     ap.add_argument("--config", default="small", choices=sorted(CONFIGS), help="model and training preset")
     ap.add_argument("--seed", type=int, default=0, help="training-map seed and training seed")
     ap.add_argument("--maps", type=int, default=200, help="training maps per (robots, density)")
@@ -216,12 +216,15 @@ def main(argv=None) -> int:
                     help="robot counts of the rollout maps")
     ap.add_argument("--density", type=float, nargs="+", default=sorted({d for _, d in EVAL_CONFIGS}),
                     help="obstacle densities of the rollout maps")
-    ap.add_argument("--safety", action="store_true", help="roll the steer policy out behind the safety layer")
+    ap.add_argument("--safety", default="off", choices=("on", "off"),
+                    help="roll the steer policy out behind the safety layer, as H_s runs in the planner with --safety on")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = ap.parse_args(argv)
     over = {} if args.epochs is None else {"epochs": args.epochs}
     configs = tuple((n, d) for n in args.robots for d in args.density)
-    s = train_distance(args.steer, args.workdir, args.config, args.seed, maps=args.maps,
-                       heldout_maps=args.heldout_maps, configs=configs, safety=args.safety, **over)
+    s = train_distance(args.steer, args.out, args.config, args.seed, maps=args.maps,
+                       heldout_maps=args.heldout_maps, configs=configs, safety=args.safety == "on",
+                       progress=not args.no_progress, **over)
     ok = sum(v["success"] for v in s["train_rollouts"].values())
     tot = sum(v["maps"] for v in s["train_rollouts"].values())
     arr = sum(v.get("robots_arrived", 0) for v in s["train_rollouts"].values())

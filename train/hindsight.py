@@ -20,7 +20,7 @@ carry the source point's weight.
 
 One output shard per input shard (atomic writes): a rerun skips finished shards, so an
 interrupted run resumes. ``OUT/manifest.json`` records the settings and counts. Train on
-both folders: ``python -m train.steer --data DIR DIR2 --workdir W``.
+both folders: ``python -m train.steer --data DIR DIR2 --out W``.
 """
 
 from __future__ import annotations
@@ -120,7 +120,7 @@ def relabel_shard(path: str, out_path: str, taus, fraction: float, seed: int) ->
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.hindsight", description=__doc__.split("\n")[0])
     ap.add_argument("--data", required=True, help="expert data folder (train.data output)")
-    ap.add_argument("--out", required=True, help="output folder of the hindsight shards")
+    ap.add_argument("--out", metavar="DIR", required=True, help="output folder of the hindsight shards")
     ap.add_argument("--tau", type=float, nargs="+", default=[0.2, 0.4, 0.6],
                     help="seconds ahead (multiples of the data's sample period)")
     ap.add_argument("--fraction", type=float, default=0.3, help="share of the pairs of each tau kept")

@@ -113,7 +113,7 @@ def format_eval(table: dict) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.rollout", description="Closed-loop steer-policy rollouts.")
     ap.add_argument("maps", nargs="+", help="instance files")
-    ap.add_argument("--out", required=True, help="output folder (solutions, results.csv)")
+    ap.add_argument("--out", metavar="DIR", required=True, help="output folder (solutions, results.csv)")
     ap.add_argument("--steer", default=None, help="steer checkpoint or workdir (default: the shipped head)")
     ap.add_argument("--dt", type=float, default=RolloutConfig.dt, help="control period [s]")
     ap.add_argument("--max-steps", type=int, default=RolloutConfig.max_steps, help="steps before a rollout times out")

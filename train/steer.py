@@ -1,8 +1,8 @@
 """Train the steer head on expert shards, then evaluate it in closed loop.
 
-``python -m train.steer --data DIR --workdir W [--config small|paper] [--seed S]``
+``python -m train.steer --data DIR --out W [--config small|paper] [--seed S]``
 
-Resumable: rerunning with the same workdir continues from the latest checkpoint. The
+Resumable: rerunning with the same --out folder continues from the latest checkpoint. The
 closed-loop evaluation (policy alone, held-out generated maps, 4 and 8 robots at density
 0.1 and 0.2) is written to ``W/eval.json`` and printed as a table.
 """
@@ -68,13 +68,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.steer", description="Train the steer head (Deep Sets).")
     ap.add_argument("--data", required=True, nargs="+",
                     help="directories of expert shards (train.data, train.dagger), trained on together")
-    ap.add_argument("--workdir", required=True, help="training folder (checkpoints, metrics; a rerun resumes)")
+    ap.add_argument("--out", required=True, metavar="DIR", help="training folder (checkpoints, metrics; a rerun resumes)")
     ap.add_argument("--config", default="small", choices=sorted(CONFIGS), help="model and training preset")
     ap.add_argument("--seed", type=int, default=0, help="initialization and shuffling seed")
     ap.add_argument("--epochs", type=int, default=None, help="override the config's epoch count")
     ap.add_argument("--eval-maps", type=int, default=20, help="held-out maps per (robots, density); 0 skips")
     ap.add_argument("--latent", type=int, default=None, help="width of the set encodings (default 16)")
     ap.add_argument("--hidden", type=int, default=None, help="width of every hidden layer (default 64)")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = ap.parse_args(argv)
     over = {} if args.epochs is None else {"epochs": args.epochs}
     model = {}
@@ -82,7 +83,8 @@ def main(argv=None) -> int:
         model["latent"] = args.latent
     if args.hidden is not None:
         model.update(phi_hidden=(args.hidden,), rho_hidden=(args.hidden,), psi_hidden=(args.hidden,))
-    s = train_steer(args.data, args.workdir, args.config, args.seed, eval_maps=args.eval_maps, model=model, **over)
+    s = train_steer(args.data, args.out, args.config, args.seed, eval_maps=args.eval_maps, model=model,
+                    progress=not args.no_progress, **over)
     print(f"steer: {s['points']} points, best val loss {s['best_val_loss']:.4g} at epoch {s['best_epoch']},"
           f" {s['train_seconds_total']:.0f} s of training")
     if "closed_loop" in s:

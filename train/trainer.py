@@ -267,12 +267,12 @@ def _restore(mngr, step: int, template: dict, meta: dict, source: str) -> dict:
     for key in ("model_config", "obs_config"):
         if saved[key] != meta[key]:
             raise InputError(source, key, f"the checkpoint was made with {saved[key]}, this run uses {meta[key]};"
-                                          " use a fresh --workdir")
+                                          " use a fresh --out folder")
     # Only the epoch count may change on resume (to train on for longer).
     strip = lambda c: {k: v for k, v in (c or {}).items() if k not in ("epochs", "score_weight")}  # noqa: E731
     if strip(saved["info"].get("train_config")) != strip(meta["info"]["train_config"]):
         raise InputError(source, "train_config", f"the checkpoint was made with {saved['info'].get('train_config')};"
-                                                 " use a fresh --workdir for another training config")
+                                                 " use a fresh --out folder for another training config")
     abstract = jax.eval_shape(lambda: template)
     train_part = {k: abstract[k] for k in ("opt", "plateau", "epoch")}
     try:

@@ -396,7 +396,7 @@ def main(argv=None) -> int:
     ap.add_argument("maps", nargs="+", help="instance files (db-CBS YAML)")
     ap.add_argument("--planner", choices=sorted(PLANNERS), default="rrt", help="OMPL planner")
     ap.add_argument("--time-limit", type=float, default=30.0, help="seconds per map (default 30)")
-    ap.add_argument("--out", required=True, help="output directory")
+    ap.add_argument("--out", metavar="DIR", required=True, help="output directory")
     ap.add_argument("--seed", type=int, default=0, help="OMPL's RNG seed")
     ap.add_argument("--workers", type=int, default=None, help="parallel worker processes (default: one per core)")
     args = ap.parse_args(argv)

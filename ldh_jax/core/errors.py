@@ -110,9 +110,13 @@ def cli_main(*extra: type[BaseException]) -> Callable[[Callable[..., int]], Call
                 exit_now(status)
             return status
 
+        setattr(run, cli_main.MARK, True)
         return run
 
     return wrap
+
+
+cli_main.MARK = "__ldh_jax_cli_main__"  # set on every wrapped main (tests/test_cli_help.py checks it)
 
 
 def exit_now(status: int) -> None:

@@ -1,0 +1,109 @@
+"""The README's first plan, timed twice: with an empty compilation cache, then with the one the first run filled.
+
+``python -m experiments.bench_first_plan --out docs/results/first_plan``
+
+Runs the README's first-plan command (:data:`COMMAND`, one example map with the shipped
+heads) in a fresh process, from the repository's root, into a new folder, with
+``LDH_JAX_COMPILE_CACHE`` pointing at a new, empty folder: that run compiles every kernel,
+as a newcomer's first run does. Then runs it once more, into another new folder, with the
+cache the first run filled. Writes ``OUT/timing.json``: the command, each run's wall clock
+(process start to exit) with its compilation seconds and whether it solved the map, and the
+machine (CPU count, platform, Python and JAX versions, the load average at the start: other work
+on the machine slows both runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from importlib import metadata
+
+from ldh_jax.core.errors import InputError, cli_main
+from ldh_jax.core.fileio import atomic_write_json
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the README's commands run from here
+# The README's first plan; DIR is the output folder, a new one for each run (a rerun into a folder resumes).
+COMMAND = ("python -m ldh_jax.plan examples/swap2_double_integrator.yaml --variant BOTH --time-limit 10"
+           " --out DIR")
+RUNS = ("first", "second")
+
+
+def machine() -> dict:
+    """The facts of this machine that the timing depends on."""
+    return {"cpu_count": os.cpu_count(), "platform": platform.platform(), "machine": platform.machine(),
+            "python": platform.python_version(), "jax": metadata.version("jax"), "jaxlib": metadata.version("jaxlib"),
+            "load_average": os.getloadavg()[0]}
+
+
+def _argv(out: str) -> list[str]:
+    words = COMMAND.split()
+    assert words[:2] == ["python", "-m"] and words[-1] == "DIR"
+    return [sys.executable, *words[1:-1], out]
+
+
+def _outcome(results_csv: str) -> dict:
+    with open(results_csv) as fh:
+        row = next(csv.DictReader(fh))
+    return {"solved": row["success"] == "1", "iterations": int(row["iterations"]),
+            "compile_s": float(row["compile_seconds"] or 0.0)}
+
+
+def run(out: str) -> dict:
+    cache = tempfile.mkdtemp(prefix="ldh_jax_first_plan_cache_")
+    work = tempfile.mkdtemp(prefix="ldh_jax_first_plan_")
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["LDH_JAX_COMPILE_CACHE"] = cache
+    timing = {"command": COMMAND, "machine": machine(), "runs": {}}
+    try:
+        for name in RUNS:
+            folder = os.path.join(work, name)
+            t0 = time.perf_counter()
+            done = subprocess.run(_argv(folder), cwd=ROOT, env=env, capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+            if done.returncode != 0:
+                raise RuntimeError(f"the {name} run failed ({done.returncode}): {done.stderr.strip()[-500:]}")
+            timing["runs"][name] = {"wall_s": wall, **_outcome(os.path.join(folder, "results.csv"))}
+            print(f"{name} run: {wall:.1f} s", flush=True)
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+        shutil.rmtree(work, ignore_errors=True)
+    atomic_write_json(os.path.join(out, "timing.json"), timing)
+    return timing
+
+
+def first_plan_markdown(timing: dict) -> str:
+    """The README lines of a ``timing.json``: both runs' wall clocks, on the machine it names."""
+    m, runs = timing["machine"], timing["runs"]
+    solved = lambda r: "solved" if r["solved"] else "not solved"  # noqa: E731
+    lines = [f"Measured on {m['machine']}, {m['cpu_count']} cores, jax {m['jax']}, load average"
+             f" {m['load_average']:.1f} at the start (`python -m experiments.bench_first_plan --out"
+             " docs/results/first_plan`), from process start to exit:", "",
+             "| run | wall clock [s] | compiling [s] | map |", "|---|---|---|---|"]
+    labels = {"first": "first (empty compilation cache)", "second": "second (the cache the first filled)"}
+    for name, label in labels.items():
+        r = runs[name]
+        lines.append(f"| {label} | {r['wall_s']:.0f} | {r['compile_s']:.0f} | {solved(r)} |")
+    return "\n".join(lines) + "\n"
+
+
+@cli_main()
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m experiments.bench_first_plan", description=__doc__.split("\n")[0])
+    ap.add_argument("--out", required=True, metavar="DIR", help="folder for timing.json (e.g. docs/results/first_plan)")
+    a = ap.parse_args(argv)
+    if os.path.exists(a.out) and not os.path.isdir(a.out):
+        raise InputError(None, "--out", f"{a.out} is not a folder")
+    run(a.out)
+    print(f"wrote {os.path.join(a.out, 'timing.json')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
