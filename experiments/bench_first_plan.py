@@ -18,21 +18,18 @@ import argparse
 import csv
 import os
 import platform
-import shutil
-import subprocess
 import sys
-import tempfile
-import time
 from importlib import metadata
 
 from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.core.fileio import atomic_write_json
 
+from experiments.cold_warm import cold_and_warm
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the README's commands run from here
 # The README's first plan; DIR is the output folder, a new one for each run (a rerun into a folder resumes).
 COMMAND = ("python -m ldh_jax.plan examples/swap2_double_integrator.yaml --variant BOTH --time-limit 10"
            " --out DIR")
-RUNS = ("first", "second")
 
 
 def machine() -> dict:
@@ -56,24 +53,12 @@ def _outcome(results_csv: str) -> dict:
 
 
 def run(out: str) -> dict:
-    cache = tempfile.mkdtemp(prefix="ldh_jax_first_plan_cache_")
-    work = tempfile.mkdtemp(prefix="ldh_jax_first_plan_")
-    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
-    env["LDH_JAX_COMPILE_CACHE"] = cache
-    timing = {"command": COMMAND, "machine": machine(), "runs": {}}
-    try:
-        for name in RUNS:
-            folder = os.path.join(work, name)
-            t0 = time.perf_counter()
-            done = subprocess.run(_argv(folder), cwd=ROOT, env=env, capture_output=True, text=True)
-            wall = time.perf_counter() - t0
-            if done.returncode != 0:
-                raise RuntimeError(f"the {name} run failed ({done.returncode}): {done.stderr.strip()[-500:]}")
-            timing["runs"][name] = {"wall_s": wall, **_outcome(os.path.join(folder, "results.csv"))}
-            print(f"{name} run: {wall:.1f} s", flush=True)
-    finally:
-        shutil.rmtree(cache, ignore_errors=True)
-        shutil.rmtree(work, ignore_errors=True)
+    def measure(name: str, folder: str, wall: float) -> dict:
+        print(f"{name} run: {wall:.1f} s", flush=True)
+        return {"wall_s": wall, **_outcome(os.path.join(folder, "results.csv"))}
+
+    timing = {"command": COMMAND, "machine": machine(),
+              "runs": cold_and_warm(_argv, measure, cwd=ROOT, prefix="ldh_jax_first_plan_")}
     atomic_write_json(os.path.join(out, "timing.json"), timing)
     return timing
 

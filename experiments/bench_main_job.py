@@ -18,16 +18,14 @@ import csv
 import os
 import platform
 import shutil
-import subprocess
 import sys
-import tempfile
-import time
 
 from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.core.fileio import atomic_write_json
 
+from experiments.cold_warm import cold_and_warm
+
 COMMAND = [sys.executable, "-m", "experiments.evaluate", "--no-progress"]
-RUNS = ("first", "second")
 
 
 def cell_compile_seconds(results_csv: str) -> dict[str, float]:
@@ -44,30 +42,19 @@ def cell_compile_seconds(results_csv: str) -> dict[str, float]:
 
 
 def run(out: str, extra: list[str]) -> dict:
-    cache = tempfile.mkdtemp(prefix="ldh_jax_main_job_cache_")
-    work = tempfile.mkdtemp(prefix="ldh_jax_main_job_")
-    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
-    env["LDH_JAX_COMPILE_CACHE"] = cache
+    def measure(name: str, folder: str, wall: float) -> dict:
+        cells = cell_compile_seconds(os.path.join(folder, "results.csv"))
+        print(f"{name} run: {wall:.1f} s, {sum(cells.values()):.1f} s of it compiling", flush=True)
+        target = os.path.join(out, name)
+        os.makedirs(target, exist_ok=True)
+        for f in ("results.csv", "summary.md"):
+            shutil.copyfile(os.path.join(folder, f), os.path.join(target, f))
+        return {"wall_s": wall, "compile_s": sum(cells.values()), "cells": cells}
+
     timing = {"command": "python -m experiments.evaluate " + " ".join(["--out", "DIR", *extra]),
-              "machine": f"{platform.machine()}, {os.cpu_count()} cores", "runs": {}}
-    try:
-        for name in RUNS:
-            folder = os.path.join(work, name)
-            t0 = time.perf_counter()
-            done = subprocess.run([*COMMAND, "--out", folder, *extra], env=env, capture_output=True, text=True)
-            wall = time.perf_counter() - t0
-            if done.returncode != 0:
-                raise RuntimeError(f"the {name} run failed ({done.returncode}): {done.stderr.strip()[-500:]}")
-            cells = cell_compile_seconds(os.path.join(folder, "results.csv"))
-            timing["runs"][name] = {"wall_s": wall, "compile_s": sum(cells.values()), "cells": cells}
-            print(f"{name} run: {wall:.1f} s, {sum(cells.values()):.1f} s of it compiling", flush=True)
-            target = os.path.join(out, name)
-            os.makedirs(target, exist_ok=True)
-            for f in ("results.csv", "summary.md"):
-                shutil.copyfile(os.path.join(folder, f), os.path.join(target, f))
-    finally:
-        shutil.rmtree(cache, ignore_errors=True)
-        shutil.rmtree(work, ignore_errors=True)
+              "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+              "runs": cold_and_warm(lambda folder: [*COMMAND, "--out", folder, *extra], measure,
+                                    prefix="ldh_jax_main_job_")}
     atomic_write_json(os.path.join(out, "timing.json"), timing)
     return timing
 

@@ -100,7 +100,8 @@ def merged_summary(rows: Sequence[dict], summaries: Sequence[dict]) -> dict:
 
 @cli_main()
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m ldh_jax.merge", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m ldh_jax.merge",
+                                 description="Join the parts that the hosts of a multi-host run wrote.")
     ap.add_argument("dirs", nargs="+", help="output folders of ldh_jax.plan runs")
     ap.add_argument("--out", metavar="DIR", default=None, help="join every folder's parts into this one")
     args = ap.parse_args(argv)

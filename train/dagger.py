@@ -48,7 +48,7 @@ from ldh_jax.core.fileio import atomic_write_text
 from ldh_jax.generate import generate_maps
 from ldh_jax.learned.checkpoints import load_head
 from ldh_jax.instances.problem import Instance
-from ldh_jax.learned.policy import RolloutConfig, RolloutResult, rollout_in_batches
+from ldh_jax.learned.policy import RolloutConfig, add_outcomes, outcome_counts, rollout_in_batches
 from ldh_jax.learned.safety import SafetyConfig
 from train.data import (DataConfig, ShardSpec, aggregate, config_tag, guard_settings, list_shards, read_stats,
                         report, write_expert_shards)
@@ -97,14 +97,11 @@ def policy_instances(policy, maps: list[Instance], cfg: DaggerConfig, rcfg: Roll
     """Instances that start where the policy went; returns them and rollout counts."""
     rng = np.random.default_rng([seed, 29])
     out: list[Instance] = []
-    counts = {"maps": len(maps), "success": 0, "collision": 0, "timeout": 0}
+    counts = outcome_counts(len(maps))
     for _, chunk, _, res in rollout_in_batches(policy, maps, rcfg, cfg.rollout_batch):
         states = np.asarray(res.states, np.float64)[: len(chunk)]
         steps = np.asarray(res.num_steps)[: len(chunk)]
-        reason = np.asarray(res.reason)[: len(chunk)]
-        counts["success"] += int(np.sum(np.asarray(res.success)[: len(chunk)]))
-        counts["collision"] += int(np.sum(reason == RolloutResult.COLLISION))
-        counts["timeout"] += int(np.sum(reason == RolloutResult.TIMEOUT))
+        add_outcomes(counts, res, len(chunk))
         failed = ~np.asarray(res.success)[: len(chunk)]
         for m, (inst, ks) in enumerate(zip(chunk, start_steps(steps, rcfg.dt, cfg, rng))):
             if cfg.only_failed and not failed[m]:

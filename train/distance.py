@@ -40,7 +40,7 @@ from ldh_jax.generate import generate_maps
 from ldh_jax.learned.checkpoints import load_head
 from ldh_jax.learned.models import config_for
 from ldh_jax.learned.observation import Observation, ObservationConfig, observe
-from ldh_jax.learned.policy import RolloutConfig, RolloutResult, cost_to_go, rollout_in_batches
+from ldh_jax.learned.policy import RolloutConfig, add_outcomes, cost_to_go, outcome_counts, rollout_in_batches
 from ldh_jax.learned.safety import SafetyConfig
 from train.rollout import EVAL_CONFIGS, EVAL_SEED
 from train.shards import list_shards, read_shard, write_shard
@@ -93,13 +93,10 @@ def rollout_points(policy, maps, cfg: RolloutConfig, batch: int = 128):
     """
     stride = max(1, int(round(SAMPLE_PERIOD / cfg.dt)))
     obs_parts, tgt_parts, id_parts = [], [], []
-    counts = {"maps": len(maps), "success": 0, "collision": 0, "timeout": 0, "robot_runs": 0, "robots_arrived": 0}
+    counts = {**outcome_counts(len(maps)), "robot_runs": 0, "robots_arrived": 0}
     for start, chunk, probs, res in rollout_in_batches(policy, maps, cfg, batch):
         obs, ctg, keep = _label(res.states, res.controls, res.num_steps, cfg.obs, cfg.dt, stride, probs)
-        reason = np.asarray(res.reason)[: len(chunk)]
-        counts["success"] += int(np.sum(np.asarray(res.success)[: len(chunk)]))
-        counts["collision"] += int(np.sum(reason == RolloutResult.COLLISION))
-        counts["timeout"] += int(np.sum(reason == RolloutResult.TIMEOUT))
+        add_outcomes(counts, res, len(chunk))
         rows = np.asarray(keep)[: len(chunk)]  # [b, J+N, N]
         counts["robot_runs"] += len(chunk) * probs.num_robots
         counts["robots_arrived"] += int(np.sum(np.any(rows, axis=1)))

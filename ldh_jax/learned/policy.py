@@ -26,6 +26,7 @@ from typing import ClassVar, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from ldh_jax.core.distributed import local_mesh, over_maps, pad_batch, padded_size, shard_batch
@@ -198,3 +199,16 @@ def rollout_in_batches(policy: SteerFn, maps: list, cfg: RolloutConfig = Rollout
         chunk = maps[first:first + batch]
         probs = stack_problems(chunk + [chunk[-1]] * (size - len(chunk)), cap)
         yield first, chunk, probs, fn(probs)
+
+
+def outcome_counts(maps: int) -> dict:
+    """Rollout counts of ``maps`` maps, filled by :func:`add_outcomes`: {"maps", "success", "collision", "timeout"}."""
+    return {"maps": maps, "success": 0, "collision": 0, "timeout": 0}
+
+
+def add_outcomes(counts: dict, res: RolloutResult, n: int) -> None:
+    """Add the outcomes of the first ``n`` rollouts of a batch (the rest is padding) to ``counts``."""
+    reason = np.asarray(res.reason)[:n]
+    counts["success"] += int(np.sum(np.asarray(res.success)[:n]))
+    counts["collision"] += int(np.sum(reason == RolloutResult.COLLISION))
+    counts["timeout"] += int(np.sum(reason == RolloutResult.TIMEOUT))
