@@ -91,10 +91,10 @@ def test_help_exits_0_and_every_flag_is_explained(module, monkeypatch, capsys):
 
 
 def _seed_defaults() -> set[int]:
-    from ldh_jax.generate import EVAL_SEED
+    from ldh_jax.generate import EVAL_SEED, VALIDATION_SEED
     from train.dagger import DaggerConfig
 
-    return {0, EVAL_SEED, DaggerConfig.seed}
+    return {0, EVAL_SEED, VALIDATION_SEED, DaggerConfig.seed}
 
 
 @pytest.mark.parametrize("module", entry_points())
