@@ -17,7 +17,9 @@ file, and the links the text holds are relative to the file it lives in. The kin
 
 * ``results``, ``claims``, ``paper`` (a committed run folder): its summary table; the claims
   and every comparison; the claims alone;
-* ``policy`` (a run folder with POLICY cells): the planner beside the policy alone;
+* ``policy`` (a run folder with POLICY cells, or several joined by ``+``): the planner beside the policy alone;
+* ``expert`` (``train.expert``'s results.csv): the keep rate per configuration and the drop reasons;
+* ``table`` (a markdown file a command wrote, such as ``experiments.closed_loop``'s): the file as it is;
 * ``sweep`` (a committed β sweep): :func:`experiments.sweep.markdown_grid`;
 * ``bench``, ``plain``, ``ratios`` (a guided or plain benchmark JSON, a folder of guided
   ones): :mod:`experiments.bench_report`;
@@ -80,7 +82,7 @@ PAPER = {
 }
 
 KINDS = ("results", "claims", "paper", "policy", "sweep", "bench", "plain", "ratios", "extend", "compile", "mainjob",
-         "firstplan", "heads")
+         "firstplan", "heads", "table", "expert")
 # Groups: 1 the begin line, 2 the kind, 3 its source (none for heads), 4 the old text, 5 the end line.
 SECTION = re.compile(r"(<!-- (" + "|".join(KINDS) + r"):begin(?: (\S+))? -->\n)(.*?)(<!-- \2:end -->)", re.S)
 # The heads' report reads these folders (relative to the repository) and names them in its text.
@@ -311,10 +313,18 @@ def render_readme(text: str, root: str, link_from: Optional[str] = None) -> str:
             render = getattr(importlib.import_module(module), name)
             with open(path) as fh:
                 return render(json.load(fh))
-        if kind == "policy":  # a run folder with POLICY cells: the planner beside the policy alone
+        if kind == "expert":  # train.expert's results.csv: kept maps per configuration and the drop reasons
+            from experiments.report import expert_table
+
+            return expert_table(read_results(path))
+        if kind == "table":  # a markdown table a command wrote (e.g. experiments.closed_loop's), as it is
+            with open(path) as fh:
+                return fh.read()
+        if kind == "policy":  # run folders (joined by +) with POLICY cells: the planner beside the policy alone
             from experiments.report import policy_table
 
-            return policy_table(read_results(os.path.join(path, "results.csv")))
+            return policy_table([row for folder in source.split("+")
+                                 for row in read_results(os.path.join(root, folder, "results.csv"))])
         if source not in cache:
             cache[source] = sections(path, link_from=link_from)
         return cache[source][kind]

@@ -134,3 +134,21 @@ def policy_table(rows) -> str:
             cells_.append("–" if s is None else f"{s['solved']}/{s['maps']} ({s['time'][0]:.2g} s)")
         lines.append(f"| {cfg} | " + " | ".join(cells_) + " |")
     return "\n".join(lines) + "\n"
+
+
+def expert_table(rows) -> str:
+    """The expert's keep rate per configuration of ``train.expert``'s rows, with the reasons of what it dropped."""
+    by: dict[str, list[dict]] = {}
+    for r in rows:
+        by.setdefault("_".join(r["map"].split("_")[:2]), []).append(r)  # n16_d20_s7919_free_0012 -> n16_d20
+    lines = ["| config | maps | kept | dropped because |", "|---|---|---|---|"]
+    for cfg in sorted(by, key=lambda c: (int(c[1:].split("_")[0]), c)):
+        group = by[cfg]
+        kept = sum(r["status"] == "kept" for r in group)
+        reasons = {}
+        for r in group:
+            if r["status"] != "kept":
+                reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
+        why = ", ".join(f"{k} ×{v}" for k, v in sorted(reasons.items())) or "–"
+        lines.append(f"| {cfg} | {len(group)} | {kept} ({100 * kept / len(group):.0f}%) | {why} |")
+    return "\n".join(lines) + "\n"

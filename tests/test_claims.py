@@ -120,8 +120,10 @@ def test_every_generated_section_of_the_docs_agrees_with_the_committed_files():
             assert not source
         elif kind == "ratios":
             assert any(f.endswith(".json") for f in os.listdir(os.path.join(ROOT, source))), source
-        elif kind in ("bench", "plain", *claims.JSON_SECTIONS):
+        elif kind in ("bench", "plain", "expert", "table", *claims.JSON_SECTIONS):  # a file
             assert os.path.isfile(os.path.join(ROOT, source)), source
+        elif kind == "policy":  # run folders joined by +
+            assert all(os.path.isfile(os.path.join(ROOT, f, "results.csv")) for f in source.split("+")), source
         else:
             assert os.path.isfile(os.path.join(ROOT, source, "sweep.csv" if kind == "sweep" else "results.csv")), source
     stale = claims.regenerate(files, claims.run_claims(ROOT), ROOT, check=True)

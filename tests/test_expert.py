@@ -6,8 +6,8 @@ from ldh_jax.expert import ExpertConfig, solve_expert
 from ldh_jax.expert.cbs import Constraints, bfs_distances, cbs, find_conflicts, path_moves, space_time_astar
 from ldh_jax.expert.roadmap import build_roadmap, segment_segment_closest
 from ldh_jax.generate import generate_maps
-from ldh_jax.problem import Instance
-from ldh_jax.validate import validate
+from ldh_jax.instances.problem import Instance
+from ldh_jax.exact.validator import validate
 
 R = 0.125
 D_SAFE = 2 * R + 0.06

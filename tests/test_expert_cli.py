@@ -5,10 +5,10 @@ import os
 import numpy as np
 
 from ldh_jax.generate import generate_maps
-from ldh_jax.problem import load_instance, save_instance
-from ldh_jax.results import read_results
-from ldh_jax.solution import load_solution
-from ldh_jax.validate import validate
+from ldh_jax.instances.problem import load_instance, save_instance
+from ldh_jax.instances.results import read_results
+from ldh_jax.instances.solution import load_solution
+from ldh_jax.exact.validator import validate
 from train import expert
 
 
@@ -35,3 +35,21 @@ def test_cli_bad_input_is_one_line_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "bad.yaml" in err and "start" in err
     assert expert.main([str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_cli_rerun_resumes_and_keeps_map_order(tmp_path, capsys):
+    insts = generate_maps(2, 0.1, 2, seed=5)
+    maps = tmp_path / "maps"
+    os.makedirs(maps)
+    for inst in insts:
+        save_instance(inst, maps / f"{inst.name}.yaml")
+    out = tmp_path / "out"
+    assert expert.main([str(maps / f"{insts[1].name}.yaml"), "--out", str(out), "--no-progress"]) == 0
+    first = read_results(out / "results.csv")
+    assert expert.main([str(maps), "--out", str(out), "--no-progress"]) == 0
+    rows = read_results(out / "results.csv")
+    assert [r["map"] for r in rows] == [inst.name for inst in insts]
+    assert rows[1] == first[0]  # not solved again
+    assert rows[0]["status"] == "kept" and "kept 2/2" in capsys.readouterr().out
+    assert expert.main([str(maps), "--out", str(out), "--no-progress", "--step-time", "2.0"]) == 2  # other settings
+    assert "step_time" in capsys.readouterr().err

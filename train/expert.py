@@ -2,7 +2,8 @@
 
 ``python -m train.expert MAPS... --out DIR`` (files, or folders of ``*.yaml``) writes
 ``DIR/solutions/<map>.yaml`` for every kept map (validated, foundation solution format)
-and ``DIR/results.csv`` (kept/dropped and why, retries, cost, duration, seconds).
+and ``DIR/results.csv`` (kept/dropped and why, retries, cost, duration, seconds). A rerun
+into the same DIR (same settings) solves only the maps it has no row for yet.
 Bad input: one line naming the file and field, exit code 2.
 """
 
@@ -17,11 +18,12 @@ import sys
 
 from tqdm import tqdm
 
-from ldh_jax.errors import InputError, cli_main
+from ldh_jax.core.errors import InputError, cli_main
+from ldh_jax.core.fileio import deferred_interrupt
 from ldh_jax.expert import ExpertConfig, ExpertResult, solve_expert
-from ldh_jax.problem import Instance, load_instance
-from ldh_jax.results import write_results
-from ldh_jax.solution import save_solution
+from ldh_jax.instances.problem import Instance, load_instance
+from ldh_jax.instances.results import guard_settings, read_results, write_results
+from ldh_jax.instances.solution import save_solution
 
 
 def expand_paths(paths: list[str]) -> list[str]:
@@ -47,19 +49,36 @@ def result_row(inst: Instance, res: ExpertResult, solution_path: str) -> dict:
     }
 
 
+def _typed(row: dict) -> dict:
+    """A row read back from results.csv, with the types :func:`result_row` gives."""
+    return {**row, "success": row["success"] == "1", "wall_time": float(row["wall_time"]),
+            "retries": int(row["retries"] or 0)}
+
+
 def run_expert(instances: list[Instance], out_dir: str, config: ExpertConfig, progress: bool = True) -> list[dict]:
-    """Solve every instance; write solutions and results.csv under ``out_dir``; return the rows."""
-    rows = []
-    bar = tqdm(instances, desc="expert", unit="map", disable=not progress)
+    """Solve every instance; write solutions and results.csv under ``out_dir``; return the rows.
+
+    A rerun into the same folder resumes: maps that already have a row in its results.csv
+    are not solved again (a row is written as soon as its map is done, after its solution).
+    The rows stay in the order of ``instances``.
+    """
+    path = os.path.join(out_dir, "results.csv")
+    order = {inst.name: k for k, inst in enumerate(instances)}
+    rows = [_typed(r) for r in read_results(path) if r["map"] in order] if os.path.exists(path) else []
+    done = {r["map"] for r in rows}
+    todo = [inst for inst in instances if inst.name not in done]
+    bar = tqdm(todo, desc="expert", unit="map", disable=not progress, total=len(instances), initial=len(done))
     for inst in bar:
         res = solve_expert(inst, config)
         rel = ""
-        if res.kept:
-            rel = os.path.join("solutions", inst.name + ".yaml")
-            save_solution(res.solution, os.path.join(out_dir, rel))
-        rows.append(result_row(inst, res, rel))
+        with deferred_interrupt():  # the solution and the row that names it, both or neither
+            if res.kept:
+                rel = os.path.join("solutions", inst.name + ".yaml")
+                save_solution(res.solution, os.path.join(out_dir, rel))
+            rows.append(result_row(inst, res, rel))
+            rows.sort(key=lambda r: order[r["map"]])
+            write_results(path, rows)
         bar.set_postfix(kept=sum(r["success"] for r in rows), dropped=sum(not r["success"] for r in rows))
-        write_results(os.path.join(out_dir, "results.csv"), rows)
     return rows
 
 
@@ -79,7 +98,8 @@ def summary(rows: list[dict]) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m train.expert", description=__doc__.split("\n")[0])
     ap.add_argument("maps", nargs="+", help="instance files or folders of *.yaml")
-    ap.add_argument("--out", required=True, help="output folder (solutions, results.csv)")
+    ap.add_argument("--out", metavar="DIR", required=True,
+                    help="output folder (solutions, results.csv); a rerun into it resumes")
     ap.add_argument("--step-time", type=float, default=ExpertConfig.step_time, help="seconds per discrete step")
     ap.add_argument("--time-limit", type=float, default=ExpertConfig.cbs_time_limit, help="CBS seconds per map")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -88,6 +108,8 @@ def main(argv=None) -> int:
         raise InputError(None, "--step-time" if args.step_time <= 0 else "--time-limit", "must be positive")
     instances = [load_instance(p) for p in expand_paths(args.maps)]
     config = dataclasses.replace(ExpertConfig(), step_time=args.step_time, cbs_time_limit=args.time_limit)
+    os.makedirs(args.out, exist_ok=True)
+    guard_settings(args.out, {"step_time": args.step_time, "time_limit": args.time_limit}, "expert results")
     rows = run_expert(instances, args.out, config, progress=not args.no_progress)
     print(summary(rows))
     print(f"wrote {os.path.join(args.out, 'results.csv')}")

@@ -279,3 +279,44 @@ def cbs(
             if paths[agent] is not None:
                 open_list.append(make_node(constraints, paths))
     raise SearchFailed("cbs_exhausted")
+
+
+def prioritized(rm: Roadmap, time_limit: float = 10.0, orders: int = 16, seed: int = 0,
+                max_time: int | None = None) -> list[list[int]]:
+    """Conflict-free node paths [N][T_i + 1] by prioritized planning, the fallback where CBS gives up.
+
+    The robots are planned one at a time, each by space-time A* barred from every move that
+    conflicts with a move of a robot planned before it (those stay parked at their goals
+    once there). It is incomplete, as a robot may find its way cut by one planned earlier,
+    but its cost grows with the robots, not with the conflict tree that makes CBS time out on
+    crowded maps. Orders tried: the farthest robot first, then random ones (``seed``).
+
+    Raises:
+      SearchFailed: ``unreachable``, ``prioritized_timeout`` or ``prioritized_failed``.
+    """
+    t0 = time.perf_counter()
+    n = len(rm.start_nodes)
+    hs = [bfs_distances(rm, int(g)) for g in rm.goal_nodes]
+    dist = np.array([h[s] for h, s in zip(hs, rm.start_nodes)])
+    if not np.all(np.isfinite(dist)):
+        raise SearchFailed("unreachable")
+    if max_time is None:
+        max_time = int(3 * dist.max() + 4 * n + 20)
+    rng = np.random.default_rng(seed)
+    for k in range(orders):
+        if time.perf_counter() - t0 > time_limit:
+            raise SearchFailed("prioritized_timeout")
+        order = np.argsort(-dist, kind="stable") if k == 0 else rng.permutation(n)
+        banned: set = set()  # (move, t) taken by a robot planned earlier, or conflicting with one
+        paths: list = [None] * n
+        for i in order:
+            path = space_time_astar(rm, int(rm.start_nodes[i]), int(rm.goal_nodes[i]), hs[i],
+                                    Constraints(move=frozenset(banned)), None, max_time)
+            if path is None:
+                break
+            paths[i] = path
+            for t, m in enumerate(path_moves(rm, path, max_time + 1)):
+                banned.update((int(c), t) for c in rm.conflicting(int(m)))
+        else:
+            return paths
+    raise SearchFailed("prioritized_failed")

@@ -8,10 +8,16 @@ lie in its *safe corridor* C_ik, a convex polygon that contains its discrete seg
   the two robots' step-k segments (normal along their closest points; the two half-planes
   are r_i + r_j apart, which the conflict distance d_safe > 2r leaves room for);
 * for every box near the segment, the half-plane beyond it by r (the normal is the best of
-  the closest-point direction and the four face normals, offset by the box's support
-  function, so it is exact whatever the approximation of the direction);
+  the sampled closest-point direction and the four face normals, or the exact closest-point
+  direction where those leave less than ``eps``, offset by the box's support function, so
+  it is exact whatever the approximation of the direction);
 * the segment's bounding box grown by ``slack`` and shrunk to the walls by r; boxes and
   robots that cannot reach that bounding box are left out.
+
+Every half-plane and wall keeps a clearance ``eps`` beyond r where the segment leaves that
+much room, and half the room where it does not (:func:`keep_clear`): a start placed 2 cm
+from a box, or two segments that CBS kept d_safe < 2r + 2 eps apart, still get a corridor
+whenever the segments themselves clear by r (the cell-centre maps always leave eps).
 
 Positions are linear in time between Euler nodes, so nodes inside convex corridors keep
 the whole motion inside them: discs clear the boxes, the walls and each other exactly.
@@ -35,16 +41,17 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from ldh_jax import reference
-from ldh_jax.expert.roadmap import segment_segment_closest
-from ldh_jax.problem import Instance
+from ldh_jax.exact import reference
+from ldh_jax.expert.roadmap import segment_box_closest, segment_segment_closest
+from ldh_jax.instances.problem import Instance
 
 
 @dataclasses.dataclass(frozen=True)
 class RefineConfig:
     dt: float = 0.1  # Euler step [s], fixed for the whole trajectory
     slack: float = 0.5  # corridor bounding box grows this much around each segment [m]
-    eps: float = 0.05  # clearance kept inside every corridor half-plane, to boxes, walls and robots [m]
+    eps: float = 0.05  # clearance kept inside every corridor half-plane, to boxes, walls and robots, where it fits [m]
+    min_room: float = 0.0  # eps is kept where it leaves the robot this much room to move in, else half the room [m]
     polygon_sides: int = 16  # sides of the inscribed polygons for the norm bounds
     bound_shrink: float = 1e-3  # relative tightening of the v/a polygons
     osqp_eps: float = 1e-3  # OSQP absolute and relative tolerance (polished; validation decides)
@@ -61,6 +68,18 @@ def _boxes(a0: np.ndarray, a1: np.ndarray, slack: float) -> tuple[np.ndarray, np
     return np.minimum(a0, a1) - slack, np.maximum(a0, a1) + slack
 
 
+def keep_clear(room: np.ndarray, eps: float, min_room: float = 0.0) -> np.ndarray:
+    """Clearance a corridor keeps where a segment has ``room`` [m] to a box, a wall or a robot.
+
+    The full ``eps`` where that leaves the robot at least ``min_room`` to move in; elsewhere
+    (a start 2 cm from a box, two robots' segments closer than 2 r + 2 eps) half the room,
+    so that the robot has the other half. With ``min_room`` = 0 a corridor keeps eps
+    wherever it fits, however little room is left (the cell-centre maps always fit it).
+    """
+    room = np.asarray(room, float)
+    return np.where(room >= eps + min_room, eps, 0.5 * np.maximum(room, 0.0))
+
+
 def corridors(seg0: np.ndarray, seg1: np.ndarray, inst: Instance, cfg: RefineConfig):
     """Safe corridors of N robots over K steps.
 
@@ -75,8 +94,10 @@ def corridors(seg0: np.ndarray, seg1: np.ndarray, inst: Instance, cfg: RefineCon
     n, k, _ = seg0.shape
     r = inst.radius
     lo, hi = _boxes(seg0, seg1, cfg.slack)
-    lo = np.maximum(lo, inst.workspace_min + r[:, None, None] + cfg.eps)
-    hi = np.minimum(hi, inst.workspace_max - r[:, None, None] - cfg.eps)
+    near_lo = np.minimum(seg0, seg1) - (inst.workspace_min + r[:, None, None])  # room to the walls [N, K, 2]
+    near_hi = (inst.workspace_max - r[:, None, None]) - np.maximum(seg0, seg1)
+    lo = np.maximum(lo, inst.workspace_min + r[:, None, None] + keep_clear(near_lo, cfg.eps, cfg.min_room))
+    hi = np.minimum(hi, inst.workspace_max - r[:, None, None] - keep_clear(near_hi, cfg.eps, cfg.min_room))
     normals = [[[] for _ in range(k)] for _ in range(n)]
     bounds = [[[] for _ in range(k)] for _ in range(n)]
 
@@ -92,9 +113,10 @@ def corridors(seg0: np.ndarray, seg1: np.ndarray, inst: Instance, cfg: RefineCon
             nrm = (pb - pa) / d[:, None]  # from i towards j
             hi_i = np.maximum(np.sum(nrm * seg0[i, near], -1), np.sum(nrm * seg1[i, near], -1))
             lo_j = np.minimum(np.sum(nrm * seg0[j, near], -1), np.sum(nrm * seg1[j, near], -1))
-            room = 0.5 * (lo_j - hi_i - r[i] - r[j]) - cfg.eps
+            room = 0.5 * (lo_j - hi_i - r[i] - r[j])
             if np.any(room < 0):
                 raise RefineFailed("corridor_overlap")
+            room = room - keep_clear(room, cfg.eps, cfg.min_room)
             for q, kk in enumerate(near):
                 normals[i][kk].append(nrm[q])
                 bounds[i][kk].append(hi_i[q] + room[q])
@@ -118,18 +140,26 @@ def corridors(seg0: np.ndarray, seg1: np.ndarray, inst: Instance, cfg: RefineCon
             c = np.arange(len(kk))
             direction = cp[c, best] - pts[c, best]
             direction /= np.maximum(np.linalg.norm(direction, axis=-1, keepdims=True), 1e-12)
-            cand = np.concatenate([direction[:, None], np.broadcast_to(axes, (len(kk), 4, 2))], axis=1)  # [C, 5, 2]
+            # The sixth normal is the exact closest-point direction, the best separator there is;
+            # it is used only where the first five leave less than eps.
+            q_seg, q_box, gap_exact = segment_box_closest(a0, a1, blo[mm], bhi[mm])
+            exact = np.where(gap_exact[:, None] > 0, (q_box - q_seg) / np.maximum(gap_exact, 1e-12)[:, None], direction)
+            cand = np.concatenate([direction[:, None], np.broadcast_to(axes, (len(kk), 4, 2)), exact[:, None]],
+                                  axis=1)  # [C, 6, 2]
             # Support of the box in direction -n: min over the box of n . y.
             corner = np.where(cand > 0, blo[mm][:, None], bhi[mm][:, None])
-            support = np.sum(cand * corner, axis=-1) - r[i] - cfg.eps  # [C, 5]
+            support = np.sum(cand * corner, axis=-1) - r[i]  # [C, 6]
             reach = np.maximum(np.sum(cand * a0[:, None], -1), np.sum(cand * a1[:, None], -1))
             margin = support - reach
-            pick = np.argmax(margin, axis=1)
-            if np.any(margin[c, pick] < 0):
+            pick = np.argmax(margin[:, :5], axis=1)
+            pick = np.where(margin[c, pick] >= cfg.eps + cfg.min_room, pick, np.argmax(margin, axis=1))
+            margin = margin[c, pick]
+            if np.any(margin < 0):
                 raise RefineFailed("corridor_obstacle")
+            bound = support[c, pick] - keep_clear(margin, cfg.eps, cfg.min_room)
             for q in range(len(kk)):
                 normals[i][kk[q]].append(cand[q, pick[q]])
-                bounds[i][kk[q]].append(support[q, pick[q]])
+                bounds[i][kk[q]].append(bound[q])
 
     halfspaces = [[(np.asarray(normals[i][kk], float).reshape(-1, 2), np.asarray(bounds[i][kk], float))
                    for kk in range(k)] for i in range(n)]

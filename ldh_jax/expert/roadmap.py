@@ -3,7 +3,10 @@
 Nodes are grid points at spacing ``h`` (default 0.5 m, finer than the 1 m obstacle cells)
 whose disc of radius ``r + margin`` clears every box and the walls; edges join 8-connected
 neighbours whose swept disc clears every box. Starts and goals that are not grid points
-become extra nodes joined to nearby grid nodes. Boxes may have any size and position.
+become extra nodes joined to the grid nodes (and each other) within 1.5 h by straight
+segments that clear every box exactly, by r + margin or by the point's own clearance where
+it is closer (a free-placement start 2 cm from a box); one with no such edge reaches
+further out. Boxes may have any size and position.
 
 A *move* is one discrete time step of one robot: a wait ``(u, u)`` or an edge ``(u, v)``.
 Two moves taken in the same step *conflict* when their segments come closer than
@@ -20,7 +23,7 @@ import dataclasses
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ldh_jax.problem import Instance
+from ldh_jax.instances.problem import Instance
 
 WAIT = 0  # move slot of the wait move in each node's move list
 
@@ -74,6 +77,39 @@ def segment_box_clearance(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np
     return d - 0.5 * length[:, None] / (samples - 1)
 
 
+def segment_box_closest(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """Exact closest points (on the segment, on the box) and distance of segments p0->p1 and
+    axis-aligned boxes [lo, hi]; all [..., 2] (broadcast) -> [..., 2], [..., 2], [...].
+
+    Disjoint convex polygons are closest at a vertex of one of them, so the least of the
+    end points' projections onto the box and the corners' projections onto the segment is
+    exact; a segment that meets the box (slab clipping) has distance 0 (points: its first
+    point inside).
+    """
+    p0, p1, lo, hi = np.broadcast_arrays(*(np.asarray(x, float) for x in (p0, p1, lo, hi)))
+    corners = [lo, np.stack([lo[..., 0], hi[..., 1]], -1), np.stack([hi[..., 0], lo[..., 1]], -1), hi]
+    cands = [(p, np.clip(p, lo, hi)) for p in (p0, p1)]
+    cands += [(point_segment_closest(c, p0, p1)[0], c) for c in corners]
+    on_seg = np.stack([c[0] for c in cands])  # [6, ..., 2]
+    on_box = np.stack([c[1] for c in cands])
+    dist = np.linalg.norm(on_seg - on_box, axis=-1)  # [6, ...]
+    k = np.argmin(dist, axis=0)[None, ..., None]
+    q_seg = np.take_along_axis(on_seg, k, axis=0)[0]
+    q_box = np.take_along_axis(on_box, k, axis=0)[0]
+    d = p1 - p0
+    moving = d != 0.0
+    safe = np.where(moving, d, 1.0)
+    t_lo, t_hi = (lo - p0) / safe, (hi - p0) / safe
+    inside = (p0 >= lo) & (p0 <= hi)
+    enter = np.where(moving, np.minimum(t_lo, t_hi), np.where(inside, -np.inf, np.inf)).max(axis=-1)
+    leave = np.where(moving, np.maximum(t_lo, t_hi), np.where(inside, np.inf, -np.inf)).min(axis=-1)
+    meets = np.maximum(enter, 0.0) <= np.minimum(leave, 1.0)
+    first = p0 + np.clip(enter, 0.0, 1.0)[..., None] * d
+    q_seg = np.where(meets[..., None], first, q_seg)
+    q_box = np.where(meets[..., None], first, q_box)
+    return q_seg, q_box, np.where(meets, 0.0, np.min(dist, axis=0))
+
+
 @dataclasses.dataclass(frozen=True)
 class Roadmap:
     """Roadmap and move table of one instance. ``V`` nodes, ``E`` moves (waits included)."""
@@ -104,12 +140,14 @@ class Roadmap:
         return self.conflict_keys[pos] == keys
 
 
-def build_roadmap(inst: Instance, spacing: float = 0.5, margin: float = 0.02, d_safe: float = 0.31) -> Roadmap:
+def build_roadmap(inst: Instance, spacing: float = 0.5, margin: float = 0.02, d_safe: float = 0.31,
+                  reach: int = 3) -> Roadmap:
     """Grid roadmap for ``inst`` (see the module docstring).
 
     Args:
       spacing: grid step h [m]. margin: extra clearance of nodes and edges beyond the
         largest robot radius [m]. d_safe: move-conflict distance [m], must exceed 2 r_max.
+      reach: a start or goal without a clear edge within 1.5 h looks up to (reach + 0.5) h away.
     Raises:
       ValueError: when a start or goal cannot be joined to the roadmap.
     """
@@ -148,14 +186,36 @@ def build_roadmap(inst: Instance, spacing: float = 0.5, margin: float = 0.02, d_
     n = inst.num_robots
     num_grid = int(np.sum(node_ok(grid)))
 
-    # Edges: grid 8-neighbours, plus extra nodes to grid nodes (and each other) within 1.5 h.
+    # Edges: grid 8-neighbours, tested against r + margin with the sampled lower bound.
     tree = cKDTree(positions)
     pairs = np.array(sorted(tree.query_pairs(spacing * np.sqrt(2) * 1.01)), dtype=int).reshape(-1, 2)
-    extra = np.arange(num_grid, len(positions))
-    if len(extra):
-        more = [(int(e), int(j)) for e in extra for j in tree.query_ball_point(positions[e], 1.5 * spacing) if j != e]
-        pairs = np.unique(np.sort(np.concatenate([pairs, np.array(more, int).reshape(-1, 2)]), axis=1), axis=0)
+    pairs = pairs[(pairs[:, 0] < num_grid) & (pairs[:, 1] < num_grid)]
     pairs = pairs[edge_ok(positions[pairs[:, 0]], positions[pairs[:, 1]])] if len(pairs) else pairs
+    # Start and goal nodes ("extra") join the grid nodes and each other within 1.5 h, with an
+    # exact clearance test: the sampled bound loses up to a few cm next to the point itself,
+    # which cut off free-placement starts 2 cm clear of a box. A point closer to a box than
+    # r + margin keeps its own clearance along its edges (it cannot have more). An extra
+    # node without an edge to a grid node reaches out further, one h at a time.
+    extra = np.arange(num_grid, len(positions))
+    own = np.full(len(positions), np.inf)
+    if len(lo) and len(extra):
+        own[extra] = np.min(segment_box_closest(positions[extra, None], positions[extra, None], lo, hi)[2], axis=1)
+    linked = np.zeros(len(positions), bool)
+    more = []
+    for radius in spacing * (np.arange(reach) + 1.5):
+        todo = [int(e) for e in extra if not linked[e]]
+        if not todo:
+            break
+        cand = np.array([(e, j) for e in todo for j in tree.query_ball_point(positions[e], radius) if j != e],
+                        int).reshape(-1, 2)
+        if len(cand) and len(lo):
+            need = np.minimum(r, np.minimum(own[cand[:, 0]], own[cand[:, 1]])) - 1e-9
+            clear = segment_box_closest(positions[cand[:, 0], None], positions[cand[:, 1], None], lo, hi)[2]
+            cand = cand[np.min(clear, axis=1) >= need]
+        more.append(cand)
+        linked[cand[cand[:, 1] < num_grid, 0]] = True  # rows are (extra node, neighbour)
+    if more:
+        pairs = np.unique(np.sort(np.concatenate([pairs] + more), axis=1), axis=0)
 
     v = len(positions)
     src = np.concatenate([np.arange(v), pairs[:, 0], pairs[:, 1]])

@@ -1,9 +1,16 @@
 """The centralized expert: roadmap -> CBS -> corridor QPs -> exact validation, with retries.
 
+Where CBS finds no plan within its limits (bounds, time, nodes), prioritized planning
+(:func:`~ldh_jax.expert.cbs.prioritized`) gets ``prioritized_time_limit`` seconds more.
+
 Each discrete step becomes ``step_time`` seconds of continuous motion. When a refinement
 QP is infeasible or the validator rejects the result, the steps are stretched in time by
 ``stretch`` (slower motion is easier to fit into the same corridors) and the QP tolerance
-is tightened tenfold (down to 1e-6), up to ``max_retries`` times. A map whose plan never validates is *dropped* with the reason.
+is tightened tenfold (down to 1e-6), up to ``max_retries`` times. When no stretch
+validates, the stretches are tried again with roomier corridors: they keep the clearance
+``eps`` only where it leaves a robot ``shrunk_room`` to move in, and half the room
+elsewhere (two robots side by side on parallel diagonals, 0.354 m apart, get 2.6 cm each
+instead of 0.2 cm). A map whose plan never validates is *dropped* with the reason.
 """
 
 from __future__ import annotations
@@ -13,12 +20,12 @@ import time
 
 import numpy as np
 
-from ldh_jax.expert.cbs import SearchFailed, cbs
+from ldh_jax.exact.validator import validate
+from ldh_jax.expert.cbs import SearchFailed, cbs, prioritized
 from ldh_jax.expert.refine import RefineConfig, RefineFailed, refine
 from ldh_jax.expert.roadmap import build_roadmap
-from ldh_jax.problem import Instance
-from ldh_jax.solution import Solution
-from ldh_jax.validate import validate
+from ldh_jax.instances.problem import Instance
+from ldh_jax.instances.solution import Solution
 
 KEPT = "kept"
 DROPPED = "dropped"
@@ -32,9 +39,11 @@ class ExpertConfig:
     suboptimality: tuple[float, ...] = (1.5, 2.0, 3.0)  # focal bounds w tried in turn (1 = optimal CBS)
     cbs_time_limit: float = 20.0  # seconds of discrete search per map, shared by the bounds
     cbs_max_nodes: int = 1000  # CBS high-level expansions per bound
+    prioritized_time_limit: float = 10.0  # seconds of prioritized planning where CBS fails (0: none)
     step_time: float = 1.6  # seconds of motion per discrete step, before any stretch
     stretch: float = 1.3  # time-stretch factor per retry
     max_retries: int = 4
+    shrunk_room: float | None = 0.05  # the second pass's RefineConfig.min_room [m] (None: no second pass)
     settle_steps: int = 1  # extra wait steps at the end, room to come to rest
     per_robot_end: bool = True  # each robot's QP ends at its own arrival (then it parks), not the last robot's
     refine: RefineConfig = RefineConfig()
@@ -90,6 +99,12 @@ def solve_expert(instance: Instance, config: ExpertConfig = ExpertConfig()) -> E
             reason = e.reason
             if reason == "unreachable":
                 break
+    discrete = "cbs"
+    if paths is None and reason != "unreachable" and config.prioritized_time_limit > 0:
+        try:
+            paths, discrete = prioritized(rm, config.prioritized_time_limit), "prioritized"
+        except SearchFailed as e:
+            reason = f"{reason}+{e.reason}"
     if paths is None:
         return dropped(reason, cbs_s=time.perf_counter() - t0)
     cbs_s = time.perf_counter() - t0
@@ -97,24 +112,34 @@ def solve_expert(instance: Instance, config: ExpertConfig = ExpertConfig()) -> E
     seg0, seg1 = _segments(rm, paths, config.settle_steps)
     ends = np.array([len(p) - 1 + config.settle_steps for p in paths]) if config.per_robot_end else None
 
-    reason = ""
-    for attempt in range(config.max_retries + 1):
-        step_time = config.step_time * config.stretch**attempt
-        n_sub = max(1, int(round(step_time / config.refine.dt)))
-        rcfg = dataclasses.replace(config.refine, osqp_eps=max(1e-6, config.refine.osqp_eps * 0.1**attempt))
-        try:
-            states, actions, durations, arrivals = refine(seg0, seg1, instance, n_sub, rcfg, ends)
-        except RefineFailed as e:
-            reason = e.reason
-            if e.reason.startswith("corridor"):
-                break  # the corridors do not depend on time: stretching cannot help
-            continue
-        meta = {"planner": "expert", "variant": "EXPERT", "step_time": n_sub * config.refine.dt,
-                "dt": config.refine.dt, "retries": attempt, "makespan_steps": steps}
-        sol = Solution.from_joint(states, actions, durations, meta=meta)
-        report = validate(instance, sol)
-        if report.valid:
-            return ExpertResult(KEPT, "", attempt, sol, time.perf_counter() - t0, cbs_s, steps,
-                                tuple(int(a) for a in arrivals))
-        reason = "invalid: " + report.errors[0]
-    return dropped(reason, config.max_retries if not reason.startswith("corridor") else 0, cbs_s, steps)
+    passes = [config.refine]
+    if config.shrunk_room is not None and config.shrunk_room > config.refine.min_room:
+        passes.append(dataclasses.replace(config.refine, min_room=config.shrunk_room))
+    reason, retries = "", -1
+    for base in passes:
+        for attempt in range(config.max_retries + 1):
+            retries += 1
+            step_time = config.step_time * config.stretch**attempt
+            n_sub = max(1, int(round(step_time / base.dt)))
+            rcfg = dataclasses.replace(base, osqp_eps=max(1e-6, base.osqp_eps * 0.1**attempt))
+            try:
+                states, actions, durations, arrivals = refine(seg0, seg1, instance, n_sub, rcfg, ends)
+            except RefineFailed as e:
+                reason = e.reason
+                if e.reason.startswith("corridor"):
+                    # Segments closer than r: neither time nor the kept clearance can help.
+                    return dropped(reason, 0, cbs_s, steps)
+                continue
+            meta = {"planner": "expert", "variant": "EXPERT", "step_time": n_sub * base.dt, "dt": base.dt,
+                    "retries": retries, "makespan_steps": steps}
+            if base.min_room:
+                meta["min_room"] = base.min_room
+            if discrete != "cbs":
+                meta["discrete"] = discrete
+            sol = Solution.from_joint(states, actions, durations, meta=meta)
+            report = validate(instance, sol)
+            if report.valid:
+                return ExpertResult(KEPT, "", retries, sol, time.perf_counter() - t0, cbs_s, steps,
+                                    tuple(int(a) for a in arrivals))
+            reason = "invalid: " + report.errors[0]
+    return dropped(reason, retries, cbs_s, steps)
