@@ -24,8 +24,7 @@ def main(argv=None) -> int:
     ap.add_argument("--robots", type=int, default=16, help="robots per map")
     ap.add_argument("--density", type=float, default=0.2, help="share of obstacle cells")
     ap.add_argument("--maps", type=int, default=8, help="the first maps of --seed")
-    ap.add_argument("--seed", type=int, default=7921,
-                    help="map seed (default 7921, VALIDATION_SEED: not the held-out maps of EVAL_SEED)")
+    ap.add_argument("--seed", type=int, default=7921, help="map seed (default 7921, VALIDATION_SEED: not held out)")
     ap.add_argument("--extend-steps", type=int, default=30, help="L, toward a random target")
     ap.add_argument("--extend-goal-steps", type=int, default=800, help="L_g, toward the goal")
     ap.add_argument("--capacity", type=int, default=50_000, help="tree nodes per map")
