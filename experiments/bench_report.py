@@ -17,10 +17,12 @@ from ldh_jax.planner.heuristics import VARIANTS
 PATHS = ("scan", "ahead")  # the nearest searches the guided benchmark times (EngineConfig.nn "brute" and "ahead")
 
 
-def path_of(row: dict) -> str:
-    """A row's nearest search: rows written before the rename say ``new`` for the scan. Other paths of older
-    files (``old``, ``index``) measured code that is gone (docs/notes/2026-12-20-removed-search-paths.md)."""
-    return {"new": "scan"}.get(row["path"], row["path"])
+def current_rows(rows: list[dict]) -> list[dict]:
+    """The rows of the searches the planner has, their ``path`` as it is named now: files written before the
+    rename say ``new`` for the scan, and their other paths (``old``, ``index``) measured code that is gone
+    (docs/notes/2026-12-20-removed-search-paths.md)."""
+    renamed = [{**r, "path": {"new": "scan"}.get(r["path"], r["path"])} for r in rows]
+    return [r for r in renamed if r["path"] in PATHS]
 
 
 def markdown_guided(path: str) -> str:
@@ -28,15 +30,15 @@ def markdown_guided(path: str) -> str:
 
     Iterations/s are :func:`rate`'s (the median call); the nearest-search component is shown for the
     brute-force scan and the search ahead, and the rest of the step's parts (each timed as its own
-    kernel) for the search ahead. Rows of other paths are left out (:func:`path_of`).
+    kernel) for the search ahead. Rows of removed paths are left out (:func:`current_rows`).
     """
 
     with open(path) as fh:
         result = json.load(fh)
-    rows = [r for r in result.get("guided", []) if path_of(r) in PATHS]
+    rows = current_rows(result.get("guided", []))
     by = {}
     for r in rows:
-        by.setdefault((r["N"], r["live"], r["B"], r["variant"]), {})[path_of(r)] = r
+        by.setdefault((r["N"], r["live"], r["B"], r["variant"]), {})[r["path"]] = r
     fmt = lambda v, spec=",.0f": "" if v is None else format(v, spec)  # noqa: E731
     ratio = lambda a, b: f"{a / b:.2f}×" if a is not None and b else ""  # noqa: E731
     parts = ("heads_ms", "edge_ms", "insert_ms")
@@ -146,9 +148,8 @@ def guided_ratios(rows: list[dict]) -> dict:
     scan; ``{variant}_N4_B{b}_{path}_1k_over_30k``: what 4 robots lose from 1k to 30k live nodes.
     """
     out = {}
-    rows = [r for r in rows if path_of(r) in PATHS]
-    pick = lambda **kw: next((r for r in rows if all((path_of(r) if k == "path" else r[k]) == v  # noqa: E731
-                                                     for k, v in kw.items())), None)
+    rows = current_rows(rows)
+    pick = lambda **kw: next((r for r in rows if all(r[k] == v for k, v in kw.items())), None)  # noqa: E731
     for b in sorted({r["B"] for r in rows}):
         scan, ahead = (pick(variant="BOTH", N=8, live=30000, B=b, path=p) for p in PATHS)
         if scan and ahead:

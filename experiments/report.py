@@ -9,7 +9,7 @@ map's own share of the machine (``map_seconds``), or ``wall_time`` for rows with
 from __future__ import annotations
 
 import math
-from collections import defaultdict
+from collections import Counter, defaultdict
 
 import numpy as np
 
@@ -117,6 +117,11 @@ def bar_charts(rows, path: str, title: str = "") -> None:
     save_figure(fig, path)
 
 
+def config_order(cfg: str) -> tuple:
+    """Configurations by robot count, then by name: ``n4_d10``, ``n4_d10_free``, ``n4_d20``, ..., ``n16_d10``."""
+    return int(cfg[1:].split("_")[0]), cfg
+
+
 def policy_table(rows) -> str:
     """Solved maps per configuration: the steer policy alone in closed loop beside each planner variant.
 
@@ -127,7 +132,7 @@ def policy_table(rows) -> str:
     cols = sorted({k[1:] for k in stats}, key=lambda c: (c[0] != "rollout", _order([c[1]]), c[1]))
     head = "| config | " + " | ".join(f"{v} ({p})" for p, v in cols) + " |"
     lines = [head, "|---|" + "---|" * len(cols)]
-    for cfg in sorted({k[0] for k in stats}, key=lambda c: (int(c[1:].split("_")[0]), c)):
+    for cfg in sorted({k[0] for k in stats}, key=config_order):
         cells_ = []
         for p, v in cols:
             s = stats.get((cfg, p, v))
@@ -142,13 +147,10 @@ def expert_table(rows) -> str:
     for r in rows:
         by.setdefault("_".join(r["map"].split("_")[:2]), []).append(r)  # n16_d20_s7919_free_0012 -> n16_d20
     lines = ["| config | maps | kept | dropped because |", "|---|---|---|---|"]
-    for cfg in sorted(by, key=lambda c: (int(c[1:].split("_")[0]), c)):
+    for cfg in sorted(by, key=config_order):
         group = by[cfg]
         kept = sum(r["status"] == "kept" for r in group)
-        reasons = {}
-        for r in group:
-            if r["status"] != "kept":
-                reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
+        reasons = Counter(r["reason"] for r in group if r["status"] != "kept")
         why = ", ".join(f"{k} ×{v}" for k, v in sorted(reasons.items())) or "–"
         lines.append(f"| {cfg} | {len(group)} | {kept} ({100 * kept / len(group):.0f}%) | {why} |")
     return "\n".join(lines) + "\n"

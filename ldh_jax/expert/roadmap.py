@@ -23,6 +23,7 @@ import dataclasses
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ldh_jax.exact.reference import segment_box_distance
 from ldh_jax.instances.problem import Instance
 
 WAIT = 0  # move slot of the wait move in each node's move list
@@ -79,7 +80,8 @@ def segment_box_clearance(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np
 
 def segment_box_closest(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     """Exact closest points (on the segment, on the box) and distance of segments p0->p1 and
-    axis-aligned boxes [lo, hi]; all [..., 2] (broadcast) -> [..., 2], [..., 2], [...].
+    axis-aligned boxes [lo, hi]; all [..., 2] (broadcast) -> [..., 2], [..., 2], [...]. Where only
+    the distance is needed, :func:`ldh_jax.exact.reference.segment_box_distance` gives it.
 
     Disjoint convex polygons are closest at a vertex of one of them, so the least of the
     end points' projections onto the box and the corners' projections onto the segment is
@@ -199,7 +201,7 @@ def build_roadmap(inst: Instance, spacing: float = 0.5, margin: float = 0.02, d_
     extra = np.arange(num_grid, len(positions))
     own = np.full(len(positions), np.inf)
     if len(lo) and len(extra):
-        own[extra] = np.min(segment_box_closest(positions[extra, None], positions[extra, None], lo, hi)[2], axis=1)
+        own[extra] = np.min(segment_box_distance(positions[extra, None], positions[extra, None], lo, hi), axis=1)
     linked = np.zeros(len(positions), bool)
     more = []
     for radius in spacing * (np.arange(reach) + 1.5):
@@ -210,7 +212,7 @@ def build_roadmap(inst: Instance, spacing: float = 0.5, margin: float = 0.02, d_
                         int).reshape(-1, 2)
         if len(cand) and len(lo):
             need = np.minimum(r, np.minimum(own[cand[:, 0]], own[cand[:, 1]])) - 1e-9
-            clear = segment_box_closest(positions[cand[:, 0], None], positions[cand[:, 1], None], lo, hi)[2]
+            clear = segment_box_distance(positions[cand[:, 0], None], positions[cand[:, 1], None], lo, hi)
             cand = cand[np.min(clear, axis=1) >= need]
         more.append(cand)
         linked[cand[cand[:, 1] < num_grid, 0]] = True  # rows are (extra node, neighbour)

@@ -156,8 +156,9 @@ def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k:
     """Alg. 1 (2), the metric part: the nearest live node and (k given) the k nearest.
 
     Scans slots [0, prefix) under ``state_distance + lambda_t |t - t_rand|``; ties go to
-    the lowest slot. Returns (nearest [] int, cand [k] int or None). With ``ahead`` (this step's :class:`Ahead` and its index j in it), from the list found
-    ahead and the nodes added since, or from the scan where the list is not certified.
+    the lowest slot. Returns (nearest [] int, cand [k] int or None). With ``ahead`` (this
+    step's :class:`Ahead` and its index j in it), from the list found ahead and the nodes
+    added since, or from the scan where the list is not certified.
     """
     if ahead is not None:
         look, j = ahead

@@ -38,8 +38,6 @@ AHEAD_ARRAYS = 3  # [T, capacity] float arrays the search ahead may hold at once
 class Scan:
     """The brute-force scan: nothing kept, nothing prepared, step by step."""
 
-    name = "brute"
-
     def tree_nbytes(self, num_robots: int, config: PlannerConfig) -> int:
         return 0
 
@@ -62,8 +60,6 @@ class SearchAhead:
     min_prefix: int
     rows: Optional[int]
     goal_bias: float
-
-    name = "ahead"
 
     def tree_nbytes(self, num_robots: int, config: PlannerConfig) -> int:
         return config.capacity * 4  # the kept state norms (ahead.with_norms); a goal list is k slots
