@@ -60,6 +60,15 @@ def test_dagger_cli_writes_relabelled_shards_resumes_and_trains(tmp_path, capsys
     assert dagger.main(argv) == 0  # a rerun skips the finished shard
     assert open(shards[0], "rb").read() == before
     assert "skipped" not in capsys.readouterr().err
+    # The rollout maps' placement is part of the folder's settings: free maps go to a folder of their own.
+    assert json.load(open(out / "settings.json"))["data"]["placement"] == "cells"
+    assert dagger.main(argv + ["--placement", "free"]) == 2
+    assert "placement" in capsys.readouterr().err
+    free = tmp_path / "dagger_free"
+    assert dagger.main([a if a != str(out) else str(free) for a in argv] + ["--placement", "free"]) == 0
+    assert json.load(open(free / "settings.json"))["data"]["placement"] == "free"
+    with np.load(list_shards(str(free / "shards"))[0]) as z:
+        assert not np.array_equal(z["time"], np.zeros(0))  # labels written
     # Another head on the same folder is refused, naming the settings file.
     other = save_head(tmp_path / "steer2", pd_steer_params(cfg, kp=0.5), cfg, ObservationConfig())
     assert dagger.main(argv[:1] + [str(other)] + argv[2:]) == 2

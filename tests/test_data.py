@@ -6,7 +6,7 @@ import os
 import numpy as np
 
 from train import data
-from train.shards import list_shards, load_shards
+from train.shards import list_shards, load_extras, load_shards
 
 TINY = ["--robots", "2", "--density", "0.1", "--maps", "2", "--maps-per-shard", "1", "--no-progress"]
 
@@ -52,6 +52,29 @@ def test_data_bad_input_exit_2(tmp_path, capsys):
     assert data.main(TINY + ["--workers", "0", "--maps", "1", "--out", out]) == 0
     assert data.main(TINY + ["--workers", "0", "--seed", "1", "--out", out]) == 2  # other settings, same folder
     assert "other settings" in capsys.readouterr().err
+
+
+def test_free_placement_data_come_from_the_free_maps_and_keep_their_folder(tmp_path, capsys):
+    from ldh_jax.generate import generate_maps
+
+    out = str(tmp_path / "ds")
+    assert data.main(TINY + ["--workers", "0", "--maps", "1", "--placement", "free", "--out", out]) == 0
+    with open(os.path.join(out, "settings.json")) as fh:
+        assert json.load(fh)["placement"] == "free"
+    obs, target, _ = load_shards(os.path.join(out, "shards"))
+    inst = generate_maps(2, 0.1, 1, 0, placement="free")[0]
+    assert inst.meta["placement"] == "free"
+    # Each robot's first sample (time 0, not a noisy copy) sees the free map's own goal offset.
+    ex = load_extras(os.path.join(out, "shards"), ("time", "robot", "noisy"))
+    first = (ex["time"] == 0) & (ex["noisy"] == 0)
+    offsets = np.asarray(inst.goals)[:, :2] - np.asarray(inst.starts)[:, :2]
+    assert sorted(ex["robot"][first]) == [0, 1]
+    for k in np.flatnonzero(first):
+        want = offsets[ex["robot"][k]]
+        want = want * min(1.0, 3.0 / np.linalg.norm(want))  # clipped to r_sense
+        np.testing.assert_allclose(obs.goal[k, :2], want, atol=1e-4)
+    assert data.main(TINY + ["--workers", "0", "--maps", "1", "--out", out]) == 2  # cells into a free folder
+    assert "placement" in capsys.readouterr().err
 
 
 def test_more_maps_extend_the_dataset_and_replace_a_partial_shard(tmp_path):

@@ -236,3 +236,22 @@ def test_closed_loop_table_is_resumable_and_keeps_the_controls(tmp_path, capsys)
     assert sorted((r["placement"], r["policy"], r["safety"]) for r in rows if r["placement"] == "free") == [
         ("free", "pd", "on"), ("free", "zero", "on")]
     assert len(rows) == 6 and "| placement |" in (tmp_path / "closed_loop.md").read_text()
+
+
+def test_compare_heads_rolls_each_head_out_on_the_same_maps(tmp_path, capsys):
+    from experiments import compare_heads
+    from ldh_jax.learned.checkpoints import pretrained_dir
+
+    argv = ["--out", str(tmp_path), "--maps", "2", "--robots", "2", "--density", "0.1", "--no-progress",
+            "--steer", "shipped=shipped", f"copy={pretrained_dir('steer')}"]
+    assert compare_heads.main(argv) == 0
+    rows = read_results(tmp_path / "compare.csv")
+    assert sorted((r["head"], r["placement"]) for r in rows) == [("copy", "cells"), ("copy", "free"),
+                                                                  ("shipped", "cells"), ("shipped", "free")]
+    by = {(r["head"], r["placement"]): r["success"] for r in rows}
+    assert by[("copy", "cells")] == by[("shipped", "cells")] and by[("copy", "free")] == by[("shipped", "free")]
+    md = (tmp_path / "compare.md").read_text().splitlines()
+    assert md[0].endswith("| shipped | copy |") and len(md) == 4
+    for bad in (["--steer", "noequals"], ["--steer", "a=x", "a=y"], ["--steer", "a/b=x"]):
+        assert compare_heads.main(argv[:9] + bad) == 2
+        assert capsys.readouterr().err.startswith("error: --steer")

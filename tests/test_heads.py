@@ -134,3 +134,21 @@ def test_loaded_head_is_a_split_head(steer_dir):
     np.testing.assert_allclose(fn.psi(fn.encode(obs), obs.goal, obs.velocity), fn(obs), rtol=1e-6, atol=1e-7)
     leaves = jax.tree.leaves(fn)  # the parameters are the leaves: traced, not baked into a kernel
     assert len(leaves) == len(jax.tree.leaves(params))
+
+
+def test_the_best_step_is_the_lowest_validation_loss_after_a_reopen(tmp_path):
+    # Orbax keeps the latest and the best step; the metrics that name the best must be on disk,
+    # or a reopened manager (an export, a resume, load_head) falls back to the latest step.
+    import orbax.checkpoint as ocp
+
+    from ldh_jax.learned.checkpoints import PARAMS, best_step, make_manager
+
+    d = str(tmp_path / "ckpt")
+    mngr = make_manager(d, train=False)
+    for step, loss in [(1, 3.0), (2, 1.0), (3, 2.0)]:
+        mngr.save(step, args=ocp.args.Composite(**{PARAMS: ocp.args.StandardSave({"w": np.ones(2)}),
+                                                   "meta": ocp.args.JsonSave({})}), metrics={"val_loss": loss})
+    mngr.wait_until_finished()
+    assert sorted(mngr.all_steps()) == [2, 3]
+    mngr.close()
+    assert best_step(make_manager(d, train=False, read_only=True)) == 2

@@ -190,9 +190,10 @@ def test_tiles_of_maps_of_different_sizes_in_one_batch_give_each_maps_own_answer
                 np.testing.assert_array_equal(np.asarray(s[j]), np.asarray(want_s))
 
 
-@pytest.mark.parametrize("variant, bound, rows, tile", [("BOTH", "tight", None, None), ("NONE", "tight", None, 256),
-                                                       ("BOTH", "useless", None, None), ("BOTH", "tight", 8, None),
-                                                       ("NONE", "tight", 8, None)])
+# Each case compiles kernels of its own, so NONE's two options (rows=8, tile=256) share one case:
+# under the tight bound both show. A useless bound scans every step, so it has a case of its own.
+@pytest.mark.parametrize("variant, bound, rows, tile", [("BOTH", "tight", None, None), ("NONE", "tight", 8, 256),
+                                                       ("BOTH", "useless", None, None), ("BOTH", "tight", 8, None)])
 def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, bound, rows, tile, monkeypatch):
     # nn="ahead": one pass finds the nearest nodes of 16 steps; each step adds the nodes
     # inserted since, and scans the whole tree where the list is not certified. A useless

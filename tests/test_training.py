@@ -98,6 +98,22 @@ def test_workdir_from_another_config_is_refused(shards, tmp_path):
         train(data, ModelConfig(latent=8), TrainConfig(batch_size=64, epochs=1), str(tmp_path / "w"), progress=False)
 
 
+def test_fine_tuning_starts_from_the_heads_parameters(shards, tmp_path):
+    """--init W: the head's own sizes and parameters, so the first epoch starts where it ended."""
+    data = load_dataset(shards)
+    cfg = ModelConfig(latent=8)
+    base = train(data, cfg, TINY, str(tmp_path / "base"), progress=False)
+    w = tmp_path / "tuned"
+    s = steer_cli.train_steer(shards, str(w), eval_maps=0, progress=False, init=str(tmp_path / "base"),
+                              epochs=1, batch_size=64, learning_rate=1e-4)
+    assert s["model"]["latent"] == 8 and s["init"] == str(tmp_path / "base")
+    fresh = train(data, cfg, TrainConfig(batch_size=64, epochs=1), str(tmp_path / "fresh"), progress=False)
+    assert s["best_val_loss"] < fresh.best_val_loss
+    assert s["best_val_loss"] < 1.5 * base.best_val_loss
+    assert steer_cli.main(["--data", shards, "--out", str(tmp_path / "x"), "--init", str(tmp_path / "base"),
+                           "--hidden", "32", "--eval-maps", "0"]) == 2
+
+
 def test_model_that_does_not_fit_the_data(shards, tmp_path):
     with pytest.raises(InputError, match="max_neighbors"):
         train(load_dataset(shards), ModelConfig(max_neighbors=3), TINY, str(tmp_path / "w"), progress=False)

@@ -45,7 +45,7 @@ import numpy as np
 from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.expert import ExpertConfig, RefineConfig
 from ldh_jax.core.fileio import atomic_write_text
-from ldh_jax.generate import generate_maps
+from ldh_jax.generate import PLACEMENTS, generate_maps
 from ldh_jax.learned.checkpoints import load_head
 from ldh_jax.instances.problem import Instance
 from ldh_jax.learned.policy import RolloutConfig, add_outcomes, outcome_counts, rollout_in_batches
@@ -117,6 +117,11 @@ def _settings(cfg: DaggerConfig, steer_digest: str) -> dict:
     return s
 
 
+def _fixed(settings: dict) -> dict:
+    """Folders made before placements existed rolled out on cell-centre maps."""
+    return {**settings, "data": {"placement": "cells", **settings["data"]}}
+
+
 def _digest(head) -> str:
     h = hashlib.sha256()
     for leaf in jax.tree.leaves(head.fn):
@@ -129,7 +134,7 @@ def build_dagger(steer: str, out_dir: str, cfg: DaggerConfig, workers: int = 1, 
     if head.obs_cfg != cfg.data.obs:
         cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, obs=head.obs_cfg))
     settings = _settings(cfg, _digest(head))
-    guard_settings(out_dir, settings, "DAgger data")
+    guard_settings(out_dir, settings, "DAgger data", _fixed)
     shard_dir = os.path.join(out_dir, "shards")
     existing = {os.path.splitext(os.path.basename(p))[0]: p for p in list_shards(shard_dir)}
     rcfg = RolloutConfig(obs=head.obs_cfg, safety=SafetyConfig() if cfg.safety else None)
@@ -145,7 +150,7 @@ def build_dagger(steer: str, out_dir: str, cfg: DaggerConfig, workers: int = 1, 
             # Without only_failed the start count is known before the rollouts (which are then skipped).
             if not cfg.only_failed and all(nm in existing for nm in names_for(cfg.maps * cfg.states_per_map)):
                 continue
-            maps = generate_maps(n, d, cfg.maps, cfg.seed)
+            maps = generate_maps(n, d, cfg.maps, cfg.seed, placement=cfg.data.placement)
             starts, rollouts[tag] = policy_instances(head.fn, maps, cfg, rcfg, cfg.seed)
             names = names_for(len(starts))
             for nm, a in zip(names, range(0, len(starts), per)):
@@ -188,6 +193,8 @@ def main(argv=None) -> int:
     ap.add_argument("--before-end", type=float, nargs=2, default=list(DaggerConfig.before_end), metavar=("LO", "HI"),
                     help="seconds before a rollout's end of the end states")
     ap.add_argument("--seed", type=int, default=DaggerConfig.seed, help="seed of the rollout maps")
+    ap.add_argument("--placement", default="cells", choices=PLACEMENTS,
+                    help="starts and goals of the rollout maps at cell centres or anywhere in free space")
     ap.add_argument("--workers", type=int, default=1, help="expert worker processes (0: in this process)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
@@ -200,6 +207,7 @@ def main(argv=None) -> int:
     cfg = DaggerConfig(robots=tuple(args.robots), densities=tuple(args.density), maps=args.maps,
                        seed=args.seed, uniform_states=args.uniform_states, end_states=args.end_states,
                        safety=args.safety == "on", only_failed=args.only_failed, before_end=tuple(args.before_end))
+    cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, placement=args.placement))
     if not 0 <= cfg.before_end[0] <= cfg.before_end[1]:
         raise InputError(None, "--before-end", f"need 0 <= LO <= HI, got {list(cfg.before_end)}")
     manifest = build_dagger(args.steer, args.out, cfg, args.workers, progress=not args.no_progress)

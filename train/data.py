@@ -1,7 +1,8 @@
 """Expert demonstration datasets: observation -> expert acceleration, sharded and resumable.
 
 ``python -m train.data --robots 4 8 16 --density 0.1 0.2 --maps N --out DIR --seed 0
---workers W --shard i/n`` generates N paper maps per (robots, density) configuration, runs
+--workers W --shard i/n`` generates N paper maps per (robots, density) configuration (``--placement free``: starts
+and goals anywhere in free space), runs
 the expert on them in W worker processes (spawn start method: JAX does not survive a fork
 after it has initialised), samples every robot's state and acceleration every
 ``--sample-period`` seconds (default 0.1 s, the closed loop's step), computes the
@@ -35,7 +36,7 @@ from tqdm import tqdm
 from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.expert import ExpertConfig, solve_expert
 from ldh_jax.core.fileio import atomic_write_text
-from ldh_jax.generate import generate_maps
+from ldh_jax.generate import PLACEMENTS, generate_maps
 from ldh_jax.learned.observation import Observation, ObservationConfig, observe
 from ldh_jax.instances.problem import Instance, to_problem
 from train.shards import list_shards, write_shard
@@ -49,6 +50,7 @@ class DataConfig:
     densities: tuple[float, ...] = (0.1, 0.2)
     maps: int = 10  # maps per (robots, density) configuration
     seed: int = 0
+    placement: str = "cells"  # starts and goals at cell centres or anywhere in free space (ldh_jax.generate)
     maps_per_shard: int = 25
     # Every Euler node is a sample (0.1 s): the closed loop holds each action for one 0.1 s
     # step, so each label is exactly the acceleration the policy is asked to hold.
@@ -288,7 +290,19 @@ def _settings(cfg: DataConfig) -> dict:
 
 
 def _fixed(settings: dict) -> dict:
-    return {k: v for k, v in settings.items() if k not in _EXTENDABLE}
+    # Folders made before placements existed hold cell-centre maps.
+    return {"placement": "cells", **{k: v for k, v in settings.items() if k not in _EXTENDABLE}}
+
+
+def _flat(settings: dict, prefix: str = "") -> dict:
+    """Nested settings as one level of dotted keys (data.placement), so a refusal names the field."""
+    out = {}
+    for k, v in settings.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[prefix + k] = v
+    return out
 
 
 def guard_settings(out_dir: str, settings: dict, what: str = "a dataset", fixed=lambda s: s) -> None:
@@ -300,6 +314,7 @@ def guard_settings(out_dir: str, settings: dict, what: str = "a dataset", fixed=
         with open(path) as fh:
             have = fixed(json.load(fh))
         if have != want:
+            have, want = _flat(have), _flat(want)
             diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
             raise InputError(out_dir, SETTINGS_FILE, f"holds {what} made with other settings ({', '.join(diff)});"
                              " use a new --out folder")
@@ -325,7 +340,7 @@ def _jobs(pending: list[ShardSpec], cfg: DataConfig):
     for spec in pending:
         key = (spec.robots, spec.density)
         if key not in cache:
-            cache[key] = generate_maps(spec.robots, spec.density, cfg.maps, cfg.seed)
+            cache[key] = generate_maps(spec.robots, spec.density, cfg.maps, cfg.seed, placement=cfg.placement)
         yield spec, cache[key][spec.first:spec.stop]
 
 
@@ -435,6 +450,8 @@ def main(argv=None) -> int:
     ap.add_argument("--maps", type=int, default=DataConfig.maps, help="maps per (robots, density)")
     ap.add_argument("--out", metavar="DIR", required=True, help="output folder of the shards (resumable)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the maps")
+    ap.add_argument("--placement", default=DataConfig.placement, choices=PLACEMENTS,
+                    help="starts and goals at cell centres (the paper's maps) or anywhere in free space")
     ap.add_argument("--workers", type=int, default=1, help="expert worker processes (0: in this process)")
     ap.add_argument("--shard", default="0/1", help="i/n: this job's share of the shards")
     ap.add_argument("--maps-per-shard", type=int, default=DataConfig.maps_per_shard, help="maps per shard file")
@@ -458,7 +475,7 @@ def main(argv=None) -> int:
         if value < low:
             raise InputError(None, flag, f"must be >= {low}, got {value}")
     cfg = DataConfig(robots=tuple(args.robots), densities=tuple(args.density), maps=args.maps, seed=args.seed,
-                     maps_per_shard=args.maps_per_shard, sample_period=args.sample_period,
+                     placement=args.placement, maps_per_shard=args.maps_per_shard, sample_period=args.sample_period,
                      noise_copies=args.noise_copies)
     manifest = build_dataset(args.out, cfg, args.workers, shard, progress=not args.no_progress)
     print(report(manifest))

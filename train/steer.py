@@ -15,7 +15,7 @@ import os
 import sys
 import time
 
-from ldh_jax.core.errors import cli_main
+from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.core.fileio import atomic_write_json
 from ldh_jax.learned.checkpoints import load_head
 from ldh_jax.learned.models import config_for
@@ -32,18 +32,29 @@ def _abspaths(data_dir) -> str | list[str]:
 
 def train_steer(data_dir, workdir: str, config: str = "small", seed: int = 0, *, eval_maps: int = 20,
                 stop_after: int | None = None, progress: bool = True, model: dict | None = None,
-                **overrides) -> dict:
+                init: str | None = None, **overrides) -> dict:
     """Train and evaluate; returns the summary also written to ``workdir/summary.json``.
 
     ``model`` overrides :class:`ldh_jax.learned.models.ModelConfig` fields (``latent``, ``psi_hidden``, ...).
+    ``init`` (a steer head's folder: an export or a training folder) fine-tunes that head: its
+    parameters and model configuration replace the seeded initialization and ``model``.
     """
     train_cfg = dataclasses.replace(CONFIGS[config], seed=seed, **overrides)
     data = load_dataset(data_dir)
-    model_cfg = config_for("steer", data.obs_cfg, **(model or {}))
-    res = train(data, model_cfg, train_cfg, workdir, stop_after=stop_after, progress=progress,
-                info={"data": _abspaths(data_dir), "points": data.size, "config": config})
+    info = {"data": _abspaths(data_dir), "points": data.size, "config": config}
+    start = None
+    if init is not None:
+        if model:
+            raise InputError(None, "--init", "fine-tuning keeps the head's own sizes; drop --latent/--hidden")
+        head = load_head(init, "steer", data.obs_cfg)
+        model_cfg, start = head.model_cfg, head.params
+        info["init"] = os.path.abspath(init)
+    else:
+        model_cfg = config_for("steer", data.obs_cfg, **(model or {}))
+    res = train(data, model_cfg, train_cfg, workdir, stop_after=stop_after, progress=progress, info=info,
+                start_params=start)
     summary = {
-        "kind": "steer", "config": config, "model": dataclasses.asdict(model_cfg), "seed": seed, "data": _abspaths(data_dir), "points": data.size, "n_train": res.n_train,
+        "kind": "steer", "config": config, "init": info.get("init"), "model": dataclasses.asdict(model_cfg), "seed": seed, "data": _abspaths(data_dir), "points": data.size, "n_train": res.n_train,
         "n_val": res.n_val, "split": "map" if data.group is not None else "point", "best_epoch": res.best_epoch,
         "best_val_loss": res.best_val_loss,
         "final_train_loss": res.history[-1]["train_loss"] if res.history else None,
@@ -72,19 +83,26 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default="small", choices=sorted(CONFIGS), help="model and training preset")
     ap.add_argument("--seed", type=int, default=0, help="initialization and shuffling seed")
     ap.add_argument("--epochs", type=int, default=None, help="override the config's epoch count")
+    ap.add_argument("--lr", type=float, default=None, help="override the config's learning rate")
+    ap.add_argument("--init", metavar="W", default=None,
+                    help="fine-tune this steer head (an export such as ldh_jax/pretrained/steer, or a training folder)")
     ap.add_argument("--eval-maps", type=int, default=20, help="held-out maps per (robots, density); 0 skips")
     ap.add_argument("--latent", type=int, default=None, help="width of the set encodings (default 16)")
     ap.add_argument("--hidden", type=int, default=None, help="width of every hidden layer (default 64)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = ap.parse_args(argv)
     over = {} if args.epochs is None else {"epochs": args.epochs}
+    if args.lr is not None:
+        if not args.lr > 0:
+            raise InputError(None, "--lr", f"must be > 0, got {args.lr}")
+        over["learning_rate"] = args.lr
     model = {}
     if args.latent is not None:
         model["latent"] = args.latent
     if args.hidden is not None:
         model.update(phi_hidden=(args.hidden,), rho_hidden=(args.hidden,), psi_hidden=(args.hidden,))
     s = train_steer(args.data, args.out, args.config, args.seed, eval_maps=args.eval_maps, model=model,
-                    progress=not args.no_progress, **over)
+                    init=args.init, progress=not args.no_progress, **over)
     print(f"steer: {s['points']} points, best val loss {s['best_val_loss']:.4g} at epoch {s['best_epoch']},"
           f" {s['train_seconds_total']:.0f} s of training")
     if "closed_loop" in s:

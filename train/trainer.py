@@ -14,6 +14,7 @@ parameters as an uninterrupted run.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import time
@@ -126,11 +127,19 @@ def _loss(model_cfg: ModelConfig, params, obs, target, weight=None):
 
 
 def _make_fns(model_cfg: ModelConfig, train_cfg: TrainConfig):
-    adam = optax.adam(train_cfg.learning_rate)
-    plateau = optax.contrib.reduce_on_plateau(
-        factor=train_cfg.plateau_factor, patience=train_cfg.plateau_patience, rtol=train_cfg.plateau_rtol,
-        min_scale=train_cfg.min_lr_scale,
-    )
+    """The jitted steps of one (model, optimizer) setup, made once per process: a later
+    ``train`` call with the same setup (another seed, data of the same shapes, a resume)
+    reuses their compiled kernels instead of tracing and compiling new closures."""
+    return _fns(model_cfg, train_cfg.learning_rate, train_cfg.plateau_factor, train_cfg.plateau_patience,
+                train_cfg.plateau_rtol, train_cfg.min_lr_scale)
+
+
+@functools.lru_cache(maxsize=16)
+def _fns(model_cfg: ModelConfig, learning_rate: float, plateau_factor: float, plateau_patience: int,
+         plateau_rtol: float, min_lr_scale: float):
+    adam = optax.adam(learning_rate)
+    plateau = optax.contrib.reduce_on_plateau(factor=plateau_factor, patience=plateau_patience, rtol=plateau_rtol,
+                                              min_scale=min_lr_scale)
 
     @jax.jit
     def epoch(state, obs, target, weight, batches):
@@ -167,8 +176,8 @@ def _make_fns(model_cfg: ModelConfig, train_cfg: TrainConfig):
         _, p = plateau.update(updates={}, state=state["plateau"], value=val_loss)
         return {**state, "plateau": p}
 
-    def init(seed):
-        params = init_params(model_cfg, seed)
+    def init(seed, start=None):
+        params = init_params(model_cfg, seed) if start is None else jax.tree.map(jnp.asarray, start)
         return {"params": params, "opt": adam.init(params), "plateau": plateau.init(params),
                 "epoch": jnp.asarray(0, jnp.int32)}
 
@@ -184,11 +193,14 @@ def _chunks(n: int, size: int) -> tuple[jnp.ndarray, jnp.ndarray]:
 
 
 def train(data: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, workdir: str, *,
-          info: dict | None = None, stop_after: int | None = None, progress: bool = True) -> TrainResult:
+          info: dict | None = None, stop_after: int | None = None, progress: bool = True,
+          start_params=None) -> TrainResult:
     """Train (or resume) in ``workdir``; return the best parameters.
 
     ``stop_after`` ends the call after that many epochs in total, as an interrupt would;
     calling again with the same arguments resumes from the latest checkpoint.
+    ``start_params`` (a head's parameters, same model config) replace the seeded
+    initialization: fine-tuning. Adam and the plateau schedule start fresh.
     """
     try:
         model_cfg.check_observation_config(data.obs_cfg)
@@ -210,7 +222,7 @@ def train(data: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, workdir
     })))
     ckpt_dir = os.path.join(os.path.abspath(workdir), CHECKPOINT_SUBDIR)
     mngr = make_manager(ckpt_dir, train=True)
-    state = init(train_cfg.seed)
+    state = init(train_cfg.seed, start_params)
     history: list[dict] = []
     metrics_path = os.path.join(workdir, "metrics.jsonl")
     latest = mngr.latest_step()

@@ -131,8 +131,11 @@ def make_manager(directory: str, *, train: bool, read_only: bool = False) -> ocp
         ocp.checkpoint_managers.LatestN(n=1),
         ocp.checkpoint_managers.BestN(get_metric_fn=lambda m: m["val_loss"], reverse=True, n=1),
     ])
+    # best_fn is what makes Orbax write each step's metrics to disk (the policy alone keeps them in
+    # memory), so that best_step finds the lowest validation loss after a restart or an export.
     options = ocp.CheckpointManagerOptions(
-        preservation_policy=policy, enable_async_checkpointing=False, read_only=read_only, create=not read_only,
+        preservation_policy=policy, best_fn=lambda m: m["val_loss"], best_mode="min",
+        enable_async_checkpointing=False, read_only=read_only, create=not read_only,
     )
     return ocp.CheckpointManager(directory, options=options, item_names=names)
 

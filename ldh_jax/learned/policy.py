@@ -22,12 +22,14 @@ the acceleration bound still holds; it is the actuator limit any planner applies
 from __future__ import annotations
 
 import dataclasses
-from typing import ClassVar, NamedTuple, Optional
+import functools
+from typing import Callable, ClassVar, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from jax.tree_util import Partial
 
 from ldh_jax.core.distributed import local_mesh, over_maps, pad_batch, padded_size, shard_batch
 from ldh_jax.exact.dynamics import clip_norm, edge_check, goal_distance_sq
@@ -128,6 +130,40 @@ def rollout_batch(policy: SteerFn, problems: Problem, cfg: RolloutConfig = Rollo
     return jax.vmap(lambda p: rollout(policy, p, cfg))(problems)
 
 
+def as_pytree(policy: SteerFn) -> SteerFn:
+    """``policy`` as a jit argument: a plain function becomes a ``Partial`` (the function in its
+    tree structure), while heads and ``Partial`` s pass as they are, their arrays as leaves."""
+    leaves = jax.tree.leaves(policy)
+    return Partial(policy) if len(leaves) == 1 and leaves[0] is policy else policy
+
+
+def _per_map(fn: Callable, mesh, replicated: tuple[int, ...] = ()) -> Callable:
+    """``fn`` vmapped over the maps (leading axis) of every argument but the ``replicated``
+    ones, and, with a mesh, run per device on its block of maps."""
+    def batched(*args):
+        axes = tuple(None if i in replicated else 0 for i in range(len(args)))
+        return jax.vmap(fn, in_axes=axes)(*args)
+
+    return batched if mesh is None else over_maps(batched, mesh, replicated)
+
+
+# Module-level kernels, the policy an argument: every call with the same shapes, head
+# architecture and settings reuses one compiled kernel (a new closure per call would compile anew).
+@functools.partial(jax.jit, static_argnames=("mesh",))
+def _init_maps(problems: Problem, mesh=None) -> _Carry:
+    return _per_map(_init, mesh)(problems)
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "length", "mesh"))
+def _sim_maps(policy: SteerFn, problems: Problem, carry: _Carry, cfg: RolloutConfig, length: int, mesh=None):
+    return _per_map(lambda pol, p, c: _simulate(pol, p, cfg, c, length), mesh, (0,))(policy, problems, carry)
+
+
+@functools.partial(jax.jit, static_argnames=("mesh",))
+def _finish_maps(problems: Problem, carry: _Carry, xs, us, mesh=None) -> RolloutResult:
+    return _per_map(_finish, mesh)(problems, carry, xs, us)
+
+
 def make_rollout_fn(policy: SteerFn, cfg: RolloutConfig = RolloutConfig(), chunk: int = 100,
                     devices: Optional[int] = None):
     """``problems [B, ...] -> RolloutResult [B]``, the same as :func:`rollout_batch`.
@@ -141,20 +177,18 @@ def make_rollout_fn(policy: SteerFn, cfg: RolloutConfig = RolloutConfig(), chunk
     simulates its own block, and the padding is cut off the results.
     """
     mesh = local_mesh(devices)
-    per_map = (lambda f: jax.vmap(f)) if mesh is None else (lambda f: over_maps(jax.vmap(f), mesh))
-    init = jax.jit(per_map(_init))
+    policy = as_pytree(policy)
     lengths = [chunk] * (cfg.max_steps // chunk) + ([cfg.max_steps % chunk] if cfg.max_steps % chunk else [])
-
-    def sim(length: int):
-        return lambda problems, carry: _simulate(policy, problems, cfg, carry, length)
-
-    sims = {n: jax.jit(per_map(sim(n))) for n in set(lengths)}
-    finish = jax.jit(per_map(_finish))
+    init = functools.partial(_init_maps, mesh=mesh)
+    sims = {n: functools.partial(_sim_maps, policy, cfg=cfg, length=n, mesh=mesh) for n in set(lengths)}
+    finish = functools.partial(_finish_maps, mesh=mesh)
 
     def run(problems: Problem) -> RolloutResult:
         b = problems.start.shape[0]
         if mesh is not None:
             problems = shard_batch(pad_batch(problems, padded_size(b, mesh)), mesh)
+        else:  # committed like the head's parameters, so every chunk's call sees the same argument placement
+            problems = jax.device_put(problems, jax.local_devices()[0])
         carry = init(problems)
         xs, us, done = [], [], 0
         for n in lengths:
