@@ -81,8 +81,8 @@ def _failed_round(fail_dir: str) -> list[str]:
         f" of {maps} rollouts behind the safety layer (seed {st['seed']}), the {failed} that failed gave"
         f" {st['end_states']} states each, {st['before_end'][0]:g}–{st['before_end'][1]:g} s before their end (at a"
         f" timeout: where the policy stalls), {t['kept']} of {t['maps']} expert starts were kept, {t['points']:,}"
-        f" labels. The head retrained on the expert data and both rounds ({steer['points']:,} points, best validation"
-        f" MSE {steer['best_val_loss']:.4g}) against the shipped head, both behind the layer, on validation maps"
+        f" labels. The head retrained on the expert data and both rounds ({steer['points']:,} points, validation MSE of"
+        f" the exported epoch {steer['best_val_loss']:.4g}) against the shipped head, both behind the layer, on validation maps"
         f" ({val['maps']} per config, seed {val['seed']}, not the reported maps). Within the intervals at this"
         " width; the shipped head is trained on the same data with a wider network (candidates below):",
         "",
@@ -104,7 +104,7 @@ def _candidates(cand_dir: str) -> list[str]:
     manifest = _json(os.path.join(cand_dir, "candidates.json"))
     configs = [(4, 0.1), (4, 0.2), (8, 0.1), (8, 0.2)]
     head = " | ".join(f"{n}r/{d:.0%}" for n, d in configs)
-    lines = [f"| head | data | network | points | best val. loss | {head} |",
+    lines = [f"| head | data | network | points | val. loss (exported epoch) | {head} |",
              "|---|---|---|---|---|" + "---|" * len(configs)]
     maps = seed = None
     for name in manifest["order"]:
@@ -165,11 +165,11 @@ def report(heads_dir: str, closed_loop_dir: str) -> str:
         + (f", Deep Sets {_network(steer['model'])}" if "model" in steer else "")
         + f", {steer['n_train']:,} train / {steer['n_val']:,} validation"
         f" (split by {steer.get('split', 'point')}), {steer['epochs_done']} epochs in {steer['train_seconds_total']:.0f} s,"
-        f" best validation MSE {steer['best_val_loss']:.4g}.",
+        f" validation MSE of the exported epoch {steer['best_val_loss']:.4g}.",
         "",
         f"Distance head: {dist['points']:,} cost-to-go points from {arrived:,} of {runs:,} robots that arrived in"
         f" rollouts of the steer head{' behind the safety layer' if dist.get('safety') else ''} on {maps:,}"
-        f" training maps ({ok:,} rollouts finished for every robot); best validation MSE {dist['best_val_loss']:.4g};"
+        f" training maps ({ok:,} rollouts finished for every robot); validation MSE of the exported epoch {dist['best_val_loss']:.4g};"
         f" Spearman {dist['spearman']:.3f} on {dist['heldout_points']:,} held-out rollout points:",
         "",
         "| held-out rollouts | points | Spearman |", "|---|---|---|",

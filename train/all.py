@@ -169,8 +169,8 @@ def card_text(steer: dict, dist: dict, models: dict | None = None) -> str:
         "## Steer",
         f"- Data: {steer['points']} expert (observation, acceleration) pairs from {_sources(steer)}"
         f" ({steer['n_train']} train / {steer['n_val']} validation, split by {steer.get('split', 'point')}).",
-        f"- Config: `{steer['config']}`, seed {steer['seed']}; best validation MSE"
-        f" {steer['best_val_loss']:.4g} at epoch {steer['best_epoch']}; final train MSE {steer['final_train_loss']:.4g};"
+        f"- Config: `{steer['config']}`, seed {steer['seed']}; validation MSE"
+        f" {steer['best_val_loss']:.4g} at the exported epoch {steer['best_epoch']}; final train MSE {steer['final_train_loss']:.4g};"
         f" {steer['train_seconds_total']:.0f} s of training.",
     ]
     if "closed_loop" in steer:
@@ -188,8 +188,8 @@ def card_text(steer: dict, dist: dict, models: dict | None = None) -> str:
         f"- Data: {dist['points']} cost-to-go points (Σ‖u‖²Δt to the robot's arrival in its goal region) from"
         f" {arr}/{rob} robots that arrived in steer rollouts on {tot} training maps ({ok} rollouts succeeded"
         " for every robot); robots that never arrived are dropped.",
-        f"- Config: `{dist['config']}`, output unit {dist['distance_scale']}; best validation MSE"
-        f" {dist['best_val_loss']:.4g} at epoch {dist['best_epoch']}.",
+        f"- Config: `{dist['config']}`, output unit {dist['distance_scale']}; validation MSE"
+        f" {dist['best_val_loss']:.4g} at the exported epoch {dist['best_epoch']}.",
     ]
     if dist.get("safety"):
         lines.append("- The steer rollouts ran behind the safety layer (`ldh_jax.learned.safety`), as H_s does in the planner"
