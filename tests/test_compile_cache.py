@@ -53,7 +53,13 @@ def test_a_second_run_loads_every_kernel_from_the_cache_and_plans_the_same(tmp_p
     entries = compile_cache.entries(str(cache))
     assert any(name.startswith("jit_run_chunk") for name in entries), entries  # the planner's kernel is kept
     second = _plan(str(maps), str(tmp_path / "b"), env={**env, compile_cache.ENV: str(cache)})  # the variable
-    assert compile_cache.entries(str(cache)) == entries  # nothing compiled anew: every kernel came from the cache
+    # Nothing of the planner's compiled anew: every kernel the first run kept came from the cache. Only
+    # helper jits whose compile time is near MIN_COMPILE_SECONDS (timing-dependent, on a loaded
+    # machine) may be kept by the second run and not by the first.
+    after = compile_cache.entries(str(cache))
+    assert set(entries) <= set(after)
+    added = sorted(set(after) - set(entries))
+    assert not [n for n in added if n.startswith(("jit_run_chunk", "jit_attach", "jit__attach"))], added
     same = ("map", "success", "iterations", "nodes", "cost")
     assert [[r[k] for k in same] for r in second] == [[r[k] for k in same] for r in first]
     # "off" beats the variable: the same run again writes nothing.
