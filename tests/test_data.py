@@ -75,6 +75,17 @@ def test_free_placement_data_come_from_the_free_maps_and_keep_their_folder(tmp_p
         np.testing.assert_allclose(obs.goal[k, :2], want, atol=1e-4)
     assert data.main(TINY + ["--workers", "0", "--maps", "1", "--out", out]) == 2  # cells into a free folder
     assert "placement" in capsys.readouterr().err
+    # A folder made before placements existed (no such setting) holds cell-centre maps and resumes as such.
+    old = str(tmp_path / "old")
+    assert data.main(TINY + ["--workers", "0", "--maps", "1", "--out", old]) == 0
+    path = os.path.join(old, "settings.json")
+    with open(path) as fh:
+        settings = json.load(fh)
+    del settings["placement"]
+    with open(path, "w") as fh:
+        json.dump(settings, fh)
+    assert data.main(TINY + ["--workers", "0", "--maps", "1", "--out", old]) == 0
+    assert data.main(TINY + ["--workers", "0", "--maps", "1", "--placement", "free", "--out", old]) == 2
 
 
 def test_more_maps_extend_the_dataset_and_replace_a_partial_shard(tmp_path):

@@ -117,11 +117,6 @@ def _settings(cfg: DaggerConfig, steer_digest: str) -> dict:
     return s
 
 
-def _fixed(settings: dict) -> dict:
-    """Folders made before placements existed rolled out on cell-centre maps."""
-    return {**settings, "data": {"placement": "cells", **settings["data"]}}
-
-
 def _digest(head) -> str:
     h = hashlib.sha256()
     for leaf in jax.tree.leaves(head.fn):
@@ -134,7 +129,8 @@ def build_dagger(steer: str, out_dir: str, cfg: DaggerConfig, workers: int = 1, 
     if head.obs_cfg != cfg.data.obs:
         cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, obs=head.obs_cfg))
     settings = _settings(cfg, _digest(head))
-    guard_settings(out_dir, settings, "DAgger data", _fixed)
+    defaults = _settings(DaggerConfig(), settings["steer_params_sha256"])
+    guard_settings(out_dir, settings, "DAgger data", defaults=defaults)
     shard_dir = os.path.join(out_dir, "shards")
     existing = {os.path.splitext(os.path.basename(p))[0]: p for p in list_shards(shard_dir)}
     rcfg = RolloutConfig(obs=head.obs_cfg, safety=SafetyConfig() if cfg.safety else None)

@@ -290,8 +290,7 @@ def _settings(cfg: DataConfig) -> dict:
 
 
 def _fixed(settings: dict) -> dict:
-    # Folders made before placements existed hold cell-centre maps.
-    return {"placement": "cells", **{k: v for k, v in settings.items() if k not in _EXTENDABLE}}
+    return {k: v for k, v in settings.items() if k not in _EXTENDABLE}
 
 
 def _flat(settings: dict, prefix: str = "") -> dict:
@@ -305,16 +304,21 @@ def _flat(settings: dict, prefix: str = "") -> dict:
     return out
 
 
-def guard_settings(out_dir: str, settings: dict, what: str = "a dataset", fixed=lambda s: s) -> None:
+def guard_settings(out_dir: str, settings: dict, what: str = "a dataset", fixed=lambda s: s,
+                   defaults: dict | None = None) -> None:
     """A data folder holds one set of settings (``fixed`` picks those that may not change);
-    record them on first use, refuse a rerun with others (it would mix datasets)."""
+    record them on first use, refuse a rerun with others (it would mix datasets).
+
+    A setting that a folder's file lacks (one added after the folder was made) takes its value
+    from ``defaults``, the settings of today's default config: a new field's default keeps the
+    behaviour the folder was made with (``placement``: cell centres).
+    """
     path = os.path.join(out_dir, SETTINGS_FILE)
-    want = fixed(settings)
+    want = _flat(fixed(settings))
     if os.path.exists(path):
         with open(path) as fh:
-            have = fixed(json.load(fh))
+            have = {**_flat(fixed(defaults or {})), **_flat(fixed(json.load(fh)))}
         if have != want:
-            have, want = _flat(have), _flat(want)
             diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
             raise InputError(out_dir, SETTINGS_FILE, f"holds {what} made with other settings ({', '.join(diff)});"
                              " use a new --out folder")
@@ -324,7 +328,7 @@ def guard_settings(out_dir: str, settings: dict, what: str = "a dataset", fixed=
 
 
 def check_settings(out_dir: str, cfg: DataConfig) -> None:
-    guard_settings(out_dir, _settings(cfg), "a dataset", _fixed)
+    guard_settings(out_dir, _settings(cfg), "a dataset", _fixed, _settings(DataConfig()))
 
 
 def _drop_overlaps(spec: ShardSpec, existing: dict) -> None:
