@@ -4,11 +4,13 @@
 JAX starts). The same maps on 1 and 2 devices: BOTH+ (analytic heads, policy extensions) at
 capacity 4096, and the paper's NONE and BOTH (the shipped heads) at the default capacity, where the
 search-ahead pass and the heads' encoding cache run. Writes each map's (success, iterations,
-nodes, tree digest) per device count, and whether the learned trees held encoding caches.
+nodes, tree digest) per device count, whether the learned trees held encoding caches, and the
+shipped steer head's rollouts on 1 and 2 devices.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import sys
@@ -16,9 +18,13 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import jax  # noqa: E402
+import numpy as np  # noqa: E402
 
 from ldh_jax.learned import checkpoints as heads  # noqa: E402
 from ldh_jax.generate import generate_maps  # noqa: E402
+from ldh_jax.instances.problem import stack_problems  # noqa: E402
+from ldh_jax.learned.policy import RolloutConfig, make_rollout_fn  # noqa: E402
+from ldh_jax.learned.safety import SafetyConfig  # noqa: E402
 from ldh_jax.planner import EngineConfig, PlannerConfig, analytic_heuristics, bind_variant, plan_instances  # noqa: E402
 from ldh_jax.planner.rrt import cacheable  # noqa: E402
 from paper_golden import tree_digest  # noqa: E402
@@ -42,6 +48,18 @@ def main(path: str) -> None:
             out[f"{variant}/{d}"] = [[r.success, r.iterations, r.nodes, tree_digest(r.tree)] for r in res]
             out[f"{variant}/{d}/log"] = cached
         out[f"{variant}/cacheable"] = [s is not None and cacheable(s), h is not None and cacheable(h)]
+    # The shipped steer head's closed loop behind the layer: its parameters a replicated argument of the
+    # kernel. The head's batched numerics depend on the batch size, so both runs give each device 4 maps.
+    head = heads.load_head(heads.pretrained_dir("steer"), "steer")
+    rcfg = RolloutConfig(obs=head.obs_cfg, safety=SafetyConfig(), max_steps=300)
+    roll_maps = generate_maps(8, 0.1, 8, 0)
+    for d, parts in ((1, (roll_maps[:4], roll_maps[4:])), (2, (roll_maps,))):
+        fn = make_rollout_fn(head.fn, rcfg, devices=d)
+        res = [fn(stack_problems(part, 8)) for part in parts]
+        states = np.concatenate([np.asarray(r.states) for r in res])
+        out[f"rollout/{d}"] = [np.concatenate([np.asarray(r.success) for r in res]).tolist(),
+                               np.concatenate([np.asarray(r.num_steps) for r in res]).tolist(),
+                               hashlib.sha256(states.tobytes()).hexdigest()]
     with open(path, "w") as fh:
         json.dump(out, fh)
 

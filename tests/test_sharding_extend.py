@@ -1,7 +1,8 @@
 """Two forced CPU devices at sizes where the search-ahead path, the encoding cache and the policy extensions run.
 
-Before ``lazy.varying``, a ``while_loop`` whose initial carry held fresh zeros (``only_if``,
-the extension's rollout) failed to trace under ``shard_map``: its carry types did not match.
+Before ``distributed.varying``, a ``while_loop`` whose initial carry held fresh zeros (``only_if``,
+the extension's rollout, the safety layer's Dykstra corrections) failed to trace under ``shard_map``:
+its carry types did not match. The learned closed loop behind the layer is checked here too.
 """
 
 from __future__ import annotations
@@ -31,3 +32,6 @@ def test_both_plus_none_and_learned_both_plan_the_same_on_two_devices_past_the_a
     assert max(r[2] for r in res["BOTH/1"]) > 1024
     assert max(r[2] for r in res["BOTH+/1"]) > 1024 - 64  # trees past the first tier: the ahead pass ran
     assert max(r[2] for r in res["NONE/1"]) > 1024  # a prefix of 2048: the search-ahead path
+    # The learned closed loop sharded: the head's parameters replicated, each device its block of maps.
+    assert res["rollout/1"] == res["rollout/2"]
+    assert any(res["rollout/1"][0])

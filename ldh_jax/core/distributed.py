@@ -169,3 +169,26 @@ def slot_block(tree, slot: int):
         blocks.append(shard.data)
         local = slot - (shard.index[0].start or 0)
     return jax.tree.unflatten(treedef, blocks), jnp.int32(local)
+
+
+def varying(tree):
+    """``tree``'s arrays typed as varying over the map axis when traced inside ``shard_map``.
+
+    Under ``shard_map`` (:func:`over_maps`) a loop (``while_loop``, ``fori_loop``, ``scan``) needs
+    its carry's input and output of one type; fresh constants (zeros, counters) and values made
+    from replicated arguments alone (a head's parameters) do not vary over the mesh axis, while
+    what the body makes from the maps' data does. Arrays that already vary, and every array
+    outside ``shard_map``, come back as they are, so the values never change.
+    """
+    try:
+        jax.lax.axis_size(AXIS)
+    except NameError:
+        return tree
+
+    def cast(z):
+        manual = getattr(jax.typeof(z), "manual_axis_type", None)
+        if manual is not None and AXIS in manual.varying:
+            return z
+        return jax.lax.pcast(z, (AXIS,), to="varying")
+
+    return jax.tree.map(cast, tree)

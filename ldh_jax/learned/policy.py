@@ -31,7 +31,7 @@ import numpy as np
 from flax import struct
 from jax.tree_util import Partial
 
-from ldh_jax.core.distributed import local_mesh, over_maps, pad_batch, padded_size, shard_batch
+from ldh_jax.core.distributed import local_mesh, over_maps, pad_batch, padded_size, replicate, shard_batch
 from ldh_jax.exact.dynamics import clip_norm, edge_check, goal_distance_sq
 from ldh_jax.learned.observation import ObservationConfig, observe
 from ldh_jax.instances.problem import Problem
@@ -177,7 +177,7 @@ def make_rollout_fn(policy: SteerFn, cfg: RolloutConfig = RolloutConfig(), chunk
     simulates its own block, and the padding is cut off the results.
     """
     mesh = local_mesh(devices)
-    policy = as_pytree(policy)
+    policy = replicate(as_pytree(policy), mesh)  # e.g. a head restored onto device 0
     lengths = [chunk] * (cfg.max_steps // chunk) + ([cfg.max_steps % chunk] if cfg.max_steps % chunk else [])
     init = functools.partial(_init_maps, mesh=mesh)
     sims = {n: functools.partial(_sim_maps, policy, cfg=cfg, length=n, mesh=mesh) for n in set(lengths)}

@@ -40,6 +40,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from ldh_jax.core.distributed import varying
 from ldh_jax.exact.dynamics import clip_norm
 from ldh_jax.learned.observation import Observation
 from ldh_jax.learned.types import SteerFn
@@ -113,7 +114,8 @@ def safe_action(obs: Observation, u: jnp.ndarray, cfg: SafetyConfig = SafetyConf
         return x, jnp.stack(new)
 
     u = clip_norm(u, cfg.max_acceleration)
-    x, _ = jax.lax.fori_loop(0, cfg.rounds, round_, (u, jnp.zeros((m + 1,) + u.shape, u.dtype)))
+    # varying: under shard_map the loop's fresh corrections vary over the maps, as the projections do.
+    x, _ = jax.lax.fori_loop(0, cfg.rounds, round_, varying((u, jnp.zeros((m + 1,) + u.shape, u.dtype))))
     return x
 
 

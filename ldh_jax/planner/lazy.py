@@ -5,6 +5,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from ldh_jax.core.distributed import varying
+
 
 def only_if(pred, fn, *operands):
     """``fn(*operands)`` where ``pred`` [] holds, zeros elsewhere, computed only when needed.
@@ -25,22 +27,3 @@ def only_if(pred, fn, *operands):
 
     _, out = jax.lax.while_loop(lambda c: c[0], body, (pred, zeros))
     return out
-
-
-
-
-def varying(tree):
-    """``tree``'s arrays typed as varying over the map axis when traced inside ``shard_map``.
-
-    Under ``shard_map`` (:mod:`ldh_jax.core.distributed`) a ``while_loop`` needs its carry's input and
-    output of one type; fresh constants (zeros, counters) do not vary over the mesh axis, while
-    what the body makes from the maps' data does. Outside ``shard_map`` the axis is not bound
-    and ``tree`` comes back as it is.
-    """
-    from ldh_jax.core.distributed import AXIS
-
-    try:
-        jax.lax.axis_size(AXIS)
-    except NameError:
-        return tree
-    return jax.tree.map(lambda z: jax.lax.pcast(z, (AXIS,), to="varying"), tree)
