@@ -1,9 +1,9 @@
 """Runs in a subprocess with 2 forced CPU devices: plans at a capacity past the search-ahead threshold.
 
 ``python tests/sharding_extend_worker.py OUT.json`` (XLA_FLAGS must force >= 2 host devices before
-JAX starts). The same maps on 1 and 2 devices: BOTH+ (analytic heads, policy extensions) at
-capacity 4096, and the paper's NONE and BOTH (the shipped heads) at the default capacity, where the
-search-ahead pass and the heads' encoding cache run. Writes each map's (success, iterations,
+JAX starts). The same maps on 1 and 2 devices: BOTH+ (analytic heads, H_s behind the safety layer,
+policy extensions) at capacity 4096, and the paper's NONE and BOTH (the shipped heads) at the default
+capacity, where the search-ahead pass and the heads' encoding cache run. Writes each map's (success, iterations,
 nodes, tree digest) per device count, whether the learned trees held encoding caches, and the
 shipped steer head's rollouts on 1 and 2 devices.
 """
@@ -24,7 +24,7 @@ from ldh_jax.learned import checkpoints as heads  # noqa: E402
 from ldh_jax.generate import generate_maps  # noqa: E402
 from ldh_jax.instances.problem import stack_problems  # noqa: E402
 from ldh_jax.learned.policy import RolloutConfig, make_rollout_fn  # noqa: E402
-from ldh_jax.learned.safety import SafetyConfig  # noqa: E402
+from ldh_jax.learned.safety import SafetyConfig, with_safety  # noqa: E402
 from ldh_jax.planner import EngineConfig, PlannerConfig, analytic_heuristics, bind_variant, plan_instances  # noqa: E402
 from ldh_jax.planner.rrt import cacheable  # noqa: E402
 from paper_golden import tree_digest  # noqa: E402
@@ -35,7 +35,9 @@ def main(path: str) -> None:
     steer, dist = analytic_heuristics()
     maps = generate_maps(4, 0.1, 3, 0)
     out = {}
-    cases = [("BOTH+", 200, PlannerConfig(capacity=4096), (steer, dist), maps),
+    # BOTH+ with H_s behind the safety layer (evaluate's BOTH+-safe, the main job's): its Dykstra loop
+    # runs inside the extensions under shard_map.
+    cases = [("BOTH+", 200, PlannerConfig(capacity=4096), (with_safety(steer), dist), maps),
              ("NONE", 2400, PlannerConfig(), (None, None), maps),
              ("BOTH", 3200, PlannerConfig(), (heads.load_steer(), heads.load_distance()), generate_maps(8, 0.2, 2, 0))]
     for variant, iterations, config, (s, h), instances in cases:
