@@ -39,7 +39,8 @@ def main(path: str) -> None:
     # runs inside the extensions under shard_map.
     cases = [("BOTH+", 200, PlannerConfig(capacity=4096), (with_safety(steer), dist), maps),
              ("NONE", 2400, PlannerConfig(), (None, None), maps),
-             ("BOTH", 3200, PlannerConfig(), (heads.load_steer(), heads.load_distance()), generate_maps(8, 0.2, 2, 0))]
+             # Two maps that BOTH does not solve in the budget: no re-pack, so one kernel per prefix tier.
+             ("BOTH", 3200, PlannerConfig(), (heads.load_steer(), heads.load_distance()), generate_maps(8, 0.2, 3, 0)[::2])]
     for variant, iterations, config, (s, h), instances in cases:
         b = bind_variant(variant, config, s, h)
         for d in (1, 2):

@@ -29,9 +29,10 @@ def test_variant_names_parse_and_bad_ones_are_refused():
 
 
 def test_policy_cells_run_beside_the_planner_on_the_same_maps(tmp_path):
-    # The shapes of tests/test_extend.py (4 robots, 20%, capacity 8192, B = 1, H_s behind the layer): no new compile.
+    # The planner's shapes of tests/test_extend.py's batch-of-one run (4 robots, 20%, capacity 8192, B = 1, H_s behind
+    # the layer, the step-by-step scan): its compiled kernels serve this test too (the suite shares one cache).
     cfg = evaluate.EvalConfig(robots=(4,), densities=(0.2,), maps=2, variants=("POLICY-safe", "BOTH+-safe"),
-                              time_limit=0, max_iterations=300, capacity=8192, batch=1)
+                              time_limit=0, max_iterations=300, capacity=8192, batch=1, nn="brute")
     rows = evaluate.evaluate(cfg, str(tmp_path), progress=False, log=lambda *_: None)
     assert sorted({(r["planner"], r["variant"]) for r in rows}) == [("joint", "BOTH+-safe"), ("rollout", "POLICY-safe")]
     maps = {v: [r["map"] for r in rows if r["variant"] == v] for v in ("POLICY-safe", "BOTH+-safe")}

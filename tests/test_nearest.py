@@ -192,9 +192,13 @@ def test_tiles_of_maps_of_different_sizes_in_one_batch_give_each_maps_own_answer
 
 # Each case compiles kernels of its own, so NONE's two options (rows=8, tile=256) share one case:
 # under the tight bound both show. A useless bound scans every step, so it has a case of its own.
-@pytest.mark.parametrize("variant, bound, rows, tile", [("BOTH", "tight", None, None), ("NONE", "tight", 8, 256),
-                                                       ("BOTH", "useless", None, None), ("BOTH", "tight", 8, None)])
-def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, bound, rows, tile, monkeypatch):
+# Cases whose point is not the change of prefix tier run with one tier (tier_base 512: a kernel
+# less each, and one step-by-step reference for both).
+@pytest.mark.parametrize("variant, bound, rows, tile, tier_base",
+                         [("BOTH", "tight", None, None, 256), ("NONE", "tight", 8, 256, 256),
+                          ("BOTH", "useless", None, None, 512), ("BOTH", "tight", 8, None, 512)])
+def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, bound, rows, tile, tier_base,
+                                                                      monkeypatch):
     # nn="ahead": one pass finds the nearest nodes of 16 steps; each step adds the nodes
     # inserted since, and scans the whole tree where the list is not certified. A useless
     # bound (a rounding slack so large that every bound is the time term alone) picks
@@ -215,27 +219,28 @@ def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, b
     patched = bound == "useless" or tile is not None
     if patched:
         jax.clear_caches()  # a kernel compiled with the other bound or tile must not be reused
-    maps, config, kw = _seed_run(variant)
-    plain = _brute_plans(variant)
+    maps, config, kw = _seed_run(variant, tier_base)
+    plain = _brute_plans(variant, tier_base)
     ahead = plan_instances(maps, config, engine=EngineConfig(nn="ahead", ahead_steps=16, ahead_min_prefix=0,
                                                            ahead_rows=rows, steps_per_call=40), **kw)
     if patched:
         jax.clear_caches()  # nor may a later test reuse this one's
-    assert max(r.nodes for r in plain) > 256, "the trees should pass a tier change"
+    nodes = max(r.nodes for r in plain)
+    assert nodes > 256 if tier_base == 256 else nodes <= tier_base, "the trees should pass a tier change, or not"
     _same_plans(plain, ahead)
 
 
-def _seed_run(variant):
-    b = bind_variant(variant, PlannerConfig(capacity=1024, tier_base=256), *analytic_heuristics())
+def _seed_run(variant, tier_base):
+    b = bind_variant(variant, PlannerConfig(capacity=1024, tier_base=tier_base), *analytic_heuristics())
     config = b.config.replace(beta_d=0.5) if variant == "BOTH" else b.config
     kw = dict(steer_fn=b.steer_fn, distance_fn=b.distance_fn, seed=5, max_iterations=1200, progress=False)
     return generate_maps(4, 0.1, 2, 0), config, kw
 
 
 @functools.lru_cache(maxsize=None)
-def _brute_plans(variant):
-    """The step-by-step scan's plans, planned once per variant (the scan does not read the ahead bound)."""
-    maps, config, kw = _seed_run(variant)
+def _brute_plans(variant, tier_base):
+    """The step-by-step scan's plans, planned once per variant and tiers (the scan does not read the ahead bound)."""
+    maps, config, kw = _seed_run(variant, tier_base)
     return plan_instances(maps, config, engine=EngineConfig(nn="brute", steps_per_call=40), **kw)
 
 

@@ -52,9 +52,9 @@ def test_failed_robot_stops_the_map_and_leaves_a_partial_plan():
 def test_swap_example_joint_solves_sequential_trapped(tmp_path):
     from experiments.swap import run_swap
 
-    # Seed 6: the joint planner solves at 51,002 iterations, so a 60k budget (the sequential
-    # planner spends all of it on robot 1) keeps the test to about a minute; seed 0 needed 138,599.
-    rows = run_swap(str(tmp_path), variant="NONE", seed=6, time_limit=300, max_iterations=60_000)
+    # Seed 212: the joint planner solves at 9,390 iterations (seed 0 needs 138,599), so a 12k budget (the
+    # sequential planner spends all of it on robot 1) keeps the trees to three prefix tiers, and so few kernels.
+    rows = run_swap(str(tmp_path), variant="NONE", seed=212, time_limit=300, max_iterations=12_000)
     joint, seq = rows
     assert joint["success"] and joint["uses_alcove"]
     assert not seq["success"] and seq["reason"].startswith("robot 1")
