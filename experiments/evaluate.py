@@ -24,8 +24,9 @@ the same budget at 4 robots. ``cpu`` is the same design sized for a 2-core CPU, 
 25 maps per configuration and 8 s per map: at most about 3 hours on 2 cores (48 joint cells of 25
 maps x 8 s, the sequential and OMPL cells at 4 robots, and compilation), less as maps are solved
 early. Both protocols add BOTH-analytic, the trivial control (BOTH's mixing with the analytic
-heads), and the project's own cells: BOTH+-safe (policy extensions, H_s behind the safety layer)
-and POLICY-safe (the steer head alone in closed loop on the same maps).
+heads), and the project's own cells: BOTH+-safe (policy extensions, H_s behind the safety layer),
+BOTH+-safe-guided (the same with geodesic guidance, ldh_jax.learned.guidance) and POLICY-safe and
+POLICY-safe-guided (the steer head alone in closed loop on the same maps, without and with guidance).
 
 Maps come from ``--seed`` (default :data:`ldh_jax.generate.EVAL_SEED`, a stream no training set
 draws from); the planner's RNG uses the same seed. ``--placement cells free`` adds, beside each
@@ -62,15 +63,17 @@ MODIFIERS = {
     "analytic": "the analytic heads (PD steer, per-robot metric distance) instead of the learned ones",
     "safe": "the learned heads, with H_s behind the safety layer (ldh_jax.learned.safety); POLICY-safe: the policy behind it",
     "truncate": "a rejected edge keeps its longest valid prefix (PlannerConfig.truncate)",
+    "guided": "STEER+/BOTH+: goal extensions, POLICY: the closed loop, toward waypoints on each robot's shortest path "
+              "(ldh_jax.learned.guidance)",
 }
 BASELINES = {"ompl-rrt": "rrt", "ompl-sst": "sst"}
 PLANNERS = ("joint", "sequential")
 
 
 # The defaults are the README's main job, a first run in minutes: the paper's headline pair (NONE, BOTH),
-# the trivial control (BOTH-analytic), the project's BOTH+-safe and the policy alone (POLICY-safe); the
-# paper's STEER and DISTANCE ablations are in both protocols.
-MAIN_JOB_VARIANTS = ("NONE", "BOTH", "BOTH-analytic", "BOTH+-safe", "POLICY-safe")
+# the trivial control (BOTH-analytic), the project's guided BOTH+ and the policy alone without and with
+# guidance (POLICY-safe, POLICY-safe-guided); the paper's STEER and DISTANCE ablations are in both protocols.
+MAIN_JOB_VARIANTS = ("NONE", "BOTH", "BOTH-analytic", "BOTH+-safe-guided", "POLICY-safe", "POLICY-safe-guided")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,7 +102,8 @@ class EvalConfig:
 # Presets of --protocol; explicit flags override their fields.
 # Beside the paper's variants: the trivial control, the project's BOTH+ and the steer policy alone.
 SIDE_CELLS = dict(sequential=("NONE", "BOTH"), baselines=tuple(BASELINES), side_robots=(4,),
-                  variants=VARIANTS + ("BOTH-analytic", "BOTH+-safe", "POLICY-safe"))
+                  variants=VARIANTS + ("BOTH-analytic", "BOTH+-safe", "BOTH+-safe-guided", "POLICY-safe",
+                                       "POLICY-safe-guided"))
 PROTOCOLS: dict[str, dict] = {
     "paper": dict(robots=(4, 8, 16), densities=(0.1, 0.2), maps=100, time_limit=600.0, **SIDE_CELLS),
     "cpu": dict(robots=(4, 8, 16, 32), densities=(0.1, 0.2), maps=25, time_limit=8.0, **SIDE_CELLS),
@@ -166,16 +170,17 @@ def parse_variant(variant: str) -> tuple[str, tuple[str, ...], dict]:
     mods = tuple(m for m in mods if not (m[:1] in STEP_MODIFIERS and m[1:].isdigit()))
     known = VARIANTS + EXTENDED + (POLICY,)
     if (base not in known or any(m not in MODIFIERS for m in mods) or (numeric and base not in EXTENDED)
-            or (base == POLICY and set(mods) - {"safe"})):
+            or (base == POLICY and set(mods) - {"safe", "guided"}) or ("guided" in mods and base not in EXTENDED + (POLICY,))):
         raise InputError(None, "--variants", f"unknown variant {variant!r} (known: {', '.join(known)}, each optionally"
                          f" with -{'/-'.join(MODIFIERS)}, and for {'/'.join(EXTENDED)} -L<steps> -G<goal steps>; "
-                         "POLICY takes -safe only)")
+                         "POLICY takes -safe and -guided only; -guided goes with STEER+, BOTH+ and POLICY)")
     return base, mods, {STEP_MODIFIERS[k]: v for k, v in numeric.items()}
 
 
 def run_policy_cell(cfg: EvalConfig, insts: list[Instance], variant: str, out: str, cfgname: str,
                     cache: dict) -> list[dict]:
     """The steer head alone in closed loop on the cell's maps; each rollout validated as a per-robot plan."""
+    from ldh_jax.learned.guidance import GuidanceConfig
     from ldh_jax.learned.policy import REASONS, RolloutConfig
     from ldh_jax.learned.safety import SafetyConfig
     from ldh_jax.instances.solution import save_solution
@@ -184,7 +189,8 @@ def run_policy_cell(cfg: EvalConfig, insts: list[Instance], variant: str, out: s
 
     steer_fn, _ = _heads(cfg, cache)
     _, mods, _ = parse_variant(variant)
-    rcfg = RolloutConfig(safety=SafetyConfig() if "safe" in mods else None)
+    rcfg = RolloutConfig(safety=SafetyConfig() if "safe" in mods else None,
+                         guidance=GuidanceConfig() if "guided" in mods else None)
     sol_dir = os.path.join(out, "solutions", "rollout", variant, cfgname)
     rows = []
     t0 = time.perf_counter()
@@ -225,7 +231,12 @@ def variant_binding(variant: str, capacity: int, learned: Callable[[], tuple]):
             from ldh_jax.learned.safety import with_safety
 
             steer_fn = with_safety(steer_fn)
-    config = PlannerConfig(capacity=capacity, truncate="truncate" in mods, **steps)
+    guidance = None
+    if "guided" in mods:
+        from ldh_jax.learned.guidance import GuidanceConfig
+
+        guidance = GuidanceConfig()
+    config = PlannerConfig(capacity=capacity, truncate="truncate" in mods, guidance=guidance, **steps)
     return bind_variant(base, config, steer_fn, distance_fn)
 
 

@@ -44,6 +44,7 @@ from ldh_jax.planner import (
     EXTENDED_VARIANTS, NN_SEARCHES, VARIANTS, EngineConfig, MapResult, PlannerConfig, PlanOptions, analytic_heuristics, bind_variant, plan_instances,
 )
 from ldh_jax.instances.problem import Instance, load_instance
+from ldh_jax.learned.guidance import GuidanceConfig
 from ldh_jax.instances.results import guard_settings, read_results, write_results
 from ldh_jax.instances.solution import save_solution
 from ldh_jax.exact.validator import validate
@@ -115,6 +116,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--safety", default=None, choices=("on", "off"),
                     help="put H_s behind the safety layer (ldh_jax.learned.safety); every edge is still checked exactly "
                          "(default: on for STEER+/BOTH+, measured better at every team size; off for the paper's)")
+    ap.add_argument("--guidance", default=None, choices=("on", "off"),
+                    help="STEER+/BOTH+: goal extensions steer each robot toward waypoints on its own shortest path "
+                         "(ldh_jax.learned.guidance) (default: on for STEER+/BOTH+, measured better at every team size "
+                         "and density; the paper's variants have no extensions to guide)")
     ap.add_argument("--time-limit", type=float, default=60.0,
                     help="seconds of its own share of the machine per map (map_seconds; 0: none); machine-dependent")
     ap.add_argument("--batch-time-limit", type=float, default=0.0,
@@ -138,7 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Arguments that decide what a finished row holds: a rerun into the same folder must repeat them.
 SETTINGS = ("variant", "heuristics", "steer", "distance", "safety", "seed", "time_limit", "batch_time_limit",
-            "max_iterations", "capacity", "extend_steps", "truncate")
+            "max_iterations", "capacity", "extend_steps", "truncate", "guidance")
+# What a folder written before a setting existed holds for it.
+OLDER_SETTINGS = {"guidance": "off"}
 
 
 def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
@@ -157,6 +164,10 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
             raise InputError(None, flag, f"must be >= 0, got {value}")
     if args.safety is None:
         args.safety = "on" if args.variant in EXTENDED_VARIANTS else "off"
+    if args.guidance is None:
+        args.guidance = "on" if args.variant in EXTENDED_VARIANTS else "off"
+    if args.guidance == "on" and args.variant not in EXTENDED_VARIANTS:
+        raise InputError(None, "--guidance", f"steers policy extensions: it needs STEER+ or BOTH+, not {args.variant}")
     if args.variant != "NONE" and heuristics is None:
         heuristics = HEURISTICS[args.heuristics](args.steer, args.distance)
     steer_fn, distance_fn = heuristics or (None, None)
@@ -172,13 +183,14 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
             raise InputError(f, None, f"map name {inst.name!r} repeats {seen[inst.name]} (solutions would collide)")
         seen[inst.name] = f
     instances = [instances[i] for i in distributed.host_slice(len(instances))]  # this process's share
-    config = PlannerConfig(capacity=args.capacity, extend_steps=args.extend_steps, truncate=args.truncate == "on")
+    config = PlannerConfig(capacity=args.capacity, extend_steps=args.extend_steps, truncate=args.truncate == "on",
+                           guidance=GuidanceConfig() if args.guidance == "on" else None)
     binding = bind_variant(args.variant, config, steer_fn, distance_fn)
     try:  # fail now, not after the planning
         os.makedirs(os.path.join(args.out, "solutions"), exist_ok=True)
     except OSError as err:
         raise InputError(None, "--out", f"cannot create {args.out} ({err.strerror})") from None
-    guard_settings(args.out, {k: getattr(args, k) for k in SETTINGS})
+    guard_settings(args.out, {k: getattr(args, k) for k in SETTINGS}, older=OLDER_SETTINGS)
     part = distributed.part_suffix()
     results_path = os.path.join(args.out, f"results{part}.csv")
     order = {inst.name: i for i, inst in enumerate(instances)}

@@ -35,7 +35,7 @@ def main(path: str) -> None:
     steer, dist = analytic_heuristics()
     maps = generate_maps(4, 0.1, 3, 0)
     out = {}
-    # BOTH+ with H_s behind the safety layer (evaluate's BOTH+-safe, the main job's): its Dykstra loop
+    # BOTH+ with H_s behind the safety layer (evaluate's BOTH+-safe): its Dykstra loop
     # runs inside the extensions under shard_map.
     cases = [("BOTH+", 200, PlannerConfig(capacity=4096), (with_safety(steer), dist), maps),
              ("NONE", 2400, PlannerConfig(), (None, None), maps),

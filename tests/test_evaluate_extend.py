@@ -19,7 +19,11 @@ def test_variant_names_parse_and_bad_ones_are_refused():
                                                              {"extend_steps": 10, "extend_goal_steps": 100})
     assert evaluate.parse_variant("STEER-truncate") == ("STEER", ("truncate",), {})
     assert evaluate.parse_variant("POLICY-safe") == ("POLICY", ("safe",), {})
-    for bad in ("BOTH++", "BOTH-L10", "POLICY-analytic", "BOTH+-fast", "NONE-x"):
+    assert evaluate.parse_variant("POLICY-safe-guided") == ("POLICY", ("safe", "guided"), {})
+    guided = evaluate.variant_binding("BOTH+-safe-guided", 1024, load_default_heads)
+    assert guided.config.guidance is not None and guided.config.extend_goal_steps == 800
+    assert evaluate.variant_binding("BOTH+-safe", 1024, load_default_heads).config.guidance is None
+    for bad in ("BOTH++", "BOTH-L10", "POLICY-analytic", "BOTH+-fast", "NONE-x", "BOTH-guided", "POLICY-truncate"):
         with pytest.raises(evaluate.InputError, match="unknown variant"):
             evaluate.parse_variant(bad)
     b = evaluate.variant_binding("BOTH+-L10", 1024, load_default_heads)

@@ -183,14 +183,16 @@ def test_protocols_set_the_papers_design_and_explicit_flags_override_them():
     cfg = evaluate.EvalConfig(**{**cfg.__dict__, "baselines": ("ompl-rrt", "ompl-sst")})
     four = evaluate.cells_of(cfg, 4)
     # The trivial control rides along, and so do the project's BOTH+ and the policy alone (a closed-loop cell).
-    joint = [("joint", v) for v in evaluate.VARIANTS + ("BOTH-analytic", "BOTH+-safe")] + [("rollout", "POLICY-safe")]
+    joint = ([("joint", v) for v in evaluate.VARIANTS + ("BOTH-analytic", "BOTH+-safe", "BOTH+-safe-guided")]
+             + [("rollout", "POLICY-safe"), ("rollout", "POLICY-safe-guided")])
     assert four == joint + [("sequential", "NONE"), ("sequential", "BOTH"),
                                                                  ("ompl", "ompl-rrt"), ("ompl", "ompl-sst")]
     assert evaluate.cells_of(cfg, 16) == joint
     plain, _ = evaluate.parse_args(["--robots", "2", "--baselines"])  # no protocol: the main job's defaults
     assert (plain.robots, plain.densities, plain.maps, plain.time_limit, plain.sequential) == ((2,), (0.1,), 3, 3.0, ())
     assert evaluate.cells_of(plain, 2) == [("joint", "NONE"), ("joint", "BOTH"), ("joint", "BOTH-analytic"),
-                                           ("joint", "BOTH+-safe"), ("rollout", "POLICY-safe")]
+                                           ("joint", "BOTH+-safe-guided"), ("rollout", "POLICY-safe"),
+                                           ("rollout", "POLICY-safe-guided")]
 
 
 def test_evaluate_refuses_a_folder_made_under_the_batch_clock(tmp_path):

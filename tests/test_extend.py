@@ -189,7 +189,7 @@ def test_plan_cli_runs_both_plus_behind_the_layer_by_default(both_plus, maps, tm
     out = tmp_path / "out"
     # The step-by-step scan, as in the batch-of-one run above: the same compiled kernels (the plans do not depend on it).
     assert plan.main([*files, "--variant", "BOTH+", "--max-iterations", "300", "--capacity", "8192", "--batch", "1",
-                      "--nn", "brute", "--time-limit", "0", "--out", str(out), "--no-progress"]) == 0
+                      "--nn", "brute", "--guidance", "off", "--time-limit", "0", "--out", str(out), "--no-progress"]) == 0
     settings = json.loads((out / "settings.json").read_text())
     assert (settings["safety"], settings["variant"], settings["extend_steps"]) == ("on", "BOTH+", 0)
     rows = {r["map"]: r for r in read_results(str(out / "results.csv"))}

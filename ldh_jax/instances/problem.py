@@ -14,7 +14,7 @@ import dataclasses
 import math
 import os
 import reprlib
-from typing import Any, Sequence
+from typing import Any, Optional, Sequence
 
 import jax.numpy as jnp
 import numpy as np
@@ -270,6 +270,10 @@ class Problem:
     max_velocity: jnp.ndarray  # [N]
     max_acceleration: jnp.ndarray  # [N]
     goal_threshold: jnp.ndarray  # [] joint goal set: sum_i ||x^i - g^i||^2 <= goal_threshold
+    # Geodesic guidance (ldh_jax.learned.guidance.with_fields), None without it: each robot's cost-to-go
+    # to its goal on a G x G grid from workspace_min [N, G, G] (metres), and the grid's cell size [].
+    guide: Optional[jnp.ndarray] = None
+    guide_cell: Optional[jnp.ndarray] = None
 
     @property
     def num_robots(self) -> int:

@@ -52,9 +52,11 @@ def _fmt(v):
     return v
 
 
-def guard_settings(out: str | os.PathLike, settings: Mapping, what: str = "rows") -> None:
+def guard_settings(out: str | os.PathLike, settings: Mapping, what: str = "rows", older: Mapping = {}) -> None:
     """Record the settings that decide what a folder's results hold in ``out/settings.json``
-    on first use; raise :class:`InputError` on a rerun that changes one (it would mix results)."""
+    on first use; raise :class:`InputError` on a rerun that changes one (it would mix results).
+
+    ``older``: the value a setting had before it was recorded, for folders written before it existed."""
     path = os.path.join(out, "settings.json")
     if not os.path.exists(path):
         atomic_write_text(path, json.dumps(dict(settings), indent=1) + "\n")
@@ -62,6 +64,6 @@ def guard_settings(out: str | os.PathLike, settings: Mapping, what: str = "rows"
     with open(path) as fh:
         theirs = json.load(fh)
     for k, v in settings.items():
-        if theirs.get(k) != v:
-            raise InputError(path, k, f"this folder holds {what} made with {k}={theirs.get(k)!r}, not {v!r}; "
+        if theirs.get(k, older.get(k)) != v:
+            raise InputError(path, k, f"this folder holds {what} made with {k}={theirs.get(k, older.get(k))!r}, not {v!r}; "
                                       f"use another --out")

@@ -14,6 +14,9 @@ trajectory at a fixed 0.1 s): a label is the acceleration the expert holds for t
 the data). Holding it for 0.1 s is therefore what the labels describe, and it lets the
 policy react five times as often. ``--dt 0.5`` is available to compare.
 
+With ``guidance`` (:mod:`ldh_jax.learned.guidance`) each robot's goal input is a waypoint on its
+own shortest path home instead of the goal; success is still the goal's.
+
 Before the step the control is projected so that the new velocity stays within v_max
 (``v + u dt`` is pulled back onto the speed ball). The projection never increases ‖u‖, so
 the acceleration bound still holds; it is the actuator limit any planner applies too.
@@ -33,6 +36,7 @@ from jax.tree_util import Partial
 
 from ldh_jax.core.distributed import local_mesh, over_maps, pad_batch, padded_size, replicate, shard_batch
 from ldh_jax.exact.dynamics import clip_norm, edge_check, goal_distance_sq
+from ldh_jax.learned.guidance import GuidanceConfig, waypoints, with_fields
 from ldh_jax.learned.observation import ObservationConfig, observe
 from ldh_jax.instances.problem import Problem
 from ldh_jax.learned.safety import SafetyConfig, safe_action
@@ -45,6 +49,7 @@ class RolloutConfig:
     max_steps: int = 800  # horizon: 80 s at dt = 0.1
     obs: ObservationConfig = ObservationConfig()
     safety: Optional[SafetyConfig] = None  # the safety layer after the policy (ldh_jax.learned.safety), or none
+    guidance: Optional[GuidanceConfig] = None  # waypoints on each robot's shortest path as its goal input, or none
 
 
 @struct.dataclass
@@ -94,9 +99,12 @@ def _init(problem: Problem) -> _Carry:
 def _simulate(policy: SteerFn, problem: Problem, cfg: RolloutConfig, carry: _Carry, length: int):
     """``length`` closed-loop steps from ``carry``: -> carry, states [L, N, 4], controls [L, N, 2]."""
     dt = jnp.asarray(cfg.dt, carry.x.dtype)
+    if cfg.guidance is not None and problem.guide is None:
+        raise ValueError("RolloutConfig.guidance needs the problem's fields: ldh_jax.learned.guidance.with_fields")
 
     def step(c: _Carry, _):
-        obs = observe(c.x, problem.goal, problem, cfg.obs)
+        target = problem.goal if cfg.guidance is None else waypoints(c.x, problem.goal, problem, cfg.guidance)
+        obs = observe(c.x, target, problem, cfg.obs)
         u = policy(obs)
         if cfg.safety is not None:
             u = safe_action(obs, u, cfg.safety)
@@ -185,6 +193,8 @@ def make_rollout_fn(policy: SteerFn, cfg: RolloutConfig = RolloutConfig(), chunk
 
     def run(problems: Problem) -> RolloutResult:
         b = problems.start.shape[0]
+        if cfg.guidance is not None and problems.guide is None:
+            problems = with_fields(problems, cfg.guidance)
         if mesh is not None:
             problems = shard_batch(pad_batch(problems, padded_size(b, mesh)), mesh)
         else:  # committed like the head's parameters, so every chunk's call sees the same argument placement

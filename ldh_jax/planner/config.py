@@ -14,6 +14,7 @@ from typing import Optional
 
 from flax import struct
 
+from ldh_jax.learned.guidance import GuidanceConfig
 from ldh_jax.learned.observation import ObservationConfig
 
 
@@ -44,6 +45,8 @@ class PlannerConfig:
     stall_steps: int = 100  # an extension stops after this many steps without getting nearer its target
     truncate: bool = struct.field(pytree_node=False, default=False)  # a rejected edge keeps its longest valid prefix
     park: bool = struct.field(pytree_node=False, default=False)  # in a goal extension, robots home brake to rest
+    # In a goal extension, each robot's goal input is a waypoint on its own shortest path (ldh_jax.learned.guidance).
+    guidance: Optional[GuidanceConfig] = struct.field(pytree_node=False, default=None)
     # Heads evaluated map by map (rrt.head_call): plans independent of batch size and device count, at some
     # cost in speed; False: one batched product per call (last-bit differences between batch sizes).
     invariant_heads: bool = struct.field(pytree_node=False, default=True)
@@ -64,6 +67,8 @@ class PlannerConfig:
                              f"{self.extend_goal_steps}, {self.policy_dt}")
         if self.extend_goal_steps and not self.extend_steps:
             raise ValueError("extend_goal_steps needs extend_steps > 0")
+        if self.guidance is not None and not self.extend_steps:
+            raise ValueError("guidance steers policy extensions: it needs extend_steps > 0")
         if self.tier_growth < 2:
             raise ValueError(f"tier_growth must be >= 2, got {self.tier_growth}")
         if self.tier_base < self.k_nearest:

@@ -65,6 +65,7 @@ from ldh_jax.core.distributed import (
     batch_sharding, gather_batch, local_mesh, num_shards, pad_batch, padded_size, replicate, shard_batch, slot_block,
 )
 from ldh_jax.core.errors import InputError, check_interrupt
+from ldh_jax.learned.guidance import with_fields
 from ldh_jax.planner.config import EngineConfig, PlannerConfig, PlanOptions, plan_options
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
 from ldh_jax.exact.moving import MovingObstacles
@@ -318,6 +319,8 @@ def _open(instances, config: PlannerConfig, ledger: Ledger, options: PlanOptions
     slots = np.concatenate([np.arange(n), np.zeros(size - n, np.int64)])  # pads repeat map 0
     live = np.arange(size) < n
     problems = planning_problem(stack_problems([instances[m] for m in slots], n_obs))
+    if config.guidance is not None:
+        problems = with_fields(problems, config.guidance)
     keys = jnp.stack([map_key(options.seed, instances[m].name) for m in slots])
     budgets = jnp.asarray(np.where(live, ledger.iterations[slots], 0), jnp.int32)
     if mesh is None:

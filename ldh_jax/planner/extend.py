@@ -15,7 +15,8 @@ paper's variants (``PlannerConfig.extend_steps = 0``, ``truncate = False``):
   exactly; the extension stops at the first rejected step (keeping the valid prefix), on
   arrival (every robot inside its own target region), when the joint goal set is reached, or
   after ``stall_steps`` steps that came no nearer the target (a deadlock makes nodes that no
-  later extension needs). Toward the goal it may run longer (``extend_goal_steps``). A map's
+  later extension needs). With ``guidance`` a goal extension steers each robot toward a waypoint
+  on its own shortest path (:mod:`ldh_jax.learned.guidance`), and "nearer" counts path lengths. Toward the goal it may run longer (``extend_goal_steps``). A map's
   first iteration is the goal rollout from the root, without the stall stop: the tree starts
   from the closed loop's own rollout over that horizon.
   Every step becomes a node, so a path is a chain of ordinary one-control edges.
@@ -39,6 +40,7 @@ import jax
 import jax.numpy as jnp
 
 from ldh_jax.exact.dynamics import clip_norm, goal_distance_sq, in_goal
+from ldh_jax.learned.guidance import robot_cost_to_go, waypoints
 from ldh_jax.learned.observation import observe
 from ldh_jax.planner import nearest
 from ldh_jax.planner.ahead import search_columns
@@ -110,17 +112,25 @@ def policy_extension(steer_fn: SteerFn, x0, t0, x_rand, is_goal, run, problem: P
     n = x0.shape[0]
     radius = problem.goal_threshold / n  # each robot's own goal region, as in the closed loop
 
+    guided = config.guidance is not None
+
     def arrived(x):
         return goal_distance_sq(x, x_rand) <= radius  # [N]
 
+    def distance(x):
+        """How far from the target: summed squared distances; toward the goal with guidance, path lengths."""
+        d = jnp.sum(goal_distance_sq(x, x_rand))
+        return jnp.where(is_goal, jnp.sum(robot_cost_to_go(x, problem) ** 2), d) if guided else d
+
     def body(c: _Rollout) -> _Rollout:
-        u = _policy(steer_fn, c.x, x_rand, problem, config)
+        target = jnp.where(is_goal, waypoints(c.x, x_rand, problem, config.guidance), x_rand) if guided else x_rand
+        u = _policy(steer_fn, c.x, target, problem, config)
         u = safe_control(c.x, u, config.policy_dt, problem)
         if config.park:
             brake = clip_norm(-c.x[:, 2:] / dt, problem.max_acceleration)
             u = jnp.where((is_goal & arrived(c.x))[:, None], brake, u)  # parked robots hold still
         x1, ok = check(c.x, u, dt, t0 + c.i.astype(x0.dtype) * dt)
-        d = jnp.sum(goal_distance_sq(x1, x_rand))
+        d = distance(x1)
         nearer = d < c.best
         last = jnp.where(nearer, c.i, c.last)
         done = jnp.all(arrived(x1)) | in_goal(x1, problem) | (stall & (c.i - last >= config.stall_steps))
@@ -132,7 +142,7 @@ def policy_extension(steer_fn: SteerFn, x0, t0, x_rand, is_goal, run, problem: P
     empty = Segment(jnp.zeros((size, n, 4), x0.dtype), jnp.zeros((size, n, 2), x0.dtype),
                     jnp.zeros((size,), x0.dtype), jnp.asarray(0, jnp.int32), jnp.asarray(False))
     zero = jnp.asarray(0, jnp.int32)
-    init = _Rollout(zero, x0, jnp.asarray(run), varying(empty), jnp.sum(goal_distance_sq(x0, x_rand)), varying(zero))
+    init = _Rollout(zero, x0, jnp.asarray(run), varying(empty), distance(x0), varying(zero))
     return jax.lax.while_loop(lambda c: c.going & (c.i < limit), body, init).seg
 
 
