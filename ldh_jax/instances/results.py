@@ -63,7 +63,8 @@ def guard_settings(out: str | os.PathLike, settings: Mapping, what: str = "rows"
         return
     with open(path) as fh:
         theirs = json.load(fh)
+    theirs = {**older, **theirs}
     for k, v in settings.items():
-        if theirs.get(k, older.get(k)) != v:
-            raise InputError(path, k, f"this folder holds {what} made with {k}={theirs.get(k, older.get(k))!r}, not {v!r}; "
+        if theirs.get(k) != v:
+            raise InputError(path, k, f"this folder holds {what} made with {k}={theirs.get(k)!r}, not {v!r}; "
                                       f"use another --out")

@@ -16,9 +16,10 @@ paper's variants (``PlannerConfig.extend_steps = 0``, ``truncate = False``):
   arrival (every robot inside its own target region), when the joint goal set is reached, or
   after ``stall_steps`` steps that came no nearer the target (a deadlock makes nodes that no
   later extension needs). With ``guidance`` a goal extension steers each robot toward a waypoint
-  on its own shortest path (:mod:`ldh_jax.learned.guidance`), and "nearer" counts path lengths. Toward the goal it may run longer (``extend_goal_steps``). A map's
-  first iteration is the goal rollout from the root, without the stall stop: the tree starts
-  from the closed loop's own rollout over that horizon.
+  on its own shortest path (:mod:`ldh_jax.learned.guidance`), and "nearer" counts path lengths.
+  Toward the goal it may run longer (``extend_goal_steps``). A map's first iteration is the goal
+  rollout from the root, without the stall stop: the tree starts from the closed loop's own
+  rollout over that horizon.
   Every step becomes a node, so a path is a chain of ordinary one-control edges.
 * **Edge truncation**: a rejected single edge (ApproxSteer, or H_s in a step without
   extensions) keeps its longest valid prefix on a grid of ``TRUNCATE_GRID`` fractions of
