@@ -1,17 +1,18 @@
-"""What compilation costs per robot count, and what coarser prefix tiers save.
+"""What compilation costs per robot count: kernels, compile seconds and step time, before and after.
 
-``python -m experiments.bench_compile [--robots 4 8 16] [--growth 2 4] --out DIR``
+``python -m experiments.bench_compile [--robots 4 8 16] --out DIR [--before FILE]``
 
-Each configuration (robot count, variant, tier growth) runs in a fresh process with the
-persistent compilation cache off, so every kernel is compiled by XLA. It plans the same
-held-out maps (evaluation seed, 10% obstacles) under an iteration budget, so the trees,
-and with them the prefix tiers reached, are the same for every growth (the plans do not
-depend on the tiers). A row gives the compilation seconds, the number of planner kernels
-compiled (``run_chunk`` executables: one per batch size and prefix tier), the planning
+Each configuration (robot count, variant) runs in a fresh process with the persistent
+compilation cache off, so every kernel is compiled by XLA. It plans the same held-out maps
+(evaluation seed, 10% obstacles) under an iteration budget, so the trees are the same
+whatever the code compiles (the plans do not depend on it). A row gives the compilation
+seconds, the number of planner kernels compiled (``run_chunk`` executables), the planning
 seconds per iteration (compilation apart) and the largest tree.
 
-``PlannerConfig.tier_growth`` g sets the tiers 1k, g·1k, g²·1k, ... then the capacity: a
-larger g compiles fewer kernels, and each step scans up to g times the live nodes.
+One kernel serves every tree size of a capacity (the nearest searches loop over the live
+tiles, :mod:`ldh_jax.planner.nearest`), so a cell compiles one kernel per batch size and
+nearest-search mode. ``--before FILE``: a compile.json of earlier code (written by this
+benchmark there) whose rows the table sets beside these, matched by robot count and variant.
 """
 
 from __future__ import annotations
@@ -29,10 +30,10 @@ from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.core.fileio import atomic_write_json
 
 VARIANTS = ("NONE", "BOTH")
-ITERATIONS = {4: 16_000, 8: 12_000, 16: 8_000}  # trees of several thousand nodes: several tiers each
+ITERATIONS = {4: 16_000, 8: 12_000, 16: 8_000}  # trees of several thousand nodes (past 1k, 4k: the old tiers)
 
 
-def measure(n: int, variant: str, growth: int, maps: int, iterations: int) -> dict:
+def measure(n: int, variant: str, maps: int, iterations: int) -> dict:
     """One configuration, in this process (call it in a fresh one: see :func:`run`)."""
     import jax
 
@@ -54,50 +55,68 @@ def measure(n: int, variant: str, growth: int, maps: int, iterations: int) -> di
     logger.propagate = False  # counted, not printed
     insts = generate_maps(n, 0.1, maps, EVAL_SEED)
     b = variant_binding(variant, PlannerConfig.capacity, load_default_heads)
-    config = b.config.replace(tier_growth=growth)
+    config = b.config
     t0 = time.perf_counter()
     res = plan_instances(insts, config, PlanOptions(seed=0, max_iterations=iterations, batch=maps, progress=False,
                                                     keep_trees=False), steer_fn=b.steer_fn, distance_fn=b.distance_fn)
     wall = time.perf_counter() - t0
     its = sum(r.iterations for r in res)
     compiled = max(r.compile_seconds for r in res)  # one batch: every map counts the same compilations
-    return dict(N=n, variant=variant, growth=growth, maps=maps, iterations=its, solved=sum(r.success for r in res),
+    return dict(N=n, variant=variant, maps=maps, iterations=its, solved=sum(r.success for r in res),
                 max_nodes=max(r.nodes for r in res), kernels=len(kernels), compile_s=compiled, wall_s=wall,
                 ms_per_iteration=1e3 * sum(r.map_seconds for r in res) / max(its, 1))
 
 
-def run(robots, growths, variants=VARIANTS, maps: int = 3, progress: bool = True) -> list[dict]:
+def run(robots, variants=VARIANTS, maps: int = 3, progress: bool = True) -> list[dict]:
     rows = []
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     env["LDH_JAX_COMPILE_CACHE"] = "off"  # every kernel compiled by XLA
-    print(f"{'N':>3} {'variant':>8} {'growth':>6} {'kernels':>7} {'compile s':>9} {'ms/iteration':>12} "
-          f"{'max nodes':>9} {'solved':>6}", flush=True)
+    print(f"{'N':>3} {'variant':>8} {'kernels':>7} {'compile s':>9} {'ms/iteration':>12} {'max nodes':>9} {'solved':>6}",
+          flush=True)
     for n in robots:
         for variant in variants:
-            for g in growths:
-                arg = json.dumps(dict(n=n, variant=variant, growth=g, maps=maps, iterations=ITERATIONS.get(n, 8000)))
-                done = subprocess.run([sys.executable, "-m", "experiments.bench_compile", "--worker", arg], env=env,
-                                      capture_output=True, text=True)
-                if done.returncode != 0:
-                    raise RuntimeError(f"worker {arg} failed: {done.stderr.strip().splitlines()[-1:]}")
-                row = json.loads(done.stdout.strip().splitlines()[-1])
-                rows.append(row)
-                print(f"{n:>3} {variant:>8} {g:>6} {row['kernels']:>7} {row['compile_s']:>9.1f} "
-                      f"{row['ms_per_iteration']:>12.3f} {row['max_nodes']:>9} {row['solved']:>3}/{row['maps']}",
-                      flush=True)
+            arg = json.dumps(dict(n=n, variant=variant, maps=maps, iterations=ITERATIONS.get(n, 8000)))
+            done = subprocess.run([sys.executable, "-m", "experiments.bench_compile", "--worker", arg], env=env,
+                                  capture_output=True, text=True)
+            if done.returncode != 0:
+                raise RuntimeError(f"worker {arg} failed: {done.stderr.strip().splitlines()[-1:]}")
+            row = json.loads(done.stdout.strip().splitlines()[-1])
+            rows.append(row)
+            print(f"{n:>3} {variant:>8} {row['kernels']:>7} {row['compile_s']:>9.1f} {row['ms_per_iteration']:>12.3f} "
+                  f"{row['max_nodes']:>9} {row['solved']:>3}/{row['maps']}", flush=True)
     return rows
 
 
+def _before_rows(before: dict) -> dict:
+    """{(N, variant): row} of an earlier compile.json (of its default tier growth, 4, where it has several)."""
+    out = {}
+    for r in before["rows"]:
+        if r.get("growth", 4) == 4:
+            out[(r["N"], r["variant"])] = r
+    return out
+
+
 def compile_markdown(result: dict) -> str:
-    """The README table of the benchmark JSON ``result``."""
-    rows = result["rows"]
-    lines = [f"{rows[0]['maps']} held-out maps per row (10% obstacles), one batch, the iteration budget of each "
-             f"robot count, the persistent cache off; {result['machine']}.", "",
-             "| robots | variant | tier growth | kernels compiled | compile [s] | ms per iteration | largest tree |",
-             "|---|---|---|---|---|---|---|"]
+    """The README table of the benchmark JSON ``result`` (with its ``before`` rows beside, where recorded)."""
+    rows, before = result["rows"], _before_rows(result["before"]) if result.get("before") else {}
+    head = (f"{rows[0]['maps']} held-out maps per row (10% obstacles), one batch, the iteration budget of each "
+            f"robot count, the persistent cache off; {result['machine']}.")
+    if not before:
+        lines = [head, "", "| robots | variant | kernels compiled | compile [s] | ms per iteration | largest tree |",
+                 "|---|---|---|---|---|---|"]
+        lines += [f"| {r['N']} | {r['variant']} | {r['kernels']} | {r['compile_s']:.1f} | {r['ms_per_iteration']:.3f} | "
+                  f"{r['max_nodes']} |" for r in rows]
+        return "\n".join(lines) + "\n"
+    lines = [head + f" Before: {result['before']['code']}, the same machine and maps.", "",
+             "| robots | variant | kernels before | kernels | compile before [s] | compile [s] | "
+             "ms per iteration before | ms per iteration | largest tree |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['N']} | {r['variant']} | {r['growth']} | {r['kernels']} | {r['compile_s']:.1f} | "
-                     f"{r['ms_per_iteration']:.3f} | {r['max_nodes']} |")
+        b = before.get((r["N"], r["variant"]))
+        if b is None or b["max_nodes"] != r["max_nodes"]:
+            raise ValueError(f"the before rows have no run of {r['N']} robots, {r['variant']} on the same trees")
+        lines.append(f"| {r['N']} | {r['variant']} | {b['kernels']} | {r['kernels']} | {b['compile_s']:.1f} | "
+                     f"{r['compile_s']:.1f} | {b['ms_per_iteration']:.3f} | {r['ms_per_iteration']:.3f} | "
+                     f"{r['max_nodes']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -105,9 +124,12 @@ def compile_markdown(result: dict) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m experiments.bench_compile", description=__doc__.split("\n")[0])
     ap.add_argument("--robots", type=int, nargs="+", default=[4, 8, 16], help="robot counts")
-    ap.add_argument("--growth", type=int, nargs="+", default=[2, 4], help="tier growths to compare")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), help="planner variants (learned heads)")
     ap.add_argument("--maps", type=int, default=3, help="maps per configuration (one batch)")
+    ap.add_argument("--before", default=None, metavar="FILE",
+                    help="a compile.json of earlier code, kept in the output beside these rows")
+    ap.add_argument("--before-code", default=None, metavar="TEXT",
+                    help="what --before measured (e.g. a commit and what it compiled), as the table names it")
     ap.add_argument("--out", default=None, metavar="DIR",
                     help="folder for compile.json (e.g. docs/results/bench); none: print only")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -115,17 +137,30 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.worker is not None:
         kw = json.loads(a.worker)
-        print(json.dumps(measure(kw["n"], kw["variant"], kw["growth"], kw["maps"], kw["iterations"])))
+        print(json.dumps(measure(kw["n"], kw["variant"], kw["maps"], kw["iterations"])))
         return 0
-    if min(a.growth) < 2 or a.maps < 1:
-        raise InputError(None, "--growth/--maps", "need growths >= 2 and maps >= 1")
-    rows = run(a.robots, a.growth, tuple(a.variants), a.maps, progress=not a.no_progress)
+    if a.maps < 1:
+        raise InputError(None, "--maps", "need maps >= 1")
+    before = None
+    if a.before is not None:
+        if not a.before_code:
+            raise InputError(a.before, "--before-code", "say what the earlier file measured")
+        try:
+            with open(a.before) as fh:
+                before = dict(json.load(fh), code=a.before_code)
+            _before_rows(before)
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise InputError(a.before, "rows", f"not a compile.json of this benchmark ({e})") from e
+    rows = run(a.robots, tuple(a.variants), a.maps, progress=not a.no_progress)
     if a.out:
         import jax
 
         machine = f"{platform.machine()}, {os.cpu_count()} cores, {jax.devices()[0].device_kind}"
         path = os.path.join(a.out, "compile.json")
-        atomic_write_json(path, {"machine": machine, "rows": rows})
+        out = {"machine": machine, "rows": rows}
+        if before is not None:
+            out["before"] = before
+        atomic_write_json(path, out)
         print(f"wrote {path}")
     return 0
 

@@ -12,7 +12,7 @@ robots: almost every edge is rejected).
 Each row gives iterations/s of the median timed call (the mean over all calls is in the JSON,
 with each call's time) and valid nodes/s (all timed calls) of the full step, the time of its
 parts measured as separate kernels (nearest search, heads, edge check with ApproxSteer,
-insertion; per map and step), and the memory-bandwidth bound of the full prefix scan
+insertion; per map and step), and the memory-bandwidth bound of the scan of the live tiles
 (bandwidth / bytes the scan reads per step). Paths, in the same run, on the same trees, and
 the tree sizes of one (variant, N, B) are visited in turn (:func:`guided`), so the paths'
 ratios and the 1k/30k ratios are timed side by side: ``scan`` runs the heads from the per-node
@@ -48,6 +48,7 @@ from ldh_jax.planner.rrt import (
     approx_steer, distance_pick, encode_node, insert, learned_steer, node_encodings, node_fields, sample_target,
     scan_nearest,
 )
+from ldh_jax.planner.nearest import SCAN_TILE
 from ldh_jax.planner.tree import node_table, prefix_for
 from ldh_jax.instances.problem import stack_problems
 
@@ -153,7 +154,7 @@ def synthetic_trees(maps, live: int, config, fns, cache, seed=0, grown: str | No
     return trees, problems, keys, jnp.full((len(maps),), 2**31 - 1, jnp.int32)
 
 
-def _components(config, steer_fn, distance_fn, prefix, ahead: int = 0):
+def _components(config, steer_fn, distance_fn, ahead: int = 0):
     """Jitted kernels [B] of the step's parts, each repeated COMPONENT_REPS times: name -> fn.
 
     ``ahead`` > 1: the nearest part is one :func:`look_ahead` of that many steps per
@@ -170,11 +171,11 @@ def _components(config, steer_fn, distance_fn, prefix, ahead: int = 0):
         k = None if distance_fn is None else config.k_nearest
         if ahead > 1:
             found = look_ahead(tree.replace(iterations=tree.iterations + i * ahead), problem, key, config, k,
-                               prefix=prefix, steps=ahead, rows=pass_rows(ahead, config.goal_bias))
+                               steps=ahead, rows=pass_rows(ahead, config.goal_bias))
             near, cand = scan_nearest(tree, found.x_rand[0], found.t_rand[0], config.lambda_t, config, k,
-                                      prefix=prefix, ahead=(found, 0))
+                                      ahead=(found, 0))
             return near + jnp.sum(found.slots) + (0 if cand is None else jnp.sum(cand))
-        near, cand = scan_nearest(tree, x_rand, t_rand, config.lambda_t, config, k, prefix=prefix)
+        near, cand = scan_nearest(tree, x_rand, t_rand, config.lambda_t, config, k)
         return near + (0 if cand is None else jnp.sum(cand))
 
     def heads(tree, problem, key, i):
@@ -206,7 +207,7 @@ def _components(config, steer_fn, distance_fn, prefix, ahead: int = 0):
                 node = (i * 7919) % tree.count
                 rows = {name: getattr(tree, name)[node] for name in ("steer_cache", "distance_cache")
                         if getattr(tree, name) is not None}
-                slot = tree.count + i % 8  # stays below the prefix: a real write
+                slot = tree.count + i % 8  # stays below the capacity: a real write
                 x, t, u, c = node_fields(tree, node, "states", "times", "controls", "costs")  # as the step reads
                 return insert(tree, slot, x, t + 0.1, node, u, jnp.float32(0.1), c, lambda _: rows)[0]
             return jax.vmap(one)(t, problems)
@@ -237,8 +238,8 @@ def _guided_run(variant: str, n: int, live: int, batch: int, path: str, steer, d
                 steps: int) -> dict:
     """One path at one tree size, compiled and warmed up (calls of ``steps`` steps): its trees, its jitted call
     and what its rows need."""
-    prefix = prefix_for(live + 16 * steps, 2**40, 1024)
-    binding = bind_variant(variant, PlannerConfig(capacity=prefix, tier_base=1024), steer, distance)
+    capacity = prefix_for(live + 16 * steps, 2**40, 1024)  # room for the timed calls
+    binding = bind_variant(variant, PlannerConfig(capacity=capacity), steer, distance)
     config, fns = binding.config, (binding.steer_fn, binding.distance_fn)
     maps = generate_maps(n, 0.1, batch, 0)
     cache = tuple(fn is not None for fn in fns)
@@ -249,8 +250,8 @@ def _guided_run(variant: str, n: int, live: int, batch: int, path: str, steer, d
     search = SearchAhead(steps, 0, None, config.goal_bias) if path == "ahead" else Scan()  # as the engine runs them
     trees = search.prepare(trees, problems, config, 1 if fns[1] is None else config.k_nearest)
     run = functools.partial(run_chunk, problems=problems, keys=keys, budgets=budgets, config=config,
-                            steer_fn=fns[0], distance_fn=fns[1], prefix=prefix, num_steps=steps,
-                            **search.chunk_args(prefix))
+                            steer_fn=fns[0], distance_fn=fns[1], num_steps=steps,
+                            **search.chunk_args(capacity))
     t0 = time.perf_counter()
     trees = run(trees)
     trees.count.block_until_ready()
@@ -258,7 +259,7 @@ def _guided_run(variant: str, n: int, live: int, batch: int, path: str, steer, d
     trees = run(trees)  # a second warm-up call: the first after compiling can be far slower
     trees.count.block_until_ready()
     return {"trees": trees, "run": run, "cache": cache, "compile_s": compile_s, "calls": [], "problems": problems,
-            "keys": keys, "live": live, "path": path, "prefix": prefix, "config": config, "fns": fns}
+            "keys": keys, "live": live, "path": path, "capacity": capacity, "config": config, "fns": fns}
 
 
 def guided(variant: str, n: int, lives: list[int], batch: int, paths: list[str], steer, distance, bandwidth: float,
@@ -281,7 +282,7 @@ def guided(variant: str, n: int, lives: list[int], batch: int, paths: list[str],
             r["trees"].count.block_until_ready()
             round_s += time.perf_counter() - t0
             r["done"] = [0, 0]  # iterations and nodes of the timed calls
-    room = min((r["prefix"] - int(r["trees"].count.max())) // steps - 1 for r in runs)  # calls within the prefixes
+    room = min((r["capacity"] - int(r["trees"].count.max())) // steps - 1 for r in runs)  # calls within the capacities
     # From the last round, not the warm-up calls.
     calls = int(max(3, min(room, GUIDED_SECONDS * len(lives) / max(round_s, 1e-9))))
     # Visits in turn, each an untimed call (the first call after another kernel ran is
@@ -301,16 +302,17 @@ def guided(variant: str, n: int, lives: list[int], batch: int, paths: list[str],
                 r["done"][1] += int(r["trees"].count.sum()) - before[1]
     rows = []
     for r in runs:
-        trees, per_call, path, prefix, config, fns = r["trees"], r["calls"], r["path"], r["prefix"], r["config"], r["fns"]
-        scan_bytes = prefix * (n * 4 + 1) * 4  # states and times of the prefix, per map and step
+        trees, per_call, path, config, fns = r["trees"], r["calls"], r["path"], r["config"], r["fns"]
+        tiles = -(-int(trees.count.max()) // SCAN_TILE) * SCAN_TILE  # the scan reads its live tiles
+        scan_bytes = tiles * (n * 4 + 1) * 4  # states and times of those slots, per map and step
         its, nodes = r["done"]  # of the timed calls only (the untimed ones grow the trees too)
         dt, median = float(np.sum(per_call)), float(np.median(per_call))
         split = {}
         ahead = steps if path == "ahead" else 0
-        for name, fn in _components(config, *fns, prefix, ahead).items():
+        for name, fn in _components(config, *fns, ahead).items():
             per = COMPONENT_REPS * (ahead if name == "nearest" and ahead else 1)
             split[name + "_ms"] = 1e3 * _time(fn, trees, r["problems"], r["keys"], repeats=3) / per
-        rows.append({"variant": variant, "N": n, "live": r["live"], "prefix": prefix, "B": batch, "path": path,
+        rows.append({"variant": variant, "N": n, "live": r["live"], "capacity": r["capacity"], "B": batch, "path": path,
                      "trees": "grown" if grown else "synthetic", "timed_with_live": list(lives),
                      "cached": list(r["cache"]), "iterations_per_s": its / len(per_call) / median,
                      "nodes_per_s": nodes / dt, "mean_iterations_per_s": its / dt,

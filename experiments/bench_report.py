@@ -94,7 +94,8 @@ def ompl_comparison(rows: list[dict], ompl: list[dict]) -> str:
 
 def markdown_plain(path: str) -> str:
     """The plain-RRT section of one benchmark JSON (``--sections plain``), for ``<!-- plain:begin FILE -->``:
-    throughput by B and N, the capacity and prefix-tier step times, and memory."""
+    throughput by B and N, the step times by capacity and by live nodes, and memory (a file of code before
+    one kernel served every tree size has step times by prefix tier instead)."""
     with open(path) as fh:
         result = json.load(fh)
     lines = [f"Machine: {result['machine']}, jax {result['jax']}, load average {result['load_average']:.1f} at the"
@@ -105,10 +106,15 @@ def markdown_plain(path: str) -> str:
                      f" {r['speedup_vs_B1']:.1f}× |")
     cap = result["capacity_step_ms"]
     small, big = cap["4096"]["step_ms"], cap["65536"]["step_ms"]
-    tiers = ", ".join(f"{t['prefix'] // 1024}k {t['step_ms']:.2f} ms" for t in result["prefix_tiers"])
+    if "growing" in result:
+        tiers = "By live nodes (capacity 64k): " + ", ".join(f"{t['live_nodes']:,} {t['step_ms']:.2f} ms"
+                                                            for t in result["growing"])
+    else:
+        tiers = "By prefix tier (capacity 64k): " + ", ".join(f"{t['prefix'] // 1024}k {t['step_ms']:.2f} ms"
+                                                              for t in result["prefix_tiers"])
     mem = result["memory"]
     lines += ["", f"- Step time at ~1k live nodes (N = 4): {small:.3f} ms at capacity 4k, {big:.3f} ms at 64k (ratio"
-              f" {result['capacity_ratio']:.2f}; target ≤ 1.5). By prefix tier (capacity 64k): {tiers}.",
+              f" {result['capacity_ratio']:.2f}; target ≤ 1.5). {tiers}.",
               f"- Memory: B = 100 maps × 16 robots × 50k capacity is estimated at"
               f" {result['paper_scale_estimate_bytes'] / 1e9:.1f} GB (printed before allocating; a batch over the limit"
               f" is refused with a one-line error); the benchmark's peak RSS"

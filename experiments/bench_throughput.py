@@ -5,10 +5,10 @@
 Prints and writes:
 
 * expansions/s and valid nodes/s for B maps x N robots (paper maps, density 0.1), with
-  trees of fewer than 1k nodes (prefix tier 1024), compile time excluded;
+  trees of fewer than 1k nodes, compile time excluded;
 * step time at ~1k live nodes for tree capacity 4k vs 64k (the cost must follow the live
   nodes, not the capacity);
-* step time against the prefix tier at fixed capacity (what a growing tree pays);
+* step time against the live nodes at fixed capacity (what a growing tree pays);
 * peak memory (process RSS; device peak where the backend reports it), after allocating
   the issue's target batch B=100 x N=16 x C=50k (full run only) next to its estimate;
 * guided expansions (``--sections guided``): all four variants with the shipped heads at
@@ -59,25 +59,24 @@ def steps_per_call() -> int:
     return STEPS
 
 
-def _chunk(state, config, calls, prefix, mesh=None):
+def _chunk(state, config, calls, mesh=None):
     """``calls`` x STEPS expansions, dispatched back to back, one sync; returns seconds."""
     trees, problems, keys, budgets = state
     t0 = time.perf_counter()
     for _ in range(calls):
-        trees = run_chunk(trees, problems, keys, budgets, config, prefix=prefix, num_steps=steps_per_call(),
-                          mesh=mesh)
+        trees = run_chunk(trees, problems, keys, budgets, config, num_steps=steps_per_call(), mesh=mesh)
     trees.count.block_until_ready()
     return (trees, problems, keys, budgets), time.perf_counter() - t0
 
 
-def throughput(maps, config, prefix=1024, target_s=1.5, mesh=None):
-    """Expansions/s and valid nodes/s with trees below ``prefix`` nodes (``mesh``: sharded maps)."""
+def throughput(maps, config, limit=1024, target_s=1.5, mesh=None):
+    """Expansions/s and valid nodes/s with trees below ``limit`` nodes (``mesh``: sharded maps)."""
     state = _setup(maps, config, mesh)
-    run = lambda st, calls: _chunk(st, config, calls, prefix, mesh)
+    run = lambda st, calls: _chunk(st, config, calls, mesh)
     state, compile_s = run(state, 1)  # compiles
     state, probe = run(state, 1)
     per_call = steps_per_call()
-    calls = int(max(1, min((prefix - 3 * per_call) // per_call, target_s / max(probe, 1e-9))))
+    calls = int(max(1, min((limit - 3 * per_call) // per_call, target_s / max(probe, 1e-9))))
     it0, n0 = int(state[0].iterations.sum()), int(state[0].count.sum())
     state, dt = run(state, calls)
     it1, n1 = int(state[0].iterations.sum()), int(state[0].count.sum())
@@ -86,17 +85,17 @@ def throughput(maps, config, prefix=1024, target_s=1.5, mesh=None):
             "nodes_per_s": (n1 - n0) / dt, "mean_nodes": n1 / len(maps), "compile_s": compile_s}
 
 
-def step_time_at(maps, config, live=1000, prefix=2048, steps=192):
-    """Step time (ms) once the trees hold about ``live`` nodes, scanning ``prefix`` slots.
+def step_time_at(maps, config, live=1000, steps=192, state=None):
+    """Step time (ms) once the trees hold about ``live`` nodes, and the grown state (to grow on from).
 
-    Grows and measures in whole calls of STEPS (the backend's), staying below ``prefix``.
+    Grows and measures in whole calls of STEPS (the backend's); ``state``: trees to grow on.
     """
-    state = _setup(maps, config)
+    state = _setup(maps, config) if state is None else state
     calls = max(2, steps // steps_per_call())
     while int(state[0].count.max()) < live:
-        state, _ = _chunk(state, config, max(1, 128 // steps_per_call()), prefix)
-    state, dt = _chunk(state, config, calls, prefix)
-    return {"live_nodes": int(state[0].count.mean()), "prefix": prefix, "step_ms": 1e3 * dt / (calls * steps_per_call())}
+        state, _ = _chunk(state, config, max(1, 128 // steps_per_call()))
+    state, dt = _chunk(state, config, calls)
+    return {"live_nodes": int(state[0].count.mean()), "step_ms": 1e3 * dt / (calls * steps_per_call())}, state
 
 
 def peak_memory():
@@ -140,18 +139,17 @@ def plain_table(args) -> tuple[list[dict], dict]:
     maps = generate_maps(4, 0.1, cap_b, 0)
     capacity = {}
     for c in (4096, 65536):
-        capacity[c] = step_time_at(maps, config.replace(capacity=c))
+        capacity[c], _ = step_time_at(maps, config.replace(capacity=c))
     ratio = capacity[65536]["step_ms"] / capacity[4096]["step_ms"]
-    print(f"\nstep time at ~1k live nodes (B={cap_b}, N=4, prefix 2048): capacity 4k {capacity[4096]['step_ms']:.3f} ms,"
+    print(f"\nstep time at ~1k live nodes (B={cap_b}, N=4): capacity 4k {capacity[4096]['step_ms']:.3f} ms,"
           f" 64k {capacity[65536]['step_ms']:.3f} ms (ratio {ratio:.2f}, target <= 1.5)")
-    tiers = []
+    growing, state = [], None
     big = config.replace(capacity=65536)
-    state = _setup(maps, big)
-    for p in ((1024, 4096) if args.quick else (1024, 4096, 16384, 65536)):
-        state, _ = _chunk(state, big, 1, p)
-        state, dt = _chunk(state, big, 2, p)
-        tiers.append({"prefix": p, "step_ms": 1e3 * dt / (2 * steps_per_call())})
-    print("step time vs prefix tier (capacity 64k): " + ", ".join(f"{t['prefix']}: {t['step_ms']:.3f} ms" for t in tiers))
+    for live in ((1000, 4000) if args.quick else (1000, 4000, 16000, 60000)):
+        row, state = step_time_at(maps, big, live, state=state)
+        growing.append(row)
+    print("step time vs live nodes (capacity 64k): " + ", ".join(f"{t['live_nodes']}: {t['step_ms']:.3f} ms"
+                                                               for t in growing))
     paper = estimate_memory(100, 16, 16, PlannerConfig(capacity=50_000))
     if not args.quick:  # allocate the issue's memory target for real: B=100 x N=16 x C=50k
         plan_instances(generate_maps(16, 0.1, 100, 0), config.replace(capacity=50_000), max_iterations=40,
@@ -161,7 +159,7 @@ def plain_table(args) -> tuple[list[dict], dict]:
           + f"{' after B=100 x N=16 x C=50k' if not args.quick else ''}; estimate for B=100 x N=16 x C=50k: "
           f"{paper / 1e9:.2f} GB (limit 24 GB)")
     return rows, {"capacity": config.capacity, "throughput": rows, "capacity_step_ms": {str(k): v for k, v in capacity.items()},
-                  "capacity_ratio": ratio, "prefix_tiers": tiers, "memory": mem, "paper_scale_estimate_bytes": paper}
+                  "capacity_ratio": ratio, "growing": growing, "memory": mem, "paper_scale_estimate_bytes": paper}
 
 
 @cli_main()

@@ -39,7 +39,7 @@ def main(path: str) -> None:
     # runs inside the extensions under shard_map.
     cases = [("BOTH+", 200, PlannerConfig(capacity=4096), (with_safety(steer), dist), maps),
              ("NONE", 2400, PlannerConfig(), (None, None), maps),
-             # Two maps that BOTH does not solve in the budget: no re-pack, so one kernel per prefix tier.
+             # Two maps that BOTH does not solve in the budget: no re-pack, so one kernel per search mode.
              ("BOTH", 3200, PlannerConfig(), (heads.load_steer(), heads.load_distance()), generate_maps(8, 0.2, 3, 0)[::2])]
     for variant, iterations, config, (s, h), instances in cases:
         b = bind_variant(variant, config, s, h)

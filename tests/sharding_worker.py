@@ -23,7 +23,7 @@ from ldh_jax.planner.sequential import plan_sequential  # noqa: E402
 from planner_cases import easy_instance  # noqa: E402
 
 TREE = ("states", "times", "parents", "controls", "durations", "costs")
-SMALL = PlannerConfig(capacity=256, tier_base=128)
+SMALL = PlannerConfig(capacity=256)
 
 
 def summary(results):

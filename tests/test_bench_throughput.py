@@ -1,6 +1,7 @@
 """The throughput benchmark's synthesized trees hold valid nodes (no timings here)."""
 
 import numpy as np
+import pytest
 
 from ldh_jax.generate import generate_maps
 
@@ -98,5 +99,28 @@ def test_plain_markdown_from_a_json(tmp_path):
                                 "memory": {"rss_peak_mb": 3788.8}, "paper_scale_estimate_bytes": 3.8e9}))
     text = markdown_plain(str(path))
     assert "| 16 | 4 | 0.300 | 53,333 | 25,000 | 1.1× |" in text
-    assert "0.440 ms at capacity 4k, 0.430 ms at 64k (ratio 0.98" in text and "1k 0.34 ms" in text
+    assert "0.440 ms at capacity 4k, 0.430 ms at 64k (ratio 0.98" in text and "By prefix tier" in text
+    assert "1k 0.34 ms" in text
     assert "estimated at 3.8 GB" in text and "after allocating and running it was 3.7 GB" in text
+    # A file of today's code: step times by live nodes.
+    data = json.loads(path.read_text())
+    del data["prefix_tiers"]
+    path.write_text(json.dumps(dict(data, growing=[{"live_nodes": 1012, "step_ms": 0.31},
+                                                   {"live_nodes": 16040, "step_ms": 0.52}])))
+    assert "By live nodes (capacity 64k): 1,012 0.31 ms, 16,040 0.52 ms." in markdown_plain(str(path))
+
+
+def test_compile_markdown_sets_the_earlier_code_beside_and_refuses_other_trees():
+    from experiments.bench_compile import compile_markdown
+
+    row = dict(N=4, variant="NONE", maps=3, iterations=48000, solved=0, max_nodes=10814, kernels=2, compile_s=13.6,
+               wall_s=15.0, ms_per_iteration=0.021)
+    old = dict(row, growth=4, kernels=3, compile_s=24.3, ms_per_iteration=0.034)
+    result = {"machine": "m", "rows": [row], "before": {"machine": "m", "code": "commit X", "rows": [
+        dict(old, growth=2, kernels=5), old]}}
+    text = compile_markdown(result)
+    assert "Before: commit X" in text and "| 4 | NONE | 3 | 2 | 24.3 | 13.6 | 0.034 | 0.021 | 10814 |" in text
+    assert "| 4 | NONE | 2 | 13.6 | 0.021 | 10814 |" in compile_markdown({"machine": "m", "rows": [row]})
+    result["before"]["rows"][1]["max_nodes"] = 999  # other trees: not a comparison
+    with pytest.raises(ValueError, match="same trees"):
+        compile_markdown(result)

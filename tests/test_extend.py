@@ -2,8 +2,8 @@
 
 The unit tests run the pieces unbatched on hand-made scenes; the planner tests plan
 4-robot generated maps with the shipped heads. A call of 64 steps may add 64 L nodes, so
-the engine's prefix starts at 2048 (the search-ahead threshold); trees past 4096 - 64 L
-nodes search a prefix of 8192 slots, past the tile of the 1-NN pass (4096), as users' runs do.
+the engine's size class starts past the search-ahead threshold (2048): the search ahead
+runs from the first call, with its window of new nodes, as users' runs do.
 """
 
 from __future__ import annotations
@@ -153,7 +153,7 @@ def test_both_plus_plans_validate_and_pass_the_prefix_thresholds(both_plus, maps
         if r.success:
             report = validate(inst, r.solution)
             assert report.valid, report.errors
-    assert max(r.nodes for r in both_plus) > 4096 - 64 * 30  # the tiled pass ran, with its window of new nodes
+    assert max(r.nodes for r in both_plus) > 4096 - 64 * 30  # trees that grew under the pass, with its window of new nodes
 
 
 def test_both_plus_results_do_not_depend_on_batch_or_nearest_search(both_plus, maps, heads):

@@ -24,9 +24,9 @@ from train.rollout import rollout_instances
 
 MAPS = 6
 ITERATIONS = 40
-# One prefix tier (the capacity) keeps each case to one compiled kernel at 16 robots; the first
-# goal extension (800 steps) fits in it.
-CONFIG = PlannerConfig(capacity=2048, tier_base=2048)
+# A small capacity keeps each case's kernel small at 16 robots; the first goal extension (800 steps)
+# fits in it.
+CONFIG = PlannerConfig(capacity=2048)
 # (density, guidance, floor): the floors measured with the shipped heads on these 6 maps.
 CASES = {"plain": (0.1, None, 5),  # 5 of 6, each at its first iteration (the policy alone: 5)
          "guided": (0.2, GuidanceConfig(), 5)}  # 5 of 6 (the policy alone: 2; guided: 5)

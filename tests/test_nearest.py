@@ -96,6 +96,31 @@ def test_blocked_selection_matches_argmin_and_top_k_ties_included(m):
         np.testing.assert_array_equal(np.asarray(vals), -np.asarray(neg))
 
 
+@pytest.mark.parametrize("capacity, tile, counts", [(1000, 256, (1, 7, 255, 256, 257, 700, 744, 745, 999, 1000)),
+                                                     (1024, 256, (3, 512, 513, 1024)), (300, 512, (9, 300))])
+def test_the_live_scan_tile_by_tile_is_the_scan_of_the_whole_table_ties_included(capacity, tile, counts):
+    # live_scan reads the node table a tile at a time up to the last live tile (the trip count
+    # is traced: one kernel for every count) and merges by (distance, slot). It must give the
+    # whole table's scan, bit for bit: counts on, before and after tile edges, a capacity that is
+    # not a multiple of the tile (the last tile starts at C - tile and overlaps the one before),
+    # one of several whole tiles, one below a tile; fewer live nodes than k; lattice ties.
+    from ldh_jax.planner.nearest import live_scan, scan_smallest
+
+    rng = np.random.default_rng(capacity + tile)
+    n = 2
+    states, times = lattice_tree(rng, capacity, capacity, n)
+    points = points_of(states, times)
+    tiled = jax.jit(live_scan, static_argnames=("k", "tile"))
+    whole = jax.jit(scan_smallest, static_argnames=("k",))
+    for count in counts:
+        for x, t, lt in queries(rng, n, 6, states, count):
+            for k in (1, 10):
+                got = tiled(points, count, x, t, lt, W, k=k, tile=tile)
+                want = whole(points, count, x, t, lt, W, k=k)
+                np.testing.assert_array_equal(np.asarray(got[0]), np.asarray(want[0]))
+                np.testing.assert_array_equal(np.asarray(got[1]), np.asarray(want[1]))
+
+
 @pytest.mark.parametrize("b", [1, 2, 5])
 def test_fewest_picks_like_top_k_ties_and_empty_rows_included(b):
     # fewest (the 1-NN's block choice) picks with first_min, a min and the first position
@@ -125,7 +150,8 @@ def _ahead(points, count, x, t, lt, k, block, tile=None):
 @pytest.mark.parametrize("tile", [0, 256])
 @pytest.mark.parametrize("bound", ["tight", "useless"])
 @pytest.mark.parametrize("block", [16, 64])
-@pytest.mark.parametrize("n, capacity, count", [(2, 1024, 1000), (4, 3000, 2999), (3, 512, 7)])
+@pytest.mark.parametrize("n, capacity, count", [(2, 1024, 1000), (4, 3000, 2999), (4, 3000, 600), (3, 512, 7),
+                                                (2, 1000, 995)])
 def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capacity, count, block, bound, tile,
                                                                         monkeypatch):
     # nearest_ahead finds T targets' k nearest from one matrix product and exact distances
@@ -134,9 +160,11 @@ def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capaci
     # duplicates, lattice and jittered targets, targets on nodes, lambda_t 0 and not; 7 live
     # nodes: fewer than k; capacities that are not a multiple of the block. A useless bound
     # (the time term alone) picks wrong candidates: whatever it still certifies must be right.
-    # tile 256 (k = 1): the bounds tile by tile, the loop stopping at the last live tile (count
-    # 1000 of 1024 ends inside the last tile, 7 of 512 inside the first; 3000 is not a multiple
-    # of the tile and takes the whole prefix at once); 0: the whole prefix at once.
+    # tile 256: the bounds tile by tile, the loop stopping at the last live tile (count 1000 of
+    # 1024 ends inside the last tile, 7 of 512 inside the first); a capacity that is not a
+    # multiple of the tile ends in a tail tile, read only when the tree reaches it (2999 of
+    # 3000 does, 600 does not), and 1000 is not a multiple of the block 64 either (the tail's
+    # last block is short); 0: the whole capacity as one tile.
     from ldh_jax.planner import nearest
 
     if bound == "useless":
@@ -149,7 +177,7 @@ def test_searching_ahead_certifies_the_brute_force_nodes_ties_included(n, capaci
     t = jnp.asarray([q[1] for q in qs], jnp.float32)
     lt = jnp.asarray([q[2] for q in qs], jnp.float32)
     points = points_of(states, times)
-    for k in (1, 10) if tile == 0 else (1,):  # k = 10 takes the whole prefix whatever the tile
+    for k in (1, 10):
         d, s, exact = _ahead(points, count, x, t, lt, k=k, block=block, tile=tile)
         if bound == "tight":
             assert np.mean(np.asarray(exact)) >= 0.5, "the bound should certify most targets"
@@ -192,13 +220,10 @@ def test_tiles_of_maps_of_different_sizes_in_one_batch_give_each_maps_own_answer
 
 # Each case compiles kernels of its own, so NONE's two options (rows=8, tile=256) share one case:
 # under the tight bound both show. A useless bound scans every step, so it has a case of its own.
-# Cases whose point is not the change of prefix tier run with one tier (tier_base 512: a kernel
-# less each, and one step-by-step reference for both).
-@pytest.mark.parametrize("variant, bound, rows, tile, tier_base",
-                         [("BOTH", "tight", None, None, 256), ("NONE", "tight", 8, 256, 256),
-                          ("BOTH", "useless", None, None, 512), ("BOTH", "tight", 8, None, 512)])
-def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, bound, rows, tile, tier_base,
-                                                                      monkeypatch):
+@pytest.mark.parametrize("variant, bound, rows, tile",
+                         [("BOTH", "tight", None, None), ("NONE", "tight", 8, 256),
+                          ("BOTH", "useless", None, None), ("BOTH", "tight", 8, None)])
+def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, bound, rows, tile, monkeypatch):
     # nn="ahead": one pass finds the nearest nodes of 16 steps; each step adds the nodes
     # inserted since, and scans the whole tree where the list is not certified. A useless
     # bound (a rounding slack so large that every bound is the time term alone) picks
@@ -206,41 +231,41 @@ def test_a_seed_gives_the_same_trees_searching_ahead_and_step_by_step(variant, b
     # rows=8: a pass has rows for the first 8 non-goal targets of its 16 (the default,
     # ahead.pass_rows, gives 16 at this goal bias), so most passes leave some out, and those
     # steps scan.
-    # 40 steps per call: two blocks of 16 and 8 steps one at a time; small tiers change
-    # the prefix during the run. BOTH with beta_d = 0.5: the 1-NN and the K-NN pre-filter.
-    # tile=256: NONE's 1-NN pass goes tile by tile on the tiers past 256 slots (by default
-    # only prefixes past 4096 slots do, and no tree here grows that far).
+    # 40 steps per call: two blocks of 16 and 8 steps one at a time. BOTH with beta_d = 0.5:
+    # the 1-NN and the K-NN pre-filter. tile=256: NONE's pass and scans go tile by tile, so the
+    # trees pass tile edges during the run (by default one tile covers this capacity); the
+    # reference, planned first, reads the table whole.
     from ldh_jax.planner import nearest
 
+    plain = _brute_plans(variant)
     if bound == "useless":
         monkeypatch.setattr(nearest, "ahead_slack", lambda n: 1e6)
     if tile is not None:
         monkeypatch.setattr(nearest, "AHEAD_TILE", tile)
+        monkeypatch.setattr(nearest, "SCAN_TILE", tile)
     patched = bound == "useless" or tile is not None
     if patched:
         jax.clear_caches()  # a kernel compiled with the other bound or tile must not be reused
-    maps, config, kw = _seed_run(variant, tier_base)
-    plain = _brute_plans(variant, tier_base)
+    maps, config, kw = _seed_run(variant)
     ahead = plan_instances(maps, config, engine=EngineConfig(nn="ahead", ahead_steps=16, ahead_min_prefix=0,
                                                            ahead_rows=rows, steps_per_call=40), **kw)
     if patched:
         jax.clear_caches()  # nor may a later test reuse this one's
-    nodes = max(r.nodes for r in plain)
-    assert nodes > 256 if tier_base == 256 else nodes <= tier_base, "the trees should pass a tier change, or not"
+    assert tile is None or max(r.nodes for r in plain) > 2 * tile, "the trees should pass tile edges"
     _same_plans(plain, ahead)
 
 
-def _seed_run(variant, tier_base):
-    b = bind_variant(variant, PlannerConfig(capacity=1024, tier_base=tier_base), *analytic_heuristics())
+def _seed_run(variant):
+    b = bind_variant(variant, PlannerConfig(capacity=1024), *analytic_heuristics())
     config = b.config.replace(beta_d=0.5) if variant == "BOTH" else b.config
     kw = dict(steer_fn=b.steer_fn, distance_fn=b.distance_fn, seed=5, max_iterations=1200, progress=False)
     return generate_maps(4, 0.1, 2, 0), config, kw
 
 
 @functools.lru_cache(maxsize=None)
-def _brute_plans(variant, tier_base):
-    """The step-by-step scan's plans, planned once per variant and tiers (the scan does not read the ahead bound)."""
-    maps, config, kw = _seed_run(variant, tier_base)
+def _brute_plans(variant):
+    """The step-by-step scan's plans, planned once per variant (the scan does not read the ahead bound)."""
+    maps, config, kw = _seed_run(variant)
     return plan_instances(maps, config, engine=EngineConfig(nn="brute", steps_per_call=40), **kw)
 
 
@@ -266,19 +291,19 @@ def test_the_goal_list_is_what_the_scan_gives_ties_included(k):
 
     n, capacity = 2, 96
     states, times = lattice_tree(np.random.default_rng(7), capacity, capacity, n, dup=0.5)
-    config = PlannerConfig(capacity=capacity, tier_base=16, velocity_weight=W)
+    config = PlannerConfig(capacity=capacity, velocity_weight=W)
     goal = states[5] + 0.25  # off the lattice by a quarter: ties come from repeated nodes
     tree = init_tree(states[0], capacity)
     tree = tree.replace(table=node_table(states, times, tree.controls, tree.durations, tree.costs))
     tree = ahead.with_goal_list(tree, SimpleNamespace(goal=goal), config, k)
     add = jax.jit(ahead.add_to_goal_list)
-    scan = jax.jit(ahead.goal_scan, static_argnames=("k", "prefix"))
+    scan = jax.jit(ahead.goal_scan, static_argnames=("k",))
     for c in range(1, capacity):
         before = (tree.goal_near, tree.goal_dist)
         tree = add(tree, goal, jnp.int32(capacity), config)  # a rejected edge
         np.testing.assert_array_equal(np.asarray(tree.goal_near), np.asarray(before[0]))
         tree = add(tree, goal, jnp.int32(c), config).replace(count=jnp.int32(c + 1))
-        want_d, want_s = scan(tree, goal, config, k=k, prefix=capacity)
+        want_d, want_s = scan(tree, goal, config, k=k)
         np.testing.assert_array_equal(np.asarray(tree.goal_dist), np.asarray(want_d))
         live = np.isfinite(np.asarray(want_d))
         np.testing.assert_array_equal(np.asarray(tree.goal_near)[live], np.asarray(want_s)[live])
@@ -296,7 +321,7 @@ def test_kept_norms_follow_the_inserted_nodes_and_certify_the_scan_nodes():
     n, capacity, count = 3, 640, 600
     rng = np.random.default_rng(11)
     states, times = lattice_tree(rng, capacity, count, n)
-    config = PlannerConfig(capacity=capacity, tier_base=16, velocity_weight=W)
+    config = PlannerConfig(capacity=capacity, velocity_weight=W)
     tree = init_tree(states[0], capacity)
     tree = tree.replace(table=node_table(states, times, tree.controls, tree.durations, tree.costs))
     tree = ahead.with_norms(tree, config)

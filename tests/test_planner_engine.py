@@ -16,7 +16,7 @@ from ldh_jax.instances.problem import load_instance
 from ldh_jax.exact.validator import validate
 from planner_cases import SWAP2, easy_instance
 
-SOLVE = PlannerConfig(capacity=8192, tier_base=8192)
+SOLVE = PlannerConfig(capacity=8192)
 
 
 def solve_with_some_seed(inst, seeds, max_iterations=6000):
@@ -44,7 +44,7 @@ def test_none_solves_small_maps_and_solutions_validate(which):
     assert res.tree.solved and res.reason == ""
 
 
-SMALL = PlannerConfig(capacity=256, tier_base=128)
+SMALL = PlannerConfig(capacity=256)
 
 
 def _same(a, b):
@@ -105,11 +105,11 @@ def test_a_tiny_per_map_time_limit_stops_a_map_after_one_call():
     assert res.reason == "timeout" and res.iterations == steps and res.map_seconds > 0
 
 
-# 4-robot maps that plain RRT does not solve in 6144 expansions; one prefix tier (= capacity),
-# so a map does the same work per step alone and in a batch.
+# 4-robot maps that plain RRT does not solve in 6144 expansions, whose trees grow alike, so a map
+# does about the same work per step alone and in a batch (a batch's scan reads to its largest tree).
 # Room for about a second of expansions per map, so that on an idle machine a map still ends on
 # its time limit, not on a full tree.
-SHARE = PlannerConfig(capacity=32768, tier_base=4096)
+SHARE = PlannerConfig(capacity=32768)
 
 
 @pytest.fixture(scope="module")
@@ -189,3 +189,24 @@ def test_learned_heads_plan_the_same_with_and_without_the_encoding_cache():
     assert any("node encoding cache off" in n for n in notes), notes
     for x, y in zip(short, plain):
         _same(x, y)
+
+
+def test_one_kernel_per_search_mode_serves_every_tree_size():
+    # The nearest searches loop over the live tiles with a traced trip count, so a tree that
+    # grows through several size classes (1k, 4k, 16k) compiles one kernel while it searches
+    # step by step and one once it searches ahead, not one per class. A capacity of its own
+    # (18,000: not a multiple of either tile, so the scan's last tile overlaps the one before
+    # and the pass ends in a tail) keeps other tests' kernels out of the count. The trees are
+    # those of the step-by-step scan alone, bit for bit.
+    from ldh_jax.planner import run_chunk
+
+    cfg = bind_variant("NONE", PlannerConfig(capacity=18_000)).config
+    maps = generate_maps(4, 0.1, 1, 0)
+    kw = dict(seed=0, max_iterations=9000, progress=False)
+    before = run_chunk._cache_size()
+    (ahead,) = plan_instances(maps, cfg, engine=EngineConfig(nn="ahead"), **kw)
+    assert ahead.nodes > 4096, "the tree should pass the 4k size class"
+    assert run_chunk._cache_size() - before == 2  # step by step below 2k, then ahead
+    (brute,) = plan_instances(maps, cfg, engine=EngineConfig(nn="brute"), **kw)
+    assert run_chunk._cache_size() - before == 3
+    _same(ahead, brute)

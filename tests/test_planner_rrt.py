@@ -1,6 +1,6 @@
 """The per-map expansion kernel: hand-checked distances, sampling, steering and inserts.
 
-Tests run :func:`run_chunk` on few shapes (B=1, C=64, prefix 64, 10 steps per call) so
+Tests run :func:`run_chunk` on few shapes (B=1, C=64, 10 steps per call) so
 they share compiled code; the recompile guard checks that float hyperparameters,
 budgets, seeds and fresh heuristic wrappers do not retrace.
 """
@@ -18,21 +18,21 @@ from ldh_jax.planner.sampling import uniform_disc
 from planner_cases import make_instance
 
 C = 64
-NONE = PlannerConfig(capacity=C, tier_base=C, beta_s=0.0, beta_d=0.0)
+NONE = PlannerConfig(capacity=C, beta_s=0.0, beta_d=0.0)
 FREE = make_instance([[1, 1, 0, 0], [3, 3, 0, 0]], [[3, 1, 0, 0], [1, 3, 0, 0]], boxes=[(1.8, 1.8, 2.2, 2.2)])
 
 
 STEPS = 10  # static steps per call; tests repeat calls rather than vary it
 
 
-def grow(inst, steps, config=NONE, steer_fn=None, distance_fn=None, budget=10**6, seed=0, capacity=C, prefix=C):
+def grow(inst, steps, config=NONE, steer_fn=None, distance_fn=None, budget=10**6, seed=0, capacity=C):
     problems = planning_problem(stack_problems([inst], 8))
     trees = jax.vmap(init_tree, in_axes=(0, None))(problems.start, capacity)
     keys = map_key(seed, inst.name)[None]
     assert steps % STEPS == 0
     for _ in range(steps // STEPS):
         trees = run_chunk(trees, problems, keys, jnp.asarray([budget], jnp.int32), config.replace(capacity=capacity),
-                          steer_fn, distance_fn, prefix=prefix, num_steps=STEPS)
+                          steer_fn, distance_fn, num_steps=STEPS)
     return jax.tree.map(lambda a: np.asarray(a[0]), trees), problems
 
 
@@ -118,9 +118,9 @@ def test_budget_is_exact_and_solved_maps_stop():
     assert int(tree.iterations) <= 2
 
 
-def test_capacity_and_prefix_do_not_change_the_result():
+def test_capacity_does_not_change_the_result():
     small, _ = grow(FREE, 40)
-    big, _ = grow(FREE, 40, capacity=2 * C, prefix=2 * C)
+    big, _ = grow(FREE, 40, capacity=2 * C)
     for a, b in zip(jax.tree.leaves(small.replace(table=None)), jax.tree.leaves(big.replace(table=None))):
         np.testing.assert_array_equal(a, b[:C] if np.ndim(b) else b)
     np.testing.assert_array_equal(small.table, big.table[:, :C])  # the node axis is last there
@@ -175,7 +175,7 @@ def grow_cached(inst, steps, config, steer_fn, distance_fn, cache=True, seed=0):
     keys = map_key(seed, inst.name)[None]
     for _ in range(steps // STEPS):
         trees = run_chunk(trees, problems, keys, jnp.asarray([10**6], jnp.int32), config, steer_fn, distance_fn,
-                          prefix=C, num_steps=STEPS)
+                          num_steps=STEPS)
     return trees, jax.tree.map(lambda a: np.asarray(a[0]), without_caches(trees)), problems
 
 

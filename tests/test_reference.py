@@ -236,7 +236,7 @@ def test_agree_on_planner_sequential_expert_and_rollout_solutions(tmp_path):
     from train.rollout import to_solution
 
     easy = easy_instance()
-    cfg = bind_variant("NONE", PlannerConfig(capacity=2048, tier_base=2048)).config
+    cfg = bind_variant("NONE", PlannerConfig(capacity=2048)).config
     (joint,) = plan_instances([easy], cfg, seed=0, max_iterations=400, progress=False)
     assert joint.success and _agree(easy, joint.solution).valid
 

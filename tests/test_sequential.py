@@ -53,7 +53,7 @@ def test_swap_example_joint_solves_sequential_trapped(tmp_path):
     from experiments.swap import run_swap
 
     # Seed 212: the joint planner solves at 9,390 iterations (seed 0 needs 138,599), so a 12k budget (the
-    # sequential planner spends all of it on robot 1) keeps the trees to three prefix tiers, and so few kernels.
+    # sequential planner spends all of it on robot 1) keeps the run short.
     rows = run_swap(str(tmp_path), variant="NONE", seed=212, time_limit=300, max_iterations=12_000)
     joint, seq = rows
     assert joint["success"] and joint["uses_alcove"]

@@ -177,7 +177,7 @@ def test_two_processes_plan_their_own_maps_and_merge_to_the_single_process_resul
     multi, single = (read_results(tmp_path / d / "results.csv") for d in ("multi", "single"))
     keys = ("map", "success", "reason", "iterations", "nodes", "cost", "solution")
     assert [[r[k] for k in keys] for r in multi] == [[r[k] for k in keys] for r in single]
-    assert int(multi[-1]["nodes"]) > 1024 and multi[-1]["reason"] == "max_iterations"  # a search prefix of 2048
+    assert int(multi[-1]["nodes"]) > 1024 and multi[-1]["reason"] == "max_iterations"  # past the first size class (1k): the search-ahead path
     summary = json.loads((tmp_path / "multi" / "summary.json").read_text())
     assert summary["processes"] == 2 and summary["maps"] == 3
     assert summary["map_seconds"] == pytest.approx(sum(float(r["map_seconds"]) for r in multi), rel=1e-3, abs=1e-5)

@@ -30,8 +30,8 @@ def test_both_plus_none_and_learned_both_plan_the_same_on_two_devices_past_the_a
     assert res["BOTH/cacheable"] == [True, True]
     assert not any("cache off" in line for d in (1, 2) for line in res[f"BOTH/{d}/log"])
     assert max(r[2] for r in res["BOTH/1"]) > 1024
-    assert max(r[2] for r in res["BOTH+/1"]) > 1024 - 64  # trees past the first tier: the ahead pass ran
-    assert max(r[2] for r in res["NONE/1"]) > 1024  # a prefix of 2048: the search-ahead path
+    assert max(r[2] for r in res["BOTH+/1"]) > 1024 - 64  # trees past the first size class: the ahead pass ran
+    assert max(r[2] for r in res["NONE/1"]) > 1024  # past the first size class (1k): the search-ahead path
     # The learned closed loop sharded: the head's parameters replicated, each device its block of maps.
     assert res["rollout/1"] == res["rollout/2"]
     assert any(res["rollout/1"][0])

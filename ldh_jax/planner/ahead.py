@@ -51,13 +51,12 @@ def search_columns(tree: Tree, start, width: int = 1) -> jax.Array:
     return jax.lax.dynamic_slice(tree.table, (jnp.int32(first), start), (last - first, width))
 
 
-def goal_scan(tree: Tree, goal: jax.Array, config: PlannerConfig, k: int, prefix: int):
-    """The goal's k nearest live slots of [0, prefix), by (distance, slot): (distances [k], slots [k]).
+def goal_scan(tree: Tree, goal: jax.Array, config: PlannerConfig, k: int):
+    """The goal's k nearest live slots, by (distance, slot): (distances [k], slots [k]).
 
     A goal target has no time (lambda_t = 0 makes the time term 0, whatever t_rand is).
     """
-    points = search_points(tree)[:, :prefix]
-    return nearest.scan_smallest(points, tree.count, goal, 0.0, 0.0, config.velocity_weight, k)
+    return nearest.live_scan(tree.table, tree.count, goal, 0.0, 0.0, config.velocity_weight, k)
 
 
 def with_goal_list(tree: Tree, problem: Problem, config: PlannerConfig, k: int) -> Tree:
@@ -68,7 +67,7 @@ def with_goal_list(tree: Tree, problem: Problem, config: PlannerConfig, k: int) 
     :func:`look_ahead` takes the goal targets' nodes from it instead of scanning the tree once
     per pass.
     """
-    dist, slots = goal_scan(tree, problem.goal, config, k, prefix=tree.capacity)
+    dist, slots = goal_scan(tree, problem.goal, config, k)
     return tree.replace(goal_near=slots, goal_dist=dist)
 
 
@@ -76,7 +75,7 @@ def with_norms(tree: Tree, config: PlannerConfig) -> Tree:
     """The tree (one map, with a node table) keeping its nodes' state norms (:func:`nearest.state_norms`).
 
     Each inserted node's norm is written as it is inserted (:func:`ldh_jax.planner.rrt.expand`),
-    and :func:`look_ahead` reads them instead of computing them over the whole prefix per pass.
+    and :func:`look_ahead` reads them instead of computing them over the live nodes per pass.
     """
     return tree.replace(norms=nearest.state_norms(search_points(tree), config.velocity_weight))
 
@@ -132,13 +131,13 @@ def ahead_steps(trees: Tree, requested: int, nodes_per_step: int = 1) -> int:
 
 
 def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConfig, k: Optional[int], *,
-               prefix: int, steps: int, learned: Optional[tuple[bool, bool]] = None,
+               steps: int, learned: Optional[tuple[bool, bool]] = None,
                rows: Optional[int] = None) -> Ahead:
     """Alg. 1 (1) and the metric part of (2) for the next ``steps`` iterations of one map, in one pass.
 
     The targets are those :func:`ldh_jax.planner.rrt.expand` would draw at iterations ``tree.iterations + j``
     (the iteration count of a map that is still active); the nearest nodes are over the
-    live slots of ``[0, prefix)`` as the tree is now. ``learned`` given, the steps' other
+    live slots as the tree is now. ``learned`` given, the steps' other
     random numbers are drawn too (:func:`step_draws`). ``rows`` < ``steps``: the pass
     searches for the first ``rows`` targets that are not the goal (in step order), and
     the steps of any others are not certified (they scan; see :func:`pass_rows`).
@@ -155,11 +154,11 @@ def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConf
     points = tree.table
     if rows is None or rows >= steps:
         dist, slots, exact = nearest.nearest_ahead(points, tree.count, x_rand, t_rand, lambda_t,
-                                                    config.velocity_weight, k, norms=tree.norms, prefix=prefix)
+                                                    config.velocity_weight, k, norms=tree.norms)
     else:  # the goal targets' rows would be wasted: the pass gets the first `rows` others
         pick = jnp.argsort(is_goal, stable=True)[:rows]  # non-goal steps first, in step order
         d, s, e = nearest.nearest_ahead(points, tree.count, x_rand[pick], t_rand[pick], lambda_t[pick],
-                                         config.velocity_weight, k, norms=tree.norms, prefix=prefix)
+                                         config.velocity_weight, k, norms=tree.norms)
         dist = jnp.full((steps, k), jnp.inf, d.dtype).at[pick].set(d)
         slots = jnp.zeros((steps, k), s.dtype).at[pick].set(s)
         exact = jnp.zeros((steps,), bool).at[pick].set(e)  # the steps left out scan
@@ -170,7 +169,7 @@ def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConf
     if tree.goal_near is not None and tree.goal_near.shape[-1] == k:
         goal_d, goal_s = tree.goal_dist, tree.goal_near
     else:
-        goal_d, goal_s = only_if(jnp.any(is_goal), functools.partial(goal_scan, config=config, k=k, prefix=prefix),
+        goal_d, goal_s = only_if(jnp.any(is_goal), functools.partial(goal_scan, config=config, k=k),
                                  tree, problem.goal)
     dist = jnp.where(is_goal[:, None], goal_d[None], dist)
     slots = jnp.where(is_goal[:, None], goal_s[None], slots)

@@ -35,10 +35,6 @@ class PlannerConfig:
     k_nearest: int = struct.field(pytree_node=False, default=10)  # K, metric pre-filter for H_d
     num_controls: int = struct.field(pytree_node=False, default=10)  # M, ApproxSteer candidates
     edge_margin: float = struct.field(pytree_node=False, default=1e-4)  # clearance [m] so the validator agrees
-    tier_base: int = struct.field(pytree_node=False, default=1024)  # smallest nearest-neighbour prefix
-    # Each prefix tier this many times the last: 4 compiled fewer kernels than 2 in every measured row with more
-    # than one, for a step time within 15% either way (experiments.bench_compile, docs/results/bench/compile.json).
-    tier_growth: int = struct.field(pytree_node=False, default=4)
     # Beside the paper (0 and False there): see ldh_jax.planner.extend.
     extend_steps: int = struct.field(pytree_node=False, default=0)  # L: an H_s pick rolls the policy out up to L steps
     extend_goal_steps: int = struct.field(pytree_node=False, default=0)  # L_g: the same toward the goal (0: L)
@@ -69,10 +65,6 @@ class PlannerConfig:
             raise ValueError("extend_goal_steps needs extend_steps > 0")
         if self.guidance is not None and not self.extend_steps:
             raise ValueError("guidance steers policy extensions: it needs extend_steps > 0")
-        if self.tier_growth < 2:
-            raise ValueError(f"tier_growth must be >= 2, got {self.tier_growth}")
-        if self.tier_base < self.k_nearest:
-            raise ValueError(f"tier_base {self.tier_base} must be >= k_nearest={self.k_nearest}")
         return self
 
     @property
@@ -108,7 +100,7 @@ class EngineConfig:
     node_cache: bool = True  # cache learned heads' set encodings per tree node (same plans, faster); off where memory is short
     nn: Optional[str] = None  # nearest search, "brute" or "ahead" (same plans, ldh_jax.planner.search); None: per backend
     ahead_steps: int = 64  # with nn="ahead", the steps whose nearest nodes one pass finds (see ahead.look_ahead)
-    ahead_min_prefix: int = 2048  # with nn="ahead", trees whose search prefix is below this search step by step
+    ahead_min_prefix: int = 2048  # with nn="ahead", trees whose size class is below this search step by step (engine.size_class)
     ahead_rows: Optional[int] = None  # with nn="ahead", a pass's rows for non-goal targets; None: ahead.pass_rows
 
     def __post_init__(self):

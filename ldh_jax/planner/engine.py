@@ -10,7 +10,7 @@ accounts); :func:`plan_batch` repeats four named steps:
   their own time, the batch's time) and read each one's tree to the host, once;
 * ``_repack``: move the unsolved maps into a smaller bucket (B, B/r, B/r^2, ..., 1) when
   enough have finished, so solved maps stop costing, with a bounded number of shapes;
-* ``_schedule``: pick the nearest-neighbour prefix tier and the chunk length (calls of
+* ``_schedule``: pick the chunk's size class and length (calls of
   ``EngineConfig.steps_per_call`` static steps, about ``chunk_seconds`` long, within every
   budget); calls are dispatched without waiting, so the host syncs once per chunk;
 * ``_run``: run the chunk and time it without compilation.
@@ -75,6 +75,17 @@ from ldh_jax.planner.timing import Clock, compile_seconds
 from ldh_jax.planner.tree import Tree, cache_nbytes, init_tree, path_to, prefix_for, tree_nbytes, without_caches
 from ldh_jax.instances.problem import Instance, Problem, stack_problems
 from ldh_jax.instances.solution import Solution
+
+# Size classes of a batch's largest tree: 1k, 4k, 16k, ... nodes, then the capacity. They are not
+# compiled shapes (one kernel serves every tree size): the scheduler measures a step's time per
+# class, a finished tree is read back cut to its class, and the search ahead engages by class.
+SIZE_BASE, SIZE_GROWTH = 1024, 4
+
+
+def size_class(nodes: int, capacity: int) -> int:
+    """The size class of a tree of ``nodes`` nodes (capped at the capacity)."""
+    return prefix_for(nodes, capacity, SIZE_BASE, SIZE_GROWTH)
+
 
 INT32_MAX = 2**31 - 1
 
@@ -348,12 +359,12 @@ def _collect(batch: Batch, instances, ledger: Ledger, config: PlannerConfig, opt
     out_of_time = options.batch_time_limit is not None and elapsed >= options.batch_time_limit
     done = batch.live & (solved | (iters >= ledger.iterations[maps]) | (count >= config.capacity)
                          | (ledger.spent[maps] >= ledger.seconds[maps]) | out_of_time)
-    prefix = prefix_for(int(count.max()), config.capacity, config.tier_base, config.tier_growth)
+    size = size_class(int(count.max()), config.capacity)
     finished = []
     for s in np.flatnonzero(done):
         trees = without_caches(batch.trees)  # the caches are the planner's, not part of a result
         block, local = (trees, jnp.int32(s)) if mesh is None else slot_block(trees, int(s))
-        host = jax.device_get(_take_slot(block, local, prefix))
+        host = jax.device_get(_take_slot(block, local, size))
         m = int(maps[s])
         finished.append((m, _finish(instances[m], host, elapsed, int(ledger.iterations[m]), config.capacity, options,
                                     float(ledger.spent[m]), clock.compiled())))
@@ -381,44 +392,44 @@ def _repack(batch: Batch, buckets: Sequence[int], ledger: Ledger, mesh, log) -> 
 
 def _schedule(batch: Batch, ledger: Ledger, step_time: dict, clock: Clock, options: PlanOptions,
               config: PlannerConfig, engine: EngineConfig, shards: int) -> tuple[int, int]:
-    """The next chunk's nearest-neighbour prefix tier and number of calls of S static steps.
+    """The next chunk's size class (:func:`size_class` of its largest tree) and number of calls of S static steps.
 
-    A chunk stays within the tier, the iteration budgets, about ``chunk_seconds``, the
-    batch's time left and every live map's time left: a map's share of a chunk is the
-    chunk's time over the live maps on its device.
+    A chunk stays within the size class (whose step time it measured), the iteration
+    budgets, about ``chunk_seconds``, the batch's time left and every live map's time
+    left: a map's share of a chunk is the chunk's time over the live maps on its device.
     """
     steps = engine.steps_per_call
     live = np.flatnonzero(batch.live)
     most = int(batch.count[live].max())
-    # The most nodes one call adds; with several per step (policy extensions), a guess past which
-    # a map waits for the next call (rrt.expand): one full iteration plus 16 nodes a step.
+    # The most nodes one call adds; with several per step (policy extensions), a guess: one full
+    # iteration plus 16 nodes a step.
     grown = steps if config.nodes_per_step == 1 else min(steps * config.nodes_per_step, config.nodes_per_step + 16 * steps)
-    prefix = prefix_for(most + grown, config.capacity, config.tier_base, config.tier_growth)
-    room = (prefix - most) // grown if prefix < config.capacity else INT32_MAX
+    size = size_class(most + grown, config.capacity)
+    room = (size - most) // grown if size < config.capacity else INT32_MAX
     left = -(-int((ledger.iterations[batch.slots[live]] - batch.iters[live]).max()) // steps)
     calls = min(room, left, engine.max_chunk_steps // steps)
-    per_step = step_time.get((len(batch.slots), prefix))
+    per_step = step_time.get((len(batch.slots), size))
     if per_step is None:
-        return prefix, 1  # the first call of a new shape also compiles; its time is unknown
+        return size, 1  # the first call in a new class: its step time is unknown (a new batch size also compiles)
     maps = batch.slots[live]
     time_left = (ledger.seconds[maps] - ledger.spent[maps]) * batch.live_per_device(shards)[live]
     seconds = min(engine.chunk_seconds, float(time_left.min()))
     if options.batch_time_limit is not None:
         seconds = min(seconds, options.batch_time_limit - clock.elapsed())
-    return prefix, max(1, min(calls, int(seconds / max(per_step * steps, 1e-9))))
+    return size, max(1, min(calls, int(seconds / max(per_step * steps, 1e-9))))
 
 
-def _run(batch: Batch, config: PlannerConfig, fns: tuple, prefix: int, calls: int, steps: int, mesh,
+def _run(batch: Batch, config: PlannerConfig, fns: tuple, size: int, calls: int, steps: int, mesh,
          search: NearestSearch) -> tuple[Batch, float]:
     """``calls`` calls of ``steps`` expansions, dispatched without waiting; one sync at the end.
 
     Returns the new batch and the chunk's wall time without compilation [s].
     """
     t0, w0 = time.perf_counter(), time.time()
-    trees, query = batch.trees, search.chunk_args(prefix)
+    trees, query = batch.trees, search.chunk_args(size)
     for _ in range(calls):
         trees = run_chunk(trees, batch.problems, batch.keys, batch.budgets, config, *fns, batch.moving,
-                          prefix=prefix, num_steps=steps, mesh=mesh, **query)
+                          num_steps=steps, mesh=mesh, **query)
     trees.count.block_until_ready()
     wall = time.perf_counter() - t0
     return dataclasses.replace(batch, trees=trees), max(0.0, wall - compile_seconds(w0, time.time()))
@@ -452,7 +463,7 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
     search = search_for(engine, config)
     batch, fns = _open(instances, config, ledger, options, fns, moving, mesh, n_obs, cache, search)
     buckets = bucket_sizes(len(batch.slots), engine.bucket_ratio, shards)
-    step_time: dict[tuple[int, int], float] = {}  # (B, prefix) -> seconds per step, compilation excluded
+    step_time: dict[tuple[int, int], float] = {}  # (B, size class) -> seconds per step, compilation excluded
     results: dict[int, MapResult] = {}
     bar = tqdm(total=len(instances), desc=f"N={instances[0].num_robots}", unit="map", disable=not options.progress,
                file=sys.stderr)
@@ -466,11 +477,11 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
         if not batch.live.any():
             break
         batch = _repack(batch, buckets, ledger, mesh, log)
-        prefix, calls = _schedule(batch, ledger, step_time, clock, options, config, engine, shards)
-        batch, work = _run(batch, config, fns, prefix, calls, engine.steps_per_call, mesh, search)
+        size, calls = _schedule(batch, ledger, step_time, clock, options, config, engine, shards)
+        batch, work = _run(batch, config, fns, size, calls, engine.steps_per_call, mesh, search)
         ledger.charge(batch, work, shards)
-        step_time[(len(batch.slots), prefix)] = work / (calls * engine.steps_per_call)
-        bar.set_postfix(nodes=int(batch.count[batch.live].sum()), B=len(batch.slots), P=prefix, refresh=False)
+        step_time[(len(batch.slots), size)] = work / (calls * engine.steps_per_call)
+        bar.set_postfix(nodes=int(batch.count[batch.live].sum()), B=len(batch.slots), size=size, refresh=False)
     bar.close()
     return [results[m] for m in range(len(instances))]
 

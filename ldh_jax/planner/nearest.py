@@ -24,6 +24,8 @@ from typing import Optional
 import jax
 import jax.numpy as jnp
 
+from ldh_jax.planner.lazy import only_if
+
 
 def state_distance(x: jax.Array, target: jax.Array, velocity_weight) -> jax.Array:
     """Hand-tuned joint metric: x [..., N, 4], target [N, 4] -> [...].
@@ -108,11 +110,55 @@ def block_distance(block: jax.Array, x_rand: jax.Array, t_rand, lambda_t, veloci
     return jnp.sqrt(sq) + lambda_t * jnp.abs(block[..., -1, :] - t_rand)
 
 
+SCAN_TILE = 1024  # slots per tile of the live scan (:func:`live_scan`)
+
+
 def scan_smallest(points: jax.Array, count, x_rand: jax.Array, t_rand, lambda_t, velocity_weight,
                   k: int) -> tuple[jax.Array, jax.Array]:
     """The brute-force scan: the k nearest live slots of points [4N + 1, P] (slots < count) by (distance, slot)."""
     d = block_distance(points, x_rand, t_rand, lambda_t, velocity_weight)
     return smallest_k(jnp.where(jnp.arange(points.shape[-1]) < count, d, jnp.inf), k)
+
+
+def merge_smallest(best: tuple, new: tuple, k: int) -> tuple:
+    """The k smallest of two (values [..., k'], slots [..., k']) lists by (value, slot), when every slot
+    of ``best`` is below every slot of ``new`` and each list is in (value, slot) order."""
+    if k == 1:  # the later list's entry only where strictly less: ties stay with the lower slot
+        take = new[0][..., :1] < best[0][..., :1]
+        return jnp.where(take, new[0][..., :1], best[0][..., :1]), jnp.where(take, new[1][..., :1], best[1][..., :1])
+    vals, slots = jnp.concatenate([best[0], new[0]], axis=-1), jnp.concatenate([best[1], new[1]], axis=-1)
+    neg, pos = jax.lax.top_k(-vals, k)  # ties to the lower position: the earlier list, then its order
+    return -neg, jnp.take_along_axis(slots, pos, axis=-1)
+
+
+def live_scan(points: jax.Array, count, x_rand: jax.Array, t_rand, lambda_t, velocity_weight, k: int,
+              tile: Optional[int] = None) -> tuple[jax.Array, jax.Array]:
+    """:func:`scan_smallest` over the live slots only: points [>= 4N + 1, C], read ``tile`` columns at a time.
+
+    The loop's trip count is the tree's (traced): one compiled kernel serves every tree size
+    of a capacity, and a step reads the tiles up to the last live one, not the capacity.
+    Each tile's columns are sliced from ``points`` itself (rows past 4N + 1 are not read); the
+    last tile of a capacity that is not a multiple of ``tile`` starts at C - tile, and its
+    slots that an earlier tile covered count as dead. The same values and slots as
+    :func:`scan_smallest` on the whole of ``points``, bit for bit (the same distances, merged
+    by (distance, slot): :func:`merge_smallest`). ``tile`` defaults to :data:`SCAN_TILE`.
+    """
+    rows, c = 4 * x_rand.shape[0] + 1, points.shape[-1]
+    tile = SCAN_TILE if tile is None else tile
+    if c <= tile or k > tile:
+        return scan_smallest(points[:rows], count, x_rand, t_rand, lambda_t, velocity_weight, k)
+
+    def one_tile(i):
+        first = i * tile
+        start = jnp.minimum(first, c - tile)
+        cols = jax.lax.dynamic_slice(points, (0, start), (rows, tile))
+        slots = start + jnp.arange(tile, dtype=jnp.int32)
+        d = block_distance(cols, x_rand, t_rand, lambda_t, velocity_weight)
+        vals, pos = smallest_k(jnp.where((slots >= first) & (slots < count), d, jnp.inf), k)
+        return vals, start + pos
+
+    trips = (jnp.minimum(count, c) + tile - 1) // tile
+    return jax.lax.fori_loop(1, trips, lambda i, best: merge_smallest(best, one_tile(i), k), one_tile(0))
 
 
 # --- The search of several iterations at once ------------------------------------------
@@ -175,26 +221,6 @@ def block_minima(lb: jax.Array, block: int) -> jax.Array:
     return minima
 
 
-def _candidates_by_blocks(minima: jax.Array, k: int, extra: int, block: int):
-    """The nodes of the ``k + extra`` blocks of least bound, from the blocks' least bounds minima [T, nb]:
-    (slots [T, b * block] ascending, bound of the rest [T], blocks [T, b] ascending; those with no live node
-    are numbered past the last)."""
-    t_n, nb = minima.shape
-    # A barrier: XLA would fold the first pick's min of the minima into one more full reduction of the bounds.
-    chosen, low, rest = fewest(jax.lax.optimization_barrier(minima), min(k + extra, nb))
-    chosen = jnp.sort(jnp.where(jnp.isfinite(low), chosen, nb), axis=1)  # blocks with no live node: past the end
-    cand = (chosen[:, :, None] * block + jnp.arange(block, dtype=jnp.int32)).reshape(t_n, -1)
-    return cand, rest, chosen  # a node outside: its bound >= its block's least >= rest
-
-
-def _candidates_by_nodes(lb: jax.Array, k: int, extra: int):
-    """The ``k + extra`` nodes of least bound: (slots [T, m] ascending, bound of the rest [T])."""
-    m = min(k + extra, lb.shape[1])
-    lb_m, cand = jax.vmap(smallest_k, in_axes=(0, None))(lb, m)  # [T, m]: bounds ascending
-    rest = lb_m[:, -1] if m < lb.shape[1] else jnp.full(lb.shape[:1], jnp.inf, lb.dtype)
-    return jnp.sort(cand, axis=-1), rest  # a node outside: its bound >= the m-th least
-
-
 def _metric_weights(num_robots: int, velocity_weight, lambda_t) -> jax.Array:
     """Per-coordinate scale of the metric [4N + 1]: 1 on positions, ``velocity_weight`` on velocities, lambda_t on time."""
     per_robot = jnp.stack([1.0, 1.0, velocity_weight, velocity_weight])
@@ -217,15 +243,15 @@ def state_norms(points: jax.Array, velocity_weight) -> jax.Array:
 
 def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand: jax.Array, lambda_t: jax.Array,
                   velocity_weight, k: int, extra: Optional[int] = None, block: int = AHEAD_BLOCK,
-                  norms: Optional[jax.Array] = None, tile: Optional[int] = None, prefix: Optional[int] = None):
+                  norms: Optional[jax.Array] = None, tile: Optional[int] = None):
     """The k nearest of slots [0, count) to each of T targets, certified: (dist [T, k], slots [T, k], exact [T]).
 
     ``points`` [D, C]: rows 0 to 4N the nodes' states and times (the node table itself
-    serves; rows past them are ignored), of which the first ``prefix`` columns are
-    searched (default all C). x_rand [T, N, 4], t_rand [T], lambda_t [T]. Ordered by
-    (distance, slot), as the scan orders them; distances are :func:`block_distance`'s, bit
-    for bit. Entries past the live nodes are +inf. ``exact[t]`` is False where a node without an exact distance
-    might still be nearer than the k-th found: that target must be scanned.
+    serves; rows past them are ignored). x_rand [T, N, 4], t_rand [T], lambda_t [T].
+    Ordered by (distance, slot), as the scan orders them; distances are
+    :func:`block_distance`'s, bit for bit. Entries past the live nodes are +inf.
+    ``exact[t]`` is False where a node without an exact distance might still be nearer
+    than the k-th found: that target must be scanned.
 
     Which nodes get exact distances: for k = 1, all nodes of the ``1 + extra`` blocks of
     ``block`` slots with the least bounds (default :data:`AHEAD_EXTRA_BLOCKS`); for k > 1,
@@ -234,71 +260,111 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
     30k nodes): a few argmins over block minima beat ``lax.top_k`` for the 1-NN, while
     for k = 10 the k + 1 blocks' exact distances cost more than the two top_k.
 
-    ``norms`` [>= P]: the nodes' :func:`state_norms`, if kept (any float32 evaluation of them
+    ``norms`` [C]: the nodes' :func:`state_norms`, if kept (any float32 evaluation of them
     is within the bound's rounding allowance, so the same nodes certify either way).
 
-    ``tile`` (k = 1; default :data:`AHEAD_TILE`): a prefix of several tiles has its bounds
-    made ``tile`` slots at a time, each tile reduced to its blocks' least bounds at once,
-    and the loop stops at the last live tile; each tile's columns are sliced from ``points``
-    itself, where the whole prefix copies all its search rows out first. A ``[T, P]`` array costs
-    about 0.4 ms per pass over it on this project's CPU at T = 48 and P = 32k
-    (memory-bound); the whole-prefix version writes and reads the products and the
-    bounds, where a tile keeps them in the cache. 0: the whole prefix at once.
+    ``tile`` (default :data:`AHEAD_TILE`; 0: the whole capacity as one tile): the bounds are
+    made ``tile`` slots at a time and each tile is reduced at once to its candidates (the
+    least bounds of its blocks, or of its nodes), merged into the pass's running choice;
+    the loop's trip count is the tree's (traced), so one kernel serves every tree size and
+    a pass reads only the tiles up to the last live one. A capacity that is not a multiple
+    of the tile ends in a shorter tail tile, read only when the tree reaches it. Each tile's
+    columns are sliced from ``points`` itself (a slice of the search rows would be copied
+    every pass), and its ``[T, tile]`` products and bounds stay in the cache: a ``[T, P]``
+    array costs about 0.4 ms per pass over it on this project's CPU at T = 48 and P = 32k.
     """
     t_n, n = x_rand.shape[:2]
-    prefix = points.shape[-1] if prefix is None else prefix
-    rows = 4 * n + 1
+    c, rows = points.shape[-1], 4 * n + 1
     w2 = _metric_weights(n, velocity_weight, 1.0)[:-1].astype(points.dtype) ** 2  # [4N]
     s = x_rand.reshape(t_n, 4 * n)
     sw, ns = s * w2, jnp.sum(w2 * s * s, axis=1)  # [T, 4N], [T]
     rns, slack = jnp.sqrt(ns), ahead_slack(n)
-    norms = state_norms(points[:rows, :prefix], velocity_weight) if norms is None else norms  # [>= P]
+    norms = state_norms(points[:rows], velocity_weight) if norms is None else norms  # [C]
 
-    def bounds(cols, nx, first):
-        """The lower bounds [T, L] of the nodes of slots [first, first + L): their columns cols [4N + 1, L]."""
-        cross = jnp.matmul(sw, cols[: 4 * n], precision=jax.lax.Precision.HIGHEST)  # [T, L]
+    def bounds(first, width, points, norms):
+        """The lower bounds [T, width] of the nodes of slots [first, first + width) (+inf where dead)."""
+        cols = jax.lax.dynamic_slice(points, (0, first), (rows, width))
+        nx = jax.lax.dynamic_slice_in_dim(norms, first, width)
+        cross = jnp.matmul(sw, cols[: 4 * n], precision=jax.lax.Precision.HIGHEST)  # [T, width]
         sq = nx[None, :] - 2.0 * cross + ns[:, None]
         err = slack * (jnp.sqrt(nx)[None, :] + rns[:, None]) ** 2
         lb = jnp.sqrt(jnp.maximum(sq - err, 0.0)) + lambda_t[:, None] * jnp.abs(cols[-1][None, :] - t_rand[:, None])
-        live = first + jnp.arange(cols.shape[-1]) < count
+        live = first + jnp.arange(width) < count
         return jnp.where(live[None, :], lb * (1.0 - AHEAD_REL), jnp.inf)
 
-    def tiled_minima(tile):
-        """The blocks' least bounds [T, P / block], tile by tile: the [T, P] products and bounds never
-        leave the cache, and the tiles past the live nodes are skipped (the trip count is the tree's).
-        Columns and norms come straight from the arrays given: slices of them would be copied every pass."""
-        per = tile // block
-
-        def one_tile(i, minima):
-            cols = jax.lax.dynamic_slice(points, (0, i * tile), (rows, tile))
-            nx = jax.lax.dynamic_slice_in_dim(norms, i * tile, tile)
-            return jax.lax.dynamic_update_slice_in_dim(minima, block_minima(bounds(cols, nx, i * tile), block),
-                                                       i * per, axis=1)
-
-        return jax.lax.fori_loop(0, (jnp.minimum(count, prefix) + tile - 1) // tile, one_tile,
-                                 jnp.full((t_n, prefix // block), jnp.inf, points.dtype))
-
+    block = min(block, c)
     tile = AHEAD_TILE if tile is None else tile
-    if k > 1:
-        lb = bounds(points[:rows, :prefix], norms[:prefix], 0)
-        (cand, rest), chosen = _candidates_by_nodes(lb, k, AHEAD_EXTRA if extra is None else extra), None
+    if tile <= 0 or tile >= c or tile % block:
+        tile = c  # one tile, its last block possibly short
+    full, tail = (0, c) if tile == c else divmod(c, tile)
+    nb = -(-c // block)  # blocks of the capacity (the last may be short)
+
+    if k == 1:
+        b = min(1 + (AHEAD_EXTRA_BLOCKS if extra is None else extra), nb)
+
+        def reduce(first, width, points=points, norms=norms):
+            """The tile's blocks by least bound: (their least bounds [T, width / block], their numbers)."""
+            # A barrier: XLA would fold the first pick's min of the minima into one more full reduction of the bounds.
+            minima = jax.lax.optimization_barrier(block_minima(bounds(first, width, points, norms), block))
+            ids = jnp.broadcast_to(first // block + jnp.arange(minima.shape[1], dtype=jnp.int32), minima.shape)
+            return minima, ids, jnp.full(minima.shape[:1], jnp.inf, minima.dtype)  # every block is a candidate
     else:
-        if 0 < tile < prefix and prefix % tile == 0 and tile % block == 0:
-            minima = tiled_minima(tile)
+        b = min(k + (AHEAD_EXTRA if extra is None else extra), c)
+
+        def reduce(first, width, points=points, norms=norms):
+            """The tile's b nodes of least bound: (bounds [T, b'], slots [T, b'], ascending; a bound [T] of the rest)."""
+            lb_m, pos = jax.vmap(smallest_k, in_axes=(0, None))(bounds(first, width, points, norms), min(b, width))
+            # A node left out has a bound >= the b-th least (the scan's m-th least, as a bound of the rest).
+            rest = lb_m[:, -1] if width > b else jnp.full(lb_m.shape[:1], jnp.inf, lb_m.dtype)
+            return lb_m, first + pos, rest
+
+    def merge(state, new):
+        """The b least (bound, number) of the running choice and a tile's; ``rest``: a bound of all left out."""
+        vals, ids, rest = state
+        v, i = jnp.concatenate([vals, new[0]], axis=1), jnp.concatenate([ids, new[1]], axis=1)
+        pos, low, out = fewest(v, b) if k == 1 else _least(v, b)
+        return low, jnp.take_along_axis(i, pos, axis=1), jnp.minimum(jnp.minimum(rest, new[2]), out)
+
+    state = (jnp.full((t_n, b), jnp.inf, points.dtype), jnp.full((t_n, b), nb if k == 1 else c, jnp.int32),
+             jnp.full((t_n,), jnp.inf, points.dtype))
+    if full:
+        trips = jnp.minimum((jnp.minimum(count, c) + tile - 1) // tile, full)
+        state = jax.lax.fori_loop(0, trips, lambda i, st: merge(st, reduce(i * tile, tile)), state)
+    if tail:
+        first = full * tile
+        if full:  # the tail only once a tree reaches it (only_if: zeros elsewhere, so masked to +inf)
+            reached = count > first
+            v, i, r = only_if(reached, lambda p, nm: reduce(first, tail, p, nm), points, norms)
+            state = merge(state, (jnp.where(reached, v, jnp.inf), i, jnp.where(reached, r, jnp.inf)))
         else:
-            minima = block_minima(bounds(points[:rows, :prefix], norms[:prefix], 0), block)
-        cand, rest, chosen = _candidates_by_blocks(minima, k, AHEAD_EXTRA_BLOCKS if extra is None else extra, block)
-    if chosen is not None and prefix % block == 0:
-        # Whole blocks as windows of consecutive columns (a gather of slices), not column by column.
-        start = jnp.minimum(chosen, prefix // block - 1) * block  # [T, b]
+            state = merge(state, reduce(first, tail))
+    low, chosen, rest = state
+
+    if k == 1:
+        # Whole blocks as windows of consecutive columns (a gather of slices). A short last block's window
+        # starts at C - block: its slots below the block's own start belong to the block before.
+        chosen = jnp.sort(jnp.where(jnp.isfinite(low), chosen, nb), axis=1)  # blocks with no live node: past the end
+        own = chosen * block  # [T, b]
+        start = jnp.minimum(own, c - block)
         window = jax.vmap(jax.vmap(lambda at: jax.lax.dynamic_slice(points, (0, at), (rows, block))))(start)
         cols = jnp.moveaxis(window, 2, 1).reshape(t_n, rows, -1)  # [T, 4N + 1, b * block]
+        cand = (start[:, :, None] + jnp.arange(block, dtype=jnp.int32)).reshape(t_n, -1)
+        owned = (cand >= jnp.repeat(own, block, axis=1)) & (cand < count)
     else:
-        cols = jnp.moveaxis(points[:rows, jnp.minimum(cand, prefix - 1)], 1, 0)  # [T, 4N + 1, candidates]
+        cand = jnp.sort(chosen, axis=-1)
+        cols = jnp.moveaxis(points[:rows, jnp.minimum(cand, c - 1)], 1, 0)  # [T, 4N + 1, candidates]
+        owned = cand < count
     d = jax.vmap(block_distance, in_axes=(0, 0, 0, 0, None))(cols, x_rand, t_rand, lambda_t, velocity_weight)
-    d = jnp.where(cand < count, d, jnp.inf)
+    d = jnp.where(owned, d, jnp.inf)
     neg, pos = jax.lax.top_k(-d, k)  # [T, k] by (distance, slot): candidates are in slot order
     d, slots = -neg, jnp.take_along_axis(cand, pos, axis=-1)
     # A node without an exact distance has distance >= its bound >= rest.
     exact = (rest > d[:, -1]) | jnp.isinf(rest)
     return d, slots, exact
+
+
+def _least(v: jax.Array, b: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """:func:`fewest` by ``lax.top_k`` (for the K-NN's node candidates): (positions, values, least left out)."""
+    neg, pos = jax.lax.top_k(-v, min(b + 1, v.shape[1]))
+    rest = -neg[:, b] if v.shape[1] > b else jnp.full(v.shape[:1], jnp.inf, v.dtype)
+    return pos[:, :b].astype(jnp.int32), -neg[:, :b], rest

@@ -9,8 +9,8 @@ Writes go to slot ``count`` with ``.at[slot].set(..., mode='drop')``; a rejected
 uses slot ``C`` (out of range), which drops the write instead of copying the buffer.
 
 Randomness: the key of iteration k of a map is ``fold_in(map_key, k)``, so a map's
-samples depend only on its own key and iteration count, never on the batch it is in,
-the chunk lengths or the prefix tier (:mod:`ldh_jax.planner.sampling`).
+samples depend only on its own key and iteration count, never on the batch it is in
+or the chunk lengths (:mod:`ldh_jax.planner.sampling`).
 
 Algorithm 1, step by step; ``# Alg. 1 (k)`` comments below mark where each step is done.
 The steps are numbered in the order the paper's Algorithm 1 lists them (its printed line
@@ -59,12 +59,12 @@ from ldh_jax.exact.moving import PARKED_UNTIL, MovingObstacles, moving_clearance
 from ldh_jax.learned.observation import goal_parts, observe
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner.ahead import (
-    Ahead, add_norm, add_to_goal_list, ahead_steps, look_ahead, nearest_since, search_points, window_exact,
+    Ahead, add_norm, add_to_goal_list, ahead_steps, look_ahead, nearest_since, window_exact,
 )
 from ldh_jax.planner.extend import choose, insert_segment, policy_extension, single_segment, truncate_edge
 from ldh_jax.planner.lazy import only_if
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn, head_call
-from ldh_jax.planner.nearest import scan_smallest, state_distance
+from ldh_jax.planner.nearest import live_scan, state_distance
 from ldh_jax.planner.sampling import iteration_keys, sample_target, step_draws, uniform_disc
 from ldh_jax.planner.tree import Tree, table_column, table_fields
 from ldh_jax.instances.problem import Problem
@@ -151,11 +151,11 @@ def _psi_at(fn: SplitHead, cache: jax.Array, x: jax.Array, x_rand: jax.Array, co
     return head_call(config, _psi, fn, cache, goal, x[..., 2:])
 
 
-def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k: Optional[int], *, prefix: int,
+def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k: Optional[int], *,
                  ahead: Optional[tuple[Ahead, jax.Array]] = None):
     """Alg. 1 (2), the metric part: the nearest live node and (k given) the k nearest.
 
-    Scans slots [0, prefix) under ``state_distance + lambda_t |t - t_rand|``; ties go to
+    Scans the live slots under ``state_distance + lambda_t |t - t_rand|``; ties go to
     the lowest slot. Returns (nearest [] int, cand [k] int or None). With ``ahead`` (this
     step's :class:`Ahead` and its index j in it), from the list found ahead and the nodes
     added since, or from the scan where the list is not certified.
@@ -165,14 +165,14 @@ def scan_nearest(tree: Tree, x_rand, t_rand, lambda_t, config: PlannerConfig, k:
         kk = 1 if k is None else k
         nearest, cand = nearest_since(tree, look, j, x_rand, t_rand, lambda_t, config, kk)
         exact = look.exact[j] if config.nodes_per_step == 1 else look.exact[j] & window_exact(tree, look, config)
-        scan = functools.partial(scan_nearest, config=config, k=kk, prefix=prefix)
+        scan = functools.partial(scan_nearest, config=config, k=kk)
         full = only_if(~exact, scan, tree, x_rand, t_rand, lambda_t)
         nearest = jnp.where(exact, nearest, full[0])
         return nearest, (None if k is None else jnp.where(exact, cand, full[1]))
-    # Coordinate-major [4N + 1, P]: bit-identical distances, then the same argmin and top_k
-    # orderings from a cheaper selection (:func:`ldh_jax.planner.nearest.smallest_k`).
-    _, cand = scan_smallest(search_points(tree)[:, :prefix], tree.count, x_rand, t_rand, lambda_t,
-                            config.velocity_weight, 1 if k is None else k)
+    # Coordinate-major tiles of the node table up to the last live one: bit-identical distances, then
+    # the same argmin and top_k orderings from a cheaper selection (:func:`ldh_jax.planner.nearest.live_scan`).
+    _, cand = live_scan(tree.table, tree.count, x_rand, t_rand, lambda_t, config.velocity_weight,
+                        1 if k is None else k)
     return cand[0], (None if k is None else cand)
 
 
@@ -244,12 +244,10 @@ def expand(
     distance_fn: Optional[DistanceFn],
     moving: Optional[MovingObstacles] = None,
     ahead: Optional[tuple[Ahead, jax.Array]] = None,
-    *,
-    prefix: int,
 ) -> Tree:
-    """One RRT iteration on one map (unbatched); nearest search reads slots [0, prefix).
+    """One RRT iteration on one map (unbatched); the nearest search reads the live slots only.
 
-    Requires prefix >= tree.count. ``budget`` [] is the iteration limit of this map.
+    ``budget`` [] is the iteration limit of this map.
     ``ahead``: this step's :class:`Ahead` and its index in it (see :func:`run_chunk`).
     A head runs from the tree's encoding cache when the tree has one for it (see
     :func:`with_caches`), otherwise on full observations. ``moving``: other robots'
@@ -258,10 +256,6 @@ def expand(
     """
     capacity = tree.capacity
     active = (~tree.solved) & (tree.iterations < budget) & (tree.count < capacity)
-    if config.nodes_per_step > 1 and prefix < capacity:
-        # An iteration may add up to nodes_per_step nodes, all of which the search must see: a
-        # map without the room waits (no iteration, no draw) for the next call's larger prefix.
-        active = active & (tree.count + config.nodes_per_step <= prefix)
     # Alg. 1 (1): x_rand with goal bias mu; it and the step's other random numbers are drawn
     # ahead, from the same keys, when searching ahead.
     learned = (steer_fn is not None, distance_fn is not None)
@@ -276,10 +270,10 @@ def expand(
                  else jax.tree.map(lambda a: a[j], look.draws))
     lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)  # the goal set has no time
 
-    # Alg. 1 (2): nearest node over the live prefix only, or, with probability beta_d, the
+    # Alg. 1 (2): nearest node over the live slots only, or, with probability beta_d, the
     # best of the K nearest under H_d.
     k = None if distance_fn is None else config.k_nearest
-    nearest, cand = scan_nearest(tree, x_rand, t_rand, lambda_t, config, k, prefix=prefix, ahead=ahead)
+    nearest, cand = scan_nearest(tree, x_rand, t_rand, lambda_t, config, k, ahead=ahead)
     if distance_fn is not None:
         guided = distance_pick(tree, problem, cand, x_rand, t_rand, lambda_t, config, distance_fn)
         nearest = jnp.where(draws["pick"] < config.beta_d, guided, nearest)
@@ -400,7 +394,7 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
     )
 
 
-@functools.partial(jax.jit, static_argnames=("prefix", "num_steps", "mesh", "ahead", "ahead_rows"),
+@functools.partial(jax.jit, static_argnames=("num_steps", "mesh", "ahead", "ahead_rows"),
                    donate_argnames=("trees",))
 def run_chunk(
     trees: Tree,
@@ -412,7 +406,6 @@ def run_chunk(
     distance_fn: Optional[DistanceFn] = None,
     moving: Optional[MovingObstacles] = None,
     *,
-    prefix: int,
     num_steps: int,
     mesh: Optional[Mesh] = None,
     ahead: int = 0,
@@ -432,8 +425,6 @@ def run_chunk(
       steer_fn, distance_fn: heuristics or None (pytrees: wrap in ``jax.tree_util.Partial``;
         a :class:`ldh_jax.learned.types.SplitHead` runs from the trees' encoding cache if they have one).
       moving: batched :class:`ldh_jax.exact.moving.MovingObstacles` ``[B, ...]`` or None.
-      prefix: static, >= count + num_steps for every map (with several nodes per step, a map
-        whose count + nodes_per_step passes the prefix waits for a call with a larger one).
       num_steps: static steps per call.
       mesh: static; None runs on one device. Otherwise the batched arguments are laid out
         over the mesh's map axis (B a multiple of its size) and each device steps its own
@@ -444,12 +435,12 @@ def run_chunk(
         (:func:`ldh_jax.planner.ahead.pass_rows`; None: ``ahead``, one per step).
     """
     axes = (0, 0, 0, 0, None, None, None, 0)
-    step = jax.vmap(functools.partial(expand, prefix=prefix), in_axes=axes)
-    step_ahead = jax.vmap(functools.partial(expand, prefix=prefix), in_axes=axes + ((0, None),))
+    step = jax.vmap(expand, in_axes=axes)
+    step_ahead = jax.vmap(expand, in_axes=axes + ((0, None),))
     ahead = ahead_steps(trees, ahead, config.nodes_per_step)
     k = None if distance_fn is None else config.k_nearest
     learned = (steer_fn is not None, distance_fn is not None)
-    look = jax.vmap(functools.partial(look_ahead, k=k, prefix=prefix, steps=ahead, learned=learned, rows=ahead_rows),
+    look = jax.vmap(functools.partial(look_ahead, k=k, steps=ahead, learned=learned, rows=ahead_rows),
                     in_axes=(0, 0, 0, None))
 
     def chunk(trees, problems, keys, budgets, config, steer_fn, distance_fn, moving):

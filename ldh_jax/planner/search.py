@@ -6,13 +6,13 @@ on which mode runs:
 * memory: the bytes it adds to each tree (:meth:`NearestSearch.tree_nbytes`) and to a
   batch's transient work (:meth:`NearestSearch.work_nbytes`), for the memory estimate;
 * preparation: what it attaches to fresh trees before the first chunk (:meth:`NearestSearch.prepare`);
-* the query: the static arguments of a chunk at a search prefix (:meth:`NearestSearch.chunk_args`),
+* the query: the static arguments of a chunk by the size class of its largest tree (:meth:`NearestSearch.chunk_args`),
   which :func:`ldh_jax.planner.rrt.run_chunk` passes to each step's search.
 
 Both modes give every step the same nearest nodes (tested), so a seed gives the same trees
 under either; they differ only in speed and memory.
 
-* ``brute`` (:class:`Scan`): each step scans the live prefix of the node table.
+* ``brute`` (:class:`Scan`): each step scans the live nodes of the node table.
 * ``ahead`` (:class:`SearchAhead`): one pass finds the nearest nodes of the next T steps
   (:mod:`ldh_jax.planner.ahead`), each step scans only the nodes added since; the trees
   keep their goal list and state norms, which the pass reads.
@@ -47,13 +47,13 @@ class Scan:
     def prepare(self, trees: Tree, problems: Problem, config: PlannerConfig, k: int) -> Tree:
         return trees
 
-    def chunk_args(self, prefix: int) -> dict:
+    def chunk_args(self, size: int) -> dict:
         return {"ahead": 0, "ahead_rows": None}
 
 
 @dataclasses.dataclass(frozen=True)
 class SearchAhead:
-    """Searching ``steps`` steps ahead once the search prefix reaches ``min_prefix``; ``rows`` per pass
+    """Searching ``steps`` steps ahead once the size class reaches ``min_prefix``; ``rows`` per pass
     for the targets that are not the goal (None: :func:`ldh_jax.planner.ahead.pass_rows`)."""
 
     steps: int
@@ -73,8 +73,8 @@ class SearchAhead:
     def prepare(self, trees: Tree, problems: Problem, config: PlannerConfig, k: int) -> Tree:
         return _attach_goal_lists(trees, problems, config, k)
 
-    def chunk_args(self, prefix: int) -> dict:
-        if prefix < self.min_prefix:
+    def chunk_args(self, size: int) -> dict:
+        if size < self.min_prefix:
             return {"ahead": 0, "ahead_rows": None}
         rows = self.rows if self.rows is not None else pass_rows(self.steps, self.goal_bias)
         return {"ahead": self.steps, "ahead_rows": rows}

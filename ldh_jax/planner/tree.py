@@ -1,4 +1,4 @@
-"""The search tree: one frozen pytree of fixed-capacity arrays, plus prefix tiers.
+"""The search tree: one frozen pytree of fixed-capacity arrays, plus size classes.
 
 A tree has capacity ``C``; slots ``[0, count)`` hold live nodes, slot ``ROOT_INDEX`` is
 the start. Shapes below are for one map; the engine stacks trees with a leading map axis
@@ -19,15 +19,17 @@ With the node table a tree may keep its *goal list* (``goal_near``, ``goal_dist`
 nodes nearest the goal under the nearest-node metric of a goal target, updated as each node
 is inserted (:func:`ldh_jax.planner.ahead.with_goal_list`), so that searching ahead needs no
 scan for the goal targets; and the weighted squared norms of its nodes' states (``norms``),
-which each search-ahead pass would otherwise recompute for the whole prefix.
+which each search-ahead pass would otherwise recompute for every live node.
 
 A tree may also carry per-node caches of the learned heads' set encodings
 (``steer_cache``, ``distance_cache``, see :func:`ldh_jax.planner.rrt.with_caches`); they
 are None when a head is not cached, and are left out of host copies.
 
-Nearest-neighbour search reads only a static prefix ``[0, P)`` of the buffers, with P
-taken from :func:`tier_sizes` (1k, 4k, 16k, ... then C, by ``PlannerConfig.tier_growth``), so a step
-costs O(live nodes) and not O(C); each tier is one compiled version of the kernel.
+Nearest-neighbour search reads the node table tile by tile up to its last live tile, with a
+traced trip count (:func:`ldh_jax.planner.nearest.live_scan`), so a step costs O(live nodes)
+and not O(C), and one compiled kernel serves every tree size. :func:`tier_sizes` (1k, 4k,
+16k, ... then C) gives the engine's size classes, by which it times steps and cuts the
+trees it reads back.
 """
 
 from __future__ import annotations
@@ -144,8 +146,8 @@ def without_caches(tree: Tree) -> Tree:
 
 
 def tier_sizes(capacity: int, base: int, growth: int = 2) -> tuple[int, ...]:
-    """Prefix lengths base, g*base, g^2*base, ... below capacity, then capacity itself (g = ``growth``;
-    the engine passes ``PlannerConfig.tier_growth``)."""
+    """Sizes base, g*base, g^2*base, ... below capacity, then capacity itself (g = ``growth``; the
+    engine's size classes, :func:`ldh_jax.planner.engine.size_class`)."""
     tiers, p = [], base
     while p < capacity:
         tiers.append(p)
@@ -154,7 +156,7 @@ def tier_sizes(capacity: int, base: int, growth: int = 2) -> tuple[int, ...]:
 
 
 def prefix_for(needed: int, capacity: int, base: int, growth: int = 2) -> int:
-    """The smallest tier that covers ``needed`` slots (capped at capacity)."""
+    """The smallest of :func:`tier_sizes` that covers ``needed`` slots (capped at capacity)."""
     needed = min(needed, capacity)
     return next(p for p in tier_sizes(capacity, base, growth) if p >= needed)
 
