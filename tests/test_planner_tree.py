@@ -1,4 +1,4 @@
-"""Tree pytree, prefix tiers, memory estimate and refusal (no planning, no big compiles)."""
+"""Tree pytree, size classes, memory estimate and refusal (no planning, no big compiles)."""
 
 import jax.numpy as jnp
 import numpy as np

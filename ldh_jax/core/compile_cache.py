@@ -1,7 +1,7 @@
 """JAX's persistent compilation cache, on by default for every command-line entry point.
 
 A planner kernel takes seconds to minutes to compile on a small CPU, and the same shapes
-come back run after run (the same capacity, variant, batch buckets and prefix tiers). With
+come back run after run (the same capacity, variant, batch buckets and search modes). With
 the cache on, XLA compiles each shape once per machine; later processes load the
 executable from disk.
 

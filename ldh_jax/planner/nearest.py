@@ -24,6 +24,7 @@ from typing import Optional
 import jax
 import jax.numpy as jnp
 
+from ldh_jax.core.distributed import varying
 from ldh_jax.planner.lazy import only_if
 
 
@@ -307,7 +308,8 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
             # A barrier: XLA would fold the first pick's min of the minima into one more full reduction of the bounds.
             minima = jax.lax.optimization_barrier(block_minima(bounds(first, width, points, norms), block))
             ids = jnp.broadcast_to(first // block + jnp.arange(minima.shape[1], dtype=jnp.int32), minima.shape)
-            return minima, ids, jnp.full(minima.shape[:1], jnp.inf, minima.dtype)  # every block is a candidate
+            rest = jnp.full(minima.shape[:1], jnp.inf, minima.dtype)  # every block is a candidate
+            return varying((minima, ids, rest))  # the constants typed as the bounds are, under shard_map
     else:
         b = min(k + (AHEAD_EXTRA if extra is None else extra), c)
 
@@ -316,7 +318,7 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
             lb_m, pos = jax.vmap(smallest_k, in_axes=(0, None))(bounds(first, width, points, norms), min(b, width))
             # A node left out has a bound >= the b-th least (the scan's m-th least, as a bound of the rest).
             rest = lb_m[:, -1] if width > b else jnp.full(lb_m.shape[:1], jnp.inf, lb_m.dtype)
-            return lb_m, first + pos, rest
+            return varying((lb_m, first + pos, rest))
 
     def merge(state, new):
         """The b least (bound, number) of the running choice and a tile's; ``rest``: a bound of all left out."""
@@ -325,8 +327,9 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
         pos, low, out = fewest(v, b) if k == 1 else _least(v, b)
         return low, jnp.take_along_axis(i, pos, axis=1), jnp.minimum(jnp.minimum(rest, new[2]), out)
 
-    state = (jnp.full((t_n, b), jnp.inf, points.dtype), jnp.full((t_n, b), nb if k == 1 else c, jnp.int32),
-             jnp.full((t_n,), jnp.inf, points.dtype))
+    # Fresh constants: typed as varying over the maps under shard_map, as the tiles' merges are.
+    state = varying((jnp.full((t_n, b), jnp.inf, points.dtype), jnp.full((t_n, b), nb if k == 1 else c, jnp.int32),
+                     jnp.full((t_n,), jnp.inf, points.dtype)))
     if full:
         trips = jnp.minimum((jnp.minimum(count, c) + tile - 1) // tile, full)
         state = jax.lax.fori_loop(0, trips, lambda i, st: merge(st, reduce(i * tile, tile)), state)

@@ -2,7 +2,7 @@
 
 The key of iteration k of a map is ``fold_in(map_key, k)`` (:func:`iteration_keys`), so
 a map's samples depend only on its own key and iteration count, never on the batch it is
-in, the chunk lengths or the prefix tier; and the next T iterations' draws can be made
+in or the chunk lengths; and the next T iterations' draws can be made
 before their steps run (:func:`ldh_jax.planner.ahead.look_ahead`).
 """
 
