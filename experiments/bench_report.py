@@ -107,8 +107,9 @@ def markdown_plain(path: str) -> str:
     cap = result["capacity_step_ms"]
     small, big = cap["4096"]["step_ms"], cap["65536"]["step_ms"]
     if "growing" in result:
-        tiers = "By live nodes (capacity 64k): " + ", ".join(f"{t['live_nodes']:,} {t['step_ms']:.2f} ms"
-                                                            for t in result["growing"])
+        b = result["growing"][0].get("B")
+        tiers = (f"By live nodes ({'B = %d, ' % b if b else ''}capacity 64k): "
+                 + ", ".join(f"{t['live_nodes']:,} {t['step_ms']:.2f} ms" for t in result["growing"]))
     else:
         tiers = "By prefix tier (capacity 64k): " + ", ".join(f"{t['prefix'] // 1024}k {t['step_ms']:.2f} ms"
                                                               for t in result["prefix_tiers"])

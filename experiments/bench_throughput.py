@@ -98,6 +98,9 @@ def step_time_at(maps, config, live=1000, steps=192, state=None):
     return {"live_nodes": int(state[0].count.mean()), "step_ms": 1e3 * dt / (calls * steps_per_call())}, state
 
 
+GROWING_MAPS = 4  # maps whose trees the step time against the live nodes grows
+
+
 def peak_memory():
     out = {"rss_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
     stats = jax.devices()[0].memory_stats() or {}
@@ -145,11 +148,12 @@ def plain_table(args) -> tuple[list[dict], dict]:
           f" 64k {capacity[65536]['step_ms']:.3f} ms (ratio {ratio:.2f}, target <= 1.5)")
     growing, state = [], None
     big = config.replace(capacity=65536)
-    for live in ((1000, 4000) if args.quick else (1000, 4000, 16000, 60000)):
-        row, state = step_time_at(maps, big, live, state=state)
-        growing.append(row)
-    print("step time vs live nodes (capacity 64k): " + ", ".join(f"{t['live_nodes']}: {t['step_ms']:.3f} ms"
-                                                               for t in growing))
+    few = maps[:GROWING_MAPS]  # grown one step at a time: a few maps keep the run short
+    for live in ((1000, 4000) if args.quick else (1000, 4000, 16000, 32000)):
+        row, state = step_time_at(few, big, live, state=state)
+        growing.append(dict(row, B=len(few)))
+    print(f"step time vs live nodes (B={len(few)}, N=4, capacity 64k): "
+          + ", ".join(f"{t['live_nodes']}: {t['step_ms']:.3f} ms" for t in growing))
     paper = estimate_memory(100, 16, 16, PlannerConfig(capacity=50_000))
     if not args.quick:  # allocate the memory target for real: B=100 x N=16 x C=50k
         plan_instances(generate_maps(16, 0.1, 100, 0), config.replace(capacity=50_000), max_iterations=40,
