@@ -5,10 +5,13 @@ The planner's nearest-node rule (Alg. 1 (2)) is the metric
 and the K-NN pre-filter of H_d is its K smallest values.
 
 * :func:`scan_smallest` is the brute-force scan over a tree's coordinate-major node table
-  (:func:`block_distance` on ``[4N + 1, P]``, then :func:`smallest_k`);
+  (:func:`block_distance` on ``[4N + 1, P]``, then :func:`smallest_k`), and
+  :func:`live_scan` the same over the live tiles only, with a traced trip count;
 * :func:`nearest_ahead` serves the search ahead (:mod:`ldh_jax.planner.ahead`): the k
-  nearest of T targets at once, bounded by one matrix product (tile by tile for the 1-NN)
-  and certified, so that a target whose bound cannot certify its list is scanned.
+  nearest of T targets at once, bounded by matrix products tile by tile up to the last
+  live tile and certified, so that a target whose bound cannot certify its list is scanned.
+
+No search has a static tree size: one compiled kernel serves every tree of a capacity.
 
 Exactness: results are ordered by (distance, slot), so the 1-NN is the lowest slot among
 equal distances and the K-NN list is what ``lax.top_k`` of the negated distances gives
