@@ -102,8 +102,8 @@ def test_the_live_scan_tile_by_tile_is_the_scan_of_the_whole_table_ties_included
     # live_scan reads the node table a tile at a time up to the last live tile (the trip count
     # is traced: one kernel for every count) and merges by (distance, slot). It must give the
     # whole table's scan, bit for bit: counts on, before and after tile edges, a capacity that is
-    # not a multiple of the tile (the last tile starts at C - tile and overlaps the one before),
-    # one of several whole tiles, one below a tile; fewer live nodes than k; lattice ties.
+    # not a multiple of the tile (it ends in a shorter tail, read once a tree reaches it), one of
+    # several whole tiles, one below a tile; fewer live nodes than k; lattice ties.
     from ldh_jax.planner.nearest import live_scan, scan_smallest
 
     rng = np.random.default_rng(capacity + tile)

@@ -195,8 +195,8 @@ def test_one_kernel_per_search_mode_serves_every_tree_size():
     # The nearest searches loop over the live tiles with a traced trip count, so a tree that
     # grows through several size classes (1k, 4k, 16k) compiles one kernel while it searches
     # step by step and one once it searches ahead, not one per class. A capacity of its own
-    # (18,000: not a multiple of either tile, so the scan's last tile overlaps the one before
-    # and the pass ends in a tail) keeps other tests' kernels out of the count. The trees are
+    # (18,000: not a multiple of either tile, so the scan and the pass each end in a tail) keeps
+    # other tests' kernels out of the count. The trees are
     # those of the step-by-step scan alone, bit for bit.
     from ldh_jax.planner import run_chunk
 

@@ -135,34 +135,56 @@ def merge_smallest(best: tuple, new: tuple, k: int) -> tuple:
     return -neg, jnp.take_along_axis(slots, pos, axis=-1)
 
 
+def fold_live_tiles(reduce, merge, state, count, capacity: int, tile: int, *operands, start: int = 0):
+    """``state`` merged with ``reduce(first, width, *operands)`` of each tile that holds a live slot.
+
+    The tiles are ``[first, first + tile)`` for first = start * tile, (start + 1) * tile, ...,
+    in a loop whose trip count is the tree's (traced: one kernel for every tree size), then the
+    tail ``[full * tile, capacity)`` of a capacity that is not a multiple of the tile, read
+    only once a tree reaches it (:func:`ldh_jax.planner.lazy.only_if`; ``operands``, the
+    arrays it reads, are passed through it so that XLA cannot hoist the work out). Float
+    entries of a tail that was not read are +inf, so that a merge passes them over.
+    """
+    full, tail = divmod(capacity, tile)
+    if full > start:
+        trips = jnp.minimum((jnp.minimum(count, capacity) + tile - 1) // tile, full)
+        state = jax.lax.fori_loop(start, trips, lambda i, st: merge(st, reduce(i * tile, tile, *operands)), state)
+    if tail:
+        first = full * tile
+        reached = count > first
+        new = only_if(reached, lambda *ops: reduce(first, tail, *ops), *operands)
+        new = jax.tree.map(lambda a: jnp.where(reached, a, jnp.inf) if jnp.issubdtype(a.dtype, jnp.floating) else a,
+                           new)
+        state = merge(state, new)
+    return state
+
+
 def live_scan(points: jax.Array, count, x_rand: jax.Array, t_rand, lambda_t, velocity_weight, k: int,
               tile: Optional[int] = None) -> tuple[jax.Array, jax.Array]:
     """:func:`scan_smallest` over the live slots only: points [>= 4N + 1, C], read ``tile`` columns at a time.
 
     The loop's trip count is the tree's (traced): one compiled kernel serves every tree size
     of a capacity, and a step reads the tiles up to the last live one, not the capacity.
-    Each tile's columns are sliced from ``points`` itself (rows past 4N + 1 are not read); the
-    last tile of a capacity that is not a multiple of ``tile`` starts at C - tile, and its
-    slots that an earlier tile covered count as dead. The same values and slots as
-    :func:`scan_smallest` on the whole of ``points``, bit for bit (the same distances, merged
-    by (distance, slot): :func:`merge_smallest`). ``tile`` defaults to :data:`SCAN_TILE`.
+    Each tile's columns are sliced from ``points`` itself (rows past 4N + 1 are not read); a
+    capacity that is not a multiple of ``tile`` ends in a shorter tail (:func:`fold_live_tiles`).
+    The same values and slots as :func:`scan_smallest` on the whole of ``points``, bit for bit
+    (the same distances, merged by (distance, slot): :func:`merge_smallest`; the first tile
+    starts the choice, so slots past the live nodes are those the whole scan gives).
+    ``tile`` defaults to :data:`SCAN_TILE`.
     """
     rows, c = 4 * x_rand.shape[0] + 1, points.shape[-1]
     tile = SCAN_TILE if tile is None else tile
     if c <= tile or k > tile:
         return scan_smallest(points[:rows], count, x_rand, t_rand, lambda_t, velocity_weight, k)
 
-    def one_tile(i):
-        first = i * tile
-        start = jnp.minimum(first, c - tile)
-        cols = jax.lax.dynamic_slice(points, (0, start), (rows, tile))
-        slots = start + jnp.arange(tile, dtype=jnp.int32)
+    def one_tile(first, width, points):
+        cols = jax.lax.dynamic_slice(points, (0, first), (rows, width))
         d = block_distance(cols, x_rand, t_rand, lambda_t, velocity_weight)
-        vals, pos = smallest_k(jnp.where((slots >= first) & (slots < count), d, jnp.inf), k)
-        return vals, start + pos
+        vals, pos = smallest_k(jnp.where(first + jnp.arange(width) < count, d, jnp.inf), min(k, width))
+        return vals, first + pos
 
-    trips = (jnp.minimum(count, c) + tile - 1) // tile
-    return jax.lax.fori_loop(1, trips, lambda i, best: merge_smallest(best, one_tile(i), k), one_tile(0))
+    merge = lambda best, new: merge_smallest(best, new, k)
+    return fold_live_tiles(one_tile, merge, one_tile(0, tile, points), count, c, tile, points, start=1)
 
 
 # --- The search of several iterations at once ------------------------------------------
@@ -300,13 +322,12 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
     tile = AHEAD_TILE if tile is None else tile
     if tile <= 0 or tile >= c or tile % block:
         tile = c  # one tile, its last block possibly short
-    full, tail = (0, c) if tile == c else divmod(c, tile)
     nb = -(-c // block)  # blocks of the capacity (the last may be short)
 
     if k == 1:
         b = min(1 + (AHEAD_EXTRA_BLOCKS if extra is None else extra), nb)
 
-        def reduce(first, width, points=points, norms=norms):
+        def reduce(first, width, points, norms):
             """The tile's blocks by least bound: (their least bounds [T, width / block], their numbers)."""
             # A barrier: XLA would fold the first pick's min of the minima into one more full reduction of the bounds.
             minima = jax.lax.optimization_barrier(block_minima(bounds(first, width, points, norms), block))
@@ -316,7 +337,7 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
     else:
         b = min(k + (AHEAD_EXTRA if extra is None else extra), c)
 
-        def reduce(first, width, points=points, norms=norms):
+        def reduce(first, width, points, norms):
             """The tile's b nodes of least bound: (bounds [T, b'], slots [T, b'], ascending; a bound [T] of the rest)."""
             lb_m, pos = jax.vmap(smallest_k, in_axes=(0, None))(bounds(first, width, points, norms), min(b, width))
             # A node left out has a bound >= the b-th least (the scan's m-th least, as a bound of the rest).
@@ -333,18 +354,7 @@ def nearest_ahead(points: jax.Array, count: jax.Array, x_rand: jax.Array, t_rand
     # Fresh constants: typed as varying over the maps under shard_map, as the tiles' merges are.
     state = varying((jnp.full((t_n, b), jnp.inf, points.dtype), jnp.full((t_n, b), nb if k == 1 else c, jnp.int32),
                      jnp.full((t_n,), jnp.inf, points.dtype)))
-    if full:
-        trips = jnp.minimum((jnp.minimum(count, c) + tile - 1) // tile, full)
-        state = jax.lax.fori_loop(0, trips, lambda i, st: merge(st, reduce(i * tile, tile)), state)
-    if tail:
-        first = full * tile
-        if full:  # the tail only once a tree reaches it (only_if: zeros elsewhere, so masked to +inf)
-            reached = count > first
-            v, i, r = only_if(reached, lambda p, nm: reduce(first, tail, p, nm), points, norms)
-            state = merge(state, (jnp.where(reached, v, jnp.inf), i, jnp.where(reached, r, jnp.inf)))
-        else:
-            state = merge(state, reduce(first, tail))
-    low, chosen, rest = state
+    low, chosen, rest = fold_live_tiles(reduce, merge, state, count, c, tile, points, norms)
 
     if k == 1:
         # Whole blocks as windows of consecutive columns (a gather of slices). A short last block's window
