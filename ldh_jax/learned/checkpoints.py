@@ -30,6 +30,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
 from flax import struct
 
@@ -240,7 +241,8 @@ def _check_params(params, abstract, source: str) -> None:
     want = jax.tree.map(lambda a: (tuple(a.shape), str(a.dtype)), abstract)
     if got != want:
         raise InputError(source, PARAMS, "parameter shapes do not match the model config")
-    if not all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(params)):
+    # On the host: a jnp check would compile two small kernels per parameter shape in every process.
+    if not all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(params)):
         raise InputError(source, PARAMS, "parameters contain NaN or inf")
 
 

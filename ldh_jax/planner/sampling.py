@@ -4,23 +4,91 @@ The key of iteration k of a map is ``fold_in(map_key, k)`` (:func:`iteration_key
 a map's samples depend only on its own key and iteration count, never on the batch it is
 in or the chunk lengths; and the next T iterations' draws can be made
 before their steps run (:func:`ldh_jax.planner.ahead.look_ahead`).
+
+The draws are ``jax.random``'s numbers, bit for bit (:func:`split`, :func:`fold_in`,
+:func:`uniform`; tests/test_sampling.py holds them to it), from a threefry written out as
+one elementwise chain, which XLA compiles several times faster than jax.random's loop.
 """
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
+import numpy as np
+from jax import lax
 
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.instances.problem import Problem
 
+# Threefry-2x32 (Salmon et al. 2011), 20 rounds: jax.random's hash, with its rotations and key schedule.
+_ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))
+_PARITY = np.uint32(0x1BD11BDA)
+
+
+def _rotate_left(x: jax.Array, r: int) -> jax.Array:
+    return lax.shift_left(x, np.uint32(r)) | lax.shift_right_logical(x, np.uint32(32 - r))
+
+
+def _threefry(k1: jax.Array, k2: jax.Array, x1: jax.Array, x2: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Threefry-2x32 of the counter pairs (x1, x2) under the key (k1, k2), its 20 rounds written out.
+
+    The same hash as ``jax.random``'s, which XLA:CPU lowers as a rolled loop of five steps: that
+    loop (and its 64-bit counter iota) compiles about 5-10 times slower than this one elementwise
+    chain, most of all under the batch axes of vmap. The draws below are a planner kernel's
+    largest single share of compile time otherwise.
+    """
+    ks = (k1, k2, k1 ^ k2 ^ _PARITY)
+    x1, x2 = x1 + ks[0], x2 + ks[1]
+    for i in range(5):
+        for r in _ROTATIONS[i % 2]:
+            x1 = x1 + x2
+            x2 = _rotate_left(x2, r) ^ x1
+        x1 = x1 + ks[(i + 1) % 3]
+        x2 = x2 + ks[(i + 2) % 3] + np.uint32(i + 1)
+    return x1, x2
+
+
+def _hash_counts(key: jax.Array, count: int) -> tuple[jax.Array, jax.Array]:
+    """The hash of the counters 0..count-1 (the high words 0), as jax.random numbers its draws."""
+    data = jax.random.key_data(key)
+    lo = lax.iota(np.uint32, count)
+    return _threefry(data[0], data[1], jnp.zeros_like(lo), lo)
+
+
+def split(key: jax.Array, num: int = 2) -> jax.Array:
+    """``jax.random.split(key, num)``, bit for bit (a typed threefry key; its partitionable form, JAX's default)."""
+    b1, b2 = _hash_counts(key, num)
+    return jax.random.wrap_key_data(jnp.stack([b1, b2], axis=-1))
+
+
+def fold_in(key: jax.Array, data) -> jax.Array:
+    """``jax.random.fold_in(key, data)`` for a non-negative int32 ``data`` (its high word 0), bit for bit."""
+    kd = jax.random.key_data(key)
+    b1, b2 = _threefry(kd[0], kd[1], jnp.uint32(0), jnp.asarray(data).astype(jnp.uint32))
+    return jax.random.wrap_key_data(jnp.stack([b1, b2]))
+
+
+def uniform(key: jax.Array, shape: tuple[int, ...] = (), minval=0.0, maxval=1.0) -> jax.Array:
+    """``jax.random.uniform(key, shape, float32, minval, maxval)``, bit for bit: the counters of the
+    row-major index, 23 random mantissa bits of a float in [1, 2), shifted and scaled."""
+    count = math.prod(shape)
+    b1, b2 = _hash_counts(key, max(count, 1))
+    bits = lax.shift_right_logical(b1 ^ b2, np.uint32(32 - 23)) | np.uint32(0x3F800000)  # float32 1.0's bits
+    floats = lax.bitcast_convert_type(bits, jnp.float32) - jnp.float32(1.0)
+    floats = floats[:count].reshape(shape) if shape else floats[0]
+    lo = lax.broadcast_to_rank(jnp.asarray(minval, jnp.float32), len(shape))
+    hi = lax.broadcast_to_rank(jnp.asarray(maxval, jnp.float32), len(shape))
+    return lax.max(lo, floats * (hi - lo) + lo)
+
 
 def uniform_disc(key: jax.Array, radius: jax.Array, shape: tuple[int, ...]) -> jax.Array:
     """Uniform samples in discs of the given radii: radius [N] -> [*shape, N, 2]."""
-    k_r, k_a = jax.random.split(key)
+    k_r, k_a = split(key)
     n = radius.shape[0]
-    r = radius * jnp.sqrt(jax.random.uniform(k_r, shape + (n,)))
-    a = 2 * jnp.pi * jax.random.uniform(k_a, shape + (n,))
+    r = radius * jnp.sqrt(uniform(k_r, shape + (n,)))
+    a = 2 * jnp.pi * uniform(k_a, shape + (n,))
     return jnp.stack([r * jnp.cos(a), r * jnp.sin(a)], axis=-1)
 
 
@@ -30,19 +98,19 @@ def sample_target(key: jax.Array, problem: Problem, config: PlannerConfig):
     Positions are uniform in the workspace, velocities uniform in each robot's velocity
     disc, t uniform in [0, T]; with probability mu the goal replaces the state.
     """
-    k_goal, k_p, k_v, k_t = jax.random.split(key, 4)
+    k_goal, k_p, k_v, k_t = split(key, 4)
     n = problem.start.shape[0]
-    p = jax.random.uniform(k_p, (n, 2), minval=problem.workspace_min, maxval=problem.workspace_max)
+    p = uniform(k_p, (n, 2), minval=problem.workspace_min, maxval=problem.workspace_max)
     v = uniform_disc(k_v, problem.max_velocity, ())
-    t = config.goal_time * jax.random.uniform(k_t)
-    is_goal = jax.random.uniform(k_goal) < config.goal_bias
+    t = config.goal_time * uniform(k_t)
+    is_goal = uniform(k_goal) < config.goal_bias
     x = jnp.where(is_goal, problem.goal, jnp.concatenate([p, v], axis=-1))
     return x, t, is_goal
 
 
 def iteration_keys(key: jax.Array, iteration) -> jax.Array:
     """The five keys of one iteration: target, pick, dt, steer, mix ([5] keys)."""
-    return jax.random.split(jax.random.fold_in(key, iteration), 5)
+    return split(fold_in(key, iteration), 5)
 
 
 def step_draws(keys: jax.Array, problem: Problem, config: PlannerConfig, learned: tuple[bool, bool]) -> dict:
@@ -55,10 +123,10 @@ def step_draws(keys: jax.Array, problem: Problem, config: PlannerConfig, learned
     several times cheaper than T separate draws.
     """
     _, k_pick, k_dt, k_steer, k_mix = keys
-    draws = {"dt": jax.random.uniform(k_dt, minval=config.dt_min, maxval=config.dt_max),
+    draws = {"dt": uniform(k_dt, minval=config.dt_min, maxval=config.dt_max),
              "controls": uniform_disc(k_steer, problem.max_acceleration, (config.num_controls,))}
     if learned[0]:
-        draws["mix"] = jax.random.uniform(k_mix)
+        draws["mix"] = uniform(k_mix)
     if learned[1]:
-        draws["pick"] = jax.random.uniform(k_pick)
+        draws["pick"] = uniform(k_pick)
     return draws
