@@ -191,6 +191,24 @@ def test_learned_heads_plan_the_same_with_and_without_the_encoding_cache():
         _same(x, y)
 
 
+def test_a_plan_with_loaded_heads_compiles_its_kernel_once():
+    # A loaded head's parameters are committed to the device, so every chunk's trees come back
+    # committed; the first chunk's arguments are committed too, or its kernel (the same program
+    # with other argument placements) would be compiled a second time by the second chunk. A
+    # capacity of its own (832: above the goal extension's 800 slots) keeps other tests' kernels out of
+    # the count; one map, no re-pack.
+    from ldh_jax.learned.checkpoints import load_distance, load_steer
+    from ldh_jax.planner import run_chunk
+
+    # BOTH+ (policy extensions): its trees also carry which nodes' goal rollouts they hold.
+    b = bind_variant("BOTH+", PlannerConfig(capacity=832), load_steer(None), load_distance(None))
+    before = run_chunk._cache_size()
+    (res,) = plan_instances(generate_maps(8, 0.2, 6, 1)[3:4], b.config, steer_fn=b.steer_fn, distance_fn=b.distance_fn,
+                            seed=0, max_iterations=192, progress=False)
+    assert res.iterations > 64, "more than one call of 64 steps"
+    assert run_chunk._cache_size() - before == 1
+
+
 def test_one_kernel_per_search_mode_serves_every_tree_size():
     # The nearest searches loop over the live tiles with a traced trip count, so a tree that
     # grows through several size classes (1k, 4k, 16k) compiles one kernel while it searches
@@ -210,3 +228,11 @@ def test_one_kernel_per_search_mode_serves_every_tree_size():
     (brute,) = plan_instances(maps, cfg, engine=EngineConfig(nn="brute"), **kw)
     assert run_chunk._cache_size() - before == 3
     _same(ahead, brute)
+
+
+def test_a_capacity_below_the_longest_extension_is_refused():
+    steer, dist = analytic_heuristics()
+    b = bind_variant("BOTH+", PlannerConfig(capacity=320), steer, dist)
+    with pytest.raises(ValueError, match="capacity 320 must be >= the longest policy extension"):
+        plan_instances(generate_maps(2, 0.1, 1, 0), b.config, steer_fn=b.steer_fn, distance_fn=b.distance_fn,
+                       max_iterations=10, progress=False)

@@ -65,6 +65,9 @@ class PlannerConfig:
             raise ValueError("extend_goal_steps needs extend_steps > 0")
         if self.guidance is not None and not self.extend_steps:
             raise ValueError("guidance steers policy extensions: it needs extend_steps > 0")
+        if self.capacity < self.nodes_per_step:  # an extension writes its segment as one block of slots
+            raise ValueError(f"capacity {self.capacity} must be >= the longest policy extension "
+                             f"(max(extend_steps, extend_goal_steps) = {self.nodes_per_step})")
         return self
 
     @property

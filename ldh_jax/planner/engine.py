@@ -346,6 +346,12 @@ def _open(instances, config: PlannerConfig, ledger: Ledger, options: PlanOptions
     trees = search.prepare(trees, problems, config, 1 if fns[1] is None else config.k_nearest)
     if config.extend_steps > 0 and fns[0] is not None:  # which nodes' goal rollouts the tree holds (rrt._expand_segment)
         trees = trees.replace(goal_rolled=jnp.zeros_like(trees.parents, dtype=bool))  # laid out as the trees
+    if mesh is None:
+        # Committed to the device from the first call, as every later call's arguments are (a
+        # chunk's trees come back committed where any argument was, e.g. a loaded head's
+        # parameters): a first call with other placements would compile the same kernel again.
+        trees, problems, keys, budgets, moving = jax.device_put((trees, problems, keys, budgets, moving),
+                                                                jax.local_devices()[0])
     zeros = np.zeros(size, np.int64)
     return Batch(trees, problems, keys, budgets, moving, slots, live, zeros, zeros), fns
 
