@@ -73,11 +73,9 @@ def fold_in(key: jax.Array, data) -> jax.Array:
 def uniform(key: jax.Array, shape: tuple[int, ...] = (), minval=0.0, maxval=1.0) -> jax.Array:
     """``jax.random.uniform(key, shape, float32, minval, maxval)``, bit for bit: the counters of the
     row-major index, 23 random mantissa bits of a float in [1, 2), shifted and scaled."""
-    count = math.prod(shape)
-    b1, b2 = _hash_counts(key, max(count, 1))
+    b1, b2 = _hash_counts(key, math.prod(shape))  # one counter for shape ()
     bits = lax.shift_right_logical(b1 ^ b2, np.uint32(32 - 23)) | np.uint32(0x3F800000)  # float32 1.0's bits
-    floats = lax.bitcast_convert_type(bits, jnp.float32) - jnp.float32(1.0)
-    floats = floats[:count].reshape(shape) if shape else floats[0]
+    floats = (lax.bitcast_convert_type(bits, jnp.float32) - jnp.float32(1.0)).reshape(shape)
     lo = lax.broadcast_to_rank(jnp.asarray(minval, jnp.float32), len(shape))
     hi = lax.broadcast_to_rank(jnp.asarray(maxval, jnp.float32), len(shape))
     return lax.max(lo, floats * (hi - lo) + lo)
