@@ -119,21 +119,23 @@ def _values(rs, metric: str) -> tuple[np.ndarray, np.ndarray]:
     return np.array(vals, float), ok
 
 
-def _mean(vals: np.ndarray, mask: np.ndarray) -> float:
-    v = vals[mask & np.isfinite(vals)]
-    return float(v.mean()) if len(v) else math.nan
+def _mean(vals: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """[K] means of the finite ``vals`` [K, n] where ``mask`` [K, n] (nan where there are none)."""
+    keep = mask & np.isfinite(vals)
+    count = keep.sum(axis=-1)
+    total = np.where(keep, vals, 0.0).sum(axis=-1)
+    return np.where(count > 0, total / np.maximum(count, 1), math.nan)
 
 
-def _reduction(a, b, idx: np.ndarray, metric: str, paired: bool) -> float:
-    """100 (1 - mean_A / mean_B) over the maps ``idx`` (cost: solved ones only)."""
+def _reduction(a, b, idx: np.ndarray, metric: str, paired: bool) -> np.ndarray:
+    """[K] values of 100 (1 - mean_A / mean_B) over the maps of each row of ``idx`` [K, n] (cost: solved ones only)."""
     (va, oka), (vb, okb) = a, b
     va, oka, vb, okb = va[idx], oka[idx], vb[idx], okb[idx]
-    every = np.ones(len(idx), bool)
+    every = np.ones(idx.shape, bool)
     ma = _mean(va, oka if metric == "cost" and not paired else every)
     mb = _mean(vb, okb if metric == "cost" and not paired else every)
-    if not (math.isfinite(ma) and math.isfinite(mb)) or mb == 0:
-        return math.nan
-    return 100.0 * (1.0 - ma / mb)
+    ok = np.isfinite(ma) & np.isfinite(mb) & (mb != 0)
+    return np.where(ok, 100.0 * (1.0 - ma / np.where(ok, mb, 1.0)), math.nan)
 
 
 def compare(cells: dict, config: str, a: tuple, b: tuple, metric: str, paired: bool) -> dict:

@@ -7,6 +7,7 @@ the other for them.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -40,14 +41,30 @@ def solved(row: dict) -> bool:
     return _num(row["success"]) > 0
 
 
-def bootstrap(stat: Callable[[np.ndarray], float], n: int, resamples: int = RESAMPLES,
+@functools.lru_cache(maxsize=64)
+def resampled_indices(n: int, resamples: int, seed: int) -> np.ndarray:
+    """[resamples, n] map indices drawn with replacement (read-only; shared by every interval over n maps).
+
+    One draw of n per resample, as the intervals have always been drawn: a single [K, n] draw
+    would pair the generator's 32-bit halves differently when n is odd.
+    """
+    rng = np.random.default_rng(seed)
+    out = np.stack([rng.integers(0, n, n) for _ in range(resamples)])
+    out.flags.writeable = False
+    return out
+
+
+def bootstrap(stat: Callable[[np.ndarray], np.ndarray], n: int, resamples: int = RESAMPLES,
               seed: int = SEED) -> tuple[float, float, float]:
-    """(estimate, 2.5th, 97.5th percentile) of ``stat(index)`` over map indices 0..n-1."""
+    """(estimate, 2.5th, 97.5th percentile) of ``stat`` over resampled map indices 0..n-1.
+
+    ``stat`` maps a ``[K, n]`` matrix of map indices (one resample per row) to ``[K]`` values,
+    so the resamples are reduced in one numpy call rather than one Python call each.
+    """
     if n == 0:
         return math.nan, math.nan, math.nan
-    rng = np.random.default_rng(seed)
-    est = stat(np.arange(n))
-    draws = np.array([stat(rng.integers(0, n, n)) for _ in range(resamples)])
+    est = float(stat(np.arange(n)[None])[0])
+    draws = np.asarray(stat(resampled_indices(n, resamples, seed)), float)
     draws = draws[np.isfinite(draws)]
     if not len(draws) or not math.isfinite(est):
         return est, math.nan, math.nan
@@ -64,5 +81,5 @@ def whole(x: float) -> str:
 def rate_ci(rows: list[dict]) -> str:
     """The solved share of ``rows`` with its 95% bootstrap interval, in percent: ``80% [60, 95]``."""
     ok = np.array([solved(r) for r in rows], float)
-    est, lo, hi = bootstrap(lambda idx: float(ok[idx].mean()), len(ok))
+    est, lo, hi = bootstrap(lambda idx: ok[idx].mean(axis=-1), len(ok))
     return f"{whole(100 * est)}% [{whole(100 * lo)}, {whole(100 * hi)}]"
