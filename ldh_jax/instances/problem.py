@@ -22,7 +22,7 @@ import yaml
 from flax import struct
 
 from ldh_jax.core.errors import InputError, check_finite
-from ldh_jax.core.fileio import atomic_write_text
+from ldh_jax.core.fileio import atomic_write_text, safe_load_yaml
 from ldh_jax.instances.robots import DEFAULT_GOAL_RADIUS, ROBOT_TYPES
 
 PARAMETER_KEYS = ("robot_radius", "max_velocity", "max_acceleration", "goal_radius")
@@ -212,7 +212,7 @@ def load_instance(path: str | os.PathLike) -> Instance:
     path = os.fspath(path)
     try:
         with open(path, encoding="utf-8") as fh:
-            data = yaml.safe_load(fh)
+            data = safe_load_yaml(fh)
     except OSError as err:
         raise InputError(path, None, f"cannot read file ({err.strerror})") from None
     except UnicodeDecodeError:

@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 
 from ldh_jax.core.errors import InputError
-from ldh_jax.core.fileio import atomic_write_text
+from ldh_jax.core.fileio import atomic_write_text, safe_load_yaml
 
 GOAL_MODES = ("joint", "per_robot")
 
@@ -186,7 +186,7 @@ def load_solution(path: str | os.PathLike) -> Solution:
     except OSError as err:
         raise InputError(path, None, f"cannot read file ({err.strerror})") from None
     try:
-        data = yaml.safe_load(text)
+        data = safe_load_yaml(text)
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         raise InputError(path, f"line {mark.line + 1}" if mark else None, "malformed YAML") from None
