@@ -37,17 +37,21 @@ def main(path: str) -> None:
     out = {}
     # BOTH+ with H_s behind the safety layer (evaluate's BOTH+-safe): its Dykstra loop
     # runs inside the extensions under shard_map.
-    cases = [("BOTH+", 200, PlannerConfig(capacity=4096), (with_safety(steer), dist), maps),
-             ("NONE", 2400, PlannerConfig(), (None, None), maps),
-             # Two maps that BOTH does not solve in the budget: no re-pack, so one kernel per search mode.
-             ("BOTH", 3200, PlannerConfig(), (heads.load_steer(), heads.load_distance()), generate_maps(8, 0.2, 3, 0)[::2])]
-    for variant, iterations, config, (s, h), instances in cases:
+    # Each case compiles only the kernels it is about (one per device count and search mode): BOTH+
+    # never re-packs (tests/test_sharding.py re-packs over devices), and BOTH searches ahead from its
+    # first step (NONE covers the step-by-step scan over the default capacity's tiles, sharded).
+    cases = [("BOTH+", 200, PlannerConfig(capacity=4096), (with_safety(steer), dist), maps, dict(bucket_ratio=1)),
+             ("NONE", 2400, PlannerConfig(), (None, None), maps, {}),
+             # Two maps that BOTH does not solve in the budget.
+             ("BOTH", 3200, PlannerConfig(), (heads.load_steer(), heads.load_distance()), generate_maps(8, 0.2, 3, 0)[::2],
+              dict(ahead_min_prefix=0))]
+    for variant, iterations, config, (s, h), instances, engine in cases:
         b = bind_variant(variant, config, s, h)
         for d in (1, 2):
             cached = []
             res = plan_instances(instances, b.config, max_iterations=iterations, progress=False,
-                                 engine=EngineConfig(devices=d), steer_fn=b.steer_fn, distance_fn=b.distance_fn,
-                                 log=cached.append)
+                                 engine=EngineConfig(devices=d, **engine), steer_fn=b.steer_fn,
+                                 distance_fn=b.distance_fn, log=cached.append)
             out[f"{variant}/{d}"] = [[r.success, r.iterations, r.nodes, tree_digest(r.tree)] for r in res]
             out[f"{variant}/{d}/log"] = cached
         out[f"{variant}/cacheable"] = [s is not None and cacheable(s), h is not None and cacheable(h)]
