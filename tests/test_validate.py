@@ -140,7 +140,18 @@ def run_cli(*args):
     return subprocess.run([sys.executable, "-m", "ldh_jax.validate", *map(str, args)], capture_output=True, text=True)
 
 
-def test_cli_exit_codes(tmp_path):
+def run_in_process(capsys, *args):
+    """The CLI's ``main`` in this process: its exit code, stdout and stderr (no interpreter start)."""
+    from ldh_jax.validate import main
+
+    code = main([str(a) for a in args])
+    out = capsys.readouterr()
+    return subprocess.CompletedProcess(args, code, out.out, out.err)
+
+
+def test_cli_exit_codes(tmp_path, capsys):
+    # Exit 0 and 1 as real process exits; the input errors (exit 2) in process, since
+    # tests/test_fuzz_inputs.py checks exit 2 of this CLI as a subprocess.
     inst_path = EXAMPLES / "swap2_double_integrator.yaml"
     r = run_cli(inst_path, EXAMPLES / "swap2_solution.yaml")
     assert r.returncode == 0 and r.stdout.startswith("VALID") and "min_pair_distance" in r.stdout
@@ -153,17 +164,17 @@ def test_cli_exit_codes(tmp_path):
 
     data["result"][0]["states"][3][0] = float("nan")
     (tmp_path / "nan.yaml").write_text(yaml.safe_dump(data))
-    r = run_cli(inst_path, tmp_path / "nan.yaml")
+    r = run_in_process(capsys, inst_path, tmp_path / "nan.yaml")
     assert r.returncode == 2 and "result[0].states" in r.stderr and "Traceback" not in r.stderr
 
     data = yaml.safe_load((EXAMPLES / "swap2_solution.yaml").read_text())
     data["result"][1]["actions"] = data["result"][1]["actions"][:-1]
     (tmp_path / "short.yaml").write_text(yaml.safe_dump(data))
-    r = run_cli(inst_path, tmp_path / "short.yaml")
+    r = run_in_process(capsys, inst_path, tmp_path / "short.yaml")
     assert r.returncode == 2 and "result[1]" in r.stderr
 
     (tmp_path / "garbage.yaml").write_text("result: [unclosed")
-    r = run_cli(inst_path, tmp_path / "garbage.yaml")
+    r = run_in_process(capsys, inst_path, tmp_path / "garbage.yaml")
     assert r.returncode == 2 and "malformed YAML" in r.stderr
 
 

@@ -23,7 +23,6 @@ import os
 from typing import Callable, Mapping, Optional, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import AxisType, Mesh, NamedSharding, PartitionSpec
 
@@ -147,6 +146,7 @@ def over_maps(fn: Callable, mesh: Mesh, replicated: Sequence[int] = ()) -> Calla
 
 
 @functools.partial(jax.jit, static_argnames=("mesh",))
+@functools.partial(jax.jit, static_argnames=("mesh",))
 def gather_batch(tree, index: jax.Array, mesh: Mesh):
     """``tree[index]`` along the map axis, laid out over ``mesh`` again (a re-pack).
 
@@ -168,7 +168,7 @@ def slot_block(tree, slot: int):
         shard = next(s for s in a.addressable_shards if (s.index[0].start or 0) <= slot < (s.index[0].stop or a.shape[0]))
         blocks.append(shard.data)
         local = slot - (shard.index[0].start or 0)
-    return jax.tree.unflatten(treedef, blocks), jnp.int32(local)
+    return jax.tree.unflatten(treedef, blocks), np.int32(local)
 
 
 def varying(tree):

@@ -9,6 +9,7 @@ the swept checks in :mod:`ldh_jax.exact.geometry` exact.
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 from ldh_jax.exact import geometry
 from ldh_jax.instances.problem import Problem
@@ -19,9 +20,14 @@ BOUND_RTOL = 1e-5
 
 
 def propagate(x: jnp.ndarray, u: jnp.ndarray, dt: jnp.ndarray) -> jnp.ndarray:
-    """Euler step for N robots: x [N, 4], u [N, 2], dt [] seconds -> [N, 4]."""
+    """Euler step for N robots: x [N, 4], u [N, 2], dt [] seconds -> [N, 4].
+
+    A numpy ``x`` gives a numpy result in its precision (host checks such as the validator's,
+    with nothing to compile); arrays and tracers give a JAX one.
+    """
+    xp = np if isinstance(x, np.ndarray) else jnp
     p, v = x[..., :2], x[..., 2:]
-    return jnp.concatenate([p + v * dt, v + u * dt], axis=-1)
+    return xp.concatenate([p + v * dt, v + u * dt], axis=-1)
 
 
 def clip_norm(u: jnp.ndarray, bound: jnp.ndarray) -> jnp.ndarray:

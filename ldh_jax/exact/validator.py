@@ -18,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ldh_jax.exact import geometry, reference
@@ -109,7 +108,7 @@ def validate_jax(inst: Instance, sol: Solution, max_errors: int = 20) -> Report:
         if np.max(np.abs(r.states[0] - inst.starts[i])) > START_TOL:
             err("start", f"robot {i}: start {r.states[0].tolist()} does not match the instance start {inst.starts[i].tolist()}")
         if len(r.actions):
-            pred = np.asarray(propagate(jnp.asarray(r.states[:-1]), jnp.asarray(r.actions), jnp.asarray(r.durations[:, None])))
+            pred = propagate(r.states[:-1], r.actions, r.durations[:, None])  # numpy, in the file's precision
             gap = np.max(np.abs(pred - r.states[1:]), axis=1)
             bad = np.nonzero(gap > DYNAMICS_TOL)[0]
             if bad.size:
@@ -139,7 +138,7 @@ def validate_jax(inst: Instance, sol: Solution, max_errors: int = 20) -> Report:
     k = len(times) - 1
     idx = np.minimum(np.arange(1 << max(0, (k - 1).bit_length())), k - 1)
     obstacle, pair, wall = (np.asarray(a)[:k] for a in _interval_clearances(
-        jnp.asarray(pos[:-1][idx], jnp.float32), jnp.asarray(pos[1:][idx], jnp.float32), prob.radius,
+        np.asarray(pos[:-1][idx], np.float32), np.asarray(pos[1:][idx], np.float32), prob.radius,
         prob.box_lo, prob.box_hi, prob.box_mask, prob.workspace_min, prob.workspace_max,
     ))
     if inst.num_obstacles:

@@ -16,6 +16,7 @@ import os
 import reprlib
 from typing import Any, Optional, Sequence
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import yaml
@@ -284,8 +285,8 @@ class Problem:
 _PAD_BOX = 1e6
 
 
-def to_problem(inst: Instance, max_obstacles: int | None = None) -> Problem:
-    """Convert one instance, padding its boxes to ``max_obstacles`` (>= 1 so shapes are static)."""
+def problem_arrays(inst: Instance, max_obstacles: int | None = None) -> Problem:
+    """One instance as a :class:`Problem` of host (numpy) arrays, its boxes padded to ``max_obstacles``."""
     m = inst.num_obstacles
     cap = max(1, m if max_obstacles is None else max_obstacles)
     if cap < m:
@@ -295,13 +296,13 @@ def to_problem(inst: Instance, max_obstacles: int | None = None) -> Problem:
     lo[:m], hi[:m] = inst.box_lo, inst.box_hi
     mask = np.zeros(cap, bool)
     mask[:m] = True
-    f32 = lambda a: jnp.asarray(np.asarray(a, np.float32))  # noqa: E731
+    f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
     return Problem(
         workspace_min=f32(inst.workspace_min),
         workspace_max=f32(inst.workspace_max),
-        box_lo=f32(lo),
-        box_hi=f32(hi),
-        box_mask=jnp.asarray(mask),
+        box_lo=lo,
+        box_hi=hi,
+        box_mask=mask,
         start=f32(inst.starts),
         goal=f32(inst.goals),
         radius=f32(inst.radius),
@@ -311,19 +312,30 @@ def to_problem(inst: Instance, max_obstacles: int | None = None) -> Problem:
     )
 
 
-def stack_problems(instances: Sequence[Instance], max_obstacles: int | None = None) -> Problem:
-    """Stack instances with the same robot count into one padded batch ``[B, ...]``."""
+def to_problem(inst: Instance, max_obstacles: int | None = None) -> Problem:
+    """Convert one instance, padding its boxes to ``max_obstacles`` (>= 1 so shapes are static).
+
+    The arrays are built on the host and transferred in one ``device_put``: no per-shape
+    compilation, as converting each one with ``jnp.asarray`` would cost.
+    """
+    return jax.device_put(problem_arrays(inst, max_obstacles))
+
+
+def stack_problems(instances: Sequence[Instance], max_obstacles: int | None = None, *, host: bool = False) -> Problem:
+    """Stack instances with the same robot count into one padded batch ``[B, ...]``.
+
+    Stacked on the host and transferred once (``host=True``: left as numpy arrays, for a
+    caller that adjusts them before placing them itself).
+    """
     if not instances:
         raise ValueError("stack_problems needs at least one instance")
     ns = {inst.num_robots for inst in instances}
     if len(ns) != 1:
         raise ValueError(f"a batch needs one robot count, got {sorted(ns)}; group maps by N first")
     cap = max_obstacles or max(1, max(inst.num_obstacles for inst in instances))
-    probs = [to_problem(inst, cap) for inst in instances]
-    return jax_tree_stack(probs)
+    stacked = jax.tree.map(lambda *xs: np.stack(xs), *[problem_arrays(inst, cap) for inst in instances])
+    return stacked if host else jax.device_put(stacked)
 
 
 def jax_tree_stack(trees: Sequence[Any]) -> Any:
-    import jax
-
     return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)

@@ -102,7 +102,7 @@ def with_fields(problems: Problem, cfg: GuidanceConfig) -> Problem:
     host = jax.device_get(problems)
     b = host.start.shape[0]
     fields, cells = zip(*(map_fields(jax.tree.map(lambda a: a[k], host), cfg) for k in range(b)))
-    return problems.replace(guide=jnp.asarray(np.stack(fields)), guide_cell=jnp.asarray(np.asarray(cells, np.float32)))
+    return problems.replace(guide=np.stack(fields), guide_cell=np.asarray(cells, np.float32))  # host arrays: placed with the rest
 
 
 def _cell(p: jax.Array, problem: Problem) -> jax.Array:

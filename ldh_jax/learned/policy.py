@@ -206,7 +206,7 @@ def make_rollout_fn(policy: SteerFn, cfg: RolloutConfig = RolloutConfig(), chunk
             xs.append(x)
             us.append(u)
             done += n
-            if not bool(jnp.any(carry.status == RolloutResult.RUNNING)):
+            if not np.any(np.asarray(carry.status) == RolloutResult.RUNNING):  # on the host: nothing to compile
                 break
         rest = cfg.max_steps - done
         if rest:

@@ -59,6 +59,7 @@ from typing import Callable, Optional, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import SingleDeviceSharding
 from tqdm.auto import tqdm
 
 from ldh_jax.core.distributed import (
@@ -189,14 +190,19 @@ def _take_slot(trees: Tree, slot: jax.Array, prefix: int) -> Tree:
     return jax.tree.map(lambda a: a[slot, :prefix] if a.ndim > 1 else a[slot], trees)
 
 
+@jax.jit
 def _gather(tree, index: jax.Array):
     return jax.tree.map(lambda a: a[index], tree)
 
 
-@functools.partial(jax.jit, static_argnames=("capacity", "sharding"))
-def _init_trees(starts: jax.Array, capacity: int, sharding) -> Tree:
-    """Empty trees [B, C, ...] created in place on the devices of ``sharding``."""
-    return jax.lax.with_sharding_constraint(jax.vmap(init_tree, in_axes=(0, None))(starts, capacity), sharding)
+@functools.partial(jax.jit, static_argnames=("capacity", "sharding", "rolled"))
+def _init_trees(starts: jax.Array, capacity: int, sharding, rolled: bool = False) -> Tree:
+    """Empty trees [B, C, ...] created in place on the devices of ``sharding``; ``rolled``: with
+    the per-node flags of goal rollouts (:func:`ldh_jax.planner.rrt.expand` with policy extensions)."""
+    trees = jax.vmap(init_tree, in_axes=(0, None))(starts, capacity)
+    if rolled:
+        trees = trees.replace(goal_rolled=jnp.zeros_like(trees.parents, dtype=bool))
+    return jax.lax.with_sharding_constraint(trees, sharding)
 
 
 def solution_of(tree: Tree, meta: Optional[dict] = None) -> Optional[Solution]:
@@ -329,29 +335,26 @@ def _open(instances, config: PlannerConfig, ledger: Ledger, options: PlanOptions
     size = padded_size(n, mesh)
     slots = np.concatenate([np.arange(n), np.zeros(size - n, np.int64)])  # pads repeat map 0
     live = np.arange(size) < n
-    problems = planning_problem(stack_problems([instances[m] for m in slots], n_obs))
+    # Built on the host and placed in one transfer: eager jnp work here would compile a small
+    # program per array shape, in every process. Committed to their devices from the first call,
+    # as every later call's arguments are (a chunk's trees come back committed where any argument
+    # was, e.g. a loaded head's parameters): a first call with other placements would compile the
+    # same kernel again.
+    problems = planning_problem(stack_problems([instances[m] for m in slots], n_obs, host=True))
     if config.guidance is not None:
         problems = with_fields(problems, config.guidance)
     keys = jnp.stack([map_key(options.seed, instances[m].name) for m in slots])
-    budgets = jnp.asarray(np.where(live, ledger.iterations[slots], 0), jnp.int32)
-    if mesh is None:
-        trees = jax.vmap(init_tree, in_axes=(0, None))(problems.start, config.capacity)
-    else:
-        problems, keys, budgets = shard_batch((problems, keys, budgets), mesh)
-        moving = None if moving is None else shard_batch(pad_batch(moving, size), mesh)
-        fns = replicate(fns, mesh)  # e.g. heads restored onto device 0
-        trees = _init_trees(problems.start, config.capacity, batch_sharding(mesh))  # each device builds its block
+    budgets = np.where(live, ledger.iterations[slots], 0).astype(np.int32)
+    sharding = SingleDeviceSharding(jax.local_devices()[0]) if mesh is None else batch_sharding(mesh)
+    problems, keys, budgets = jax.device_put((problems, keys, budgets), sharding)
+    if moving is not None:
+        moving = jax.device_put(pad_batch(moving, size), sharding)
+    fns = replicate(fns, mesh)  # e.g. heads restored onto device 0
+    rolled = config.extend_steps > 0 and fns[0] is not None  # which nodes' goal rollouts a tree holds (rrt._expand_segment)
+    trees = _init_trees(problems.start, config.capacity, sharding, rolled)  # each device builds its block
     if any(cache):
         trees = attach_caches(trees, problems, config, fns, cache)
     trees = search.prepare(trees, problems, config, 1 if fns[1] is None else config.k_nearest)
-    if config.extend_steps > 0 and fns[0] is not None:  # which nodes' goal rollouts the tree holds (rrt._expand_segment)
-        trees = trees.replace(goal_rolled=jnp.zeros_like(trees.parents, dtype=bool))  # laid out as the trees
-    if mesh is None:
-        # Committed to the device from the first call, as every later call's arguments are (a
-        # chunk's trees come back committed where any argument was, e.g. a loaded head's
-        # parameters): a first call with other placements would compile the same kernel again.
-        trees, problems, keys, budgets, moving = jax.device_put((trees, problems, keys, budgets, moving),
-                                                                jax.local_devices()[0])
     zeros = np.zeros(size, np.int64)
     return Batch(trees, problems, keys, budgets, moving, slots, live, zeros, zeros), fns
 
@@ -369,7 +372,7 @@ def _collect(batch: Batch, instances, ledger: Ledger, config: PlannerConfig, opt
     finished = []
     for s in np.flatnonzero(done):
         trees = without_caches(batch.trees)  # the caches are the planner's, not part of a result
-        block, local = (trees, jnp.int32(s)) if mesh is None else slot_block(trees, int(s))
+        block, local = (trees, np.int32(s)) if mesh is None else slot_block(trees, int(s))
         host = jax.device_get(_take_slot(block, local, size))
         m = int(maps[s])
         finished.append((m, _finish(instances[m], host, elapsed, int(ledger.iterations[m]), config.capacity, options,
@@ -387,12 +390,12 @@ def _repack(batch: Batch, buckets: Sequence[int], ledger: Ledger, mesh, log) -> 
         log(f"planner: re-packing {len(live)} unfinished maps from a batch of {len(batch.slots)} into {size}")
     index = np.concatenate([live, np.full(size - len(live), live[0])])
     slots, keep = batch.slots[index], np.arange(size) < len(live)
-    budgets = jnp.asarray(np.where(keep, ledger.iterations[slots], 0), jnp.int32)
+    budgets = np.where(keep, ledger.iterations[slots], 0).astype(np.int32)
     moved = (batch.trees, batch.problems, batch.keys, batch.moving)
     if mesh is None:
-        moved = _gather(moved, jnp.asarray(index))
+        moved, budgets = _gather(moved, index), jax.device_put(budgets, jax.local_devices()[0])
     else:
-        moved, budgets = gather_batch(moved, jnp.asarray(index), mesh), shard_batch(budgets, mesh)
+        moved, budgets = gather_batch(moved, index, mesh), shard_batch(budgets, mesh)
     return Batch(*moved[:3], budgets, moved[3], slots, keep, batch.count[index], batch.iters[index])
 
 
