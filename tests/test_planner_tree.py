@@ -85,6 +85,19 @@ def test_encoding_cache_is_in_the_memory_estimate():
     assert cached - plain >= 5 * 30_000 * 8 * 64 * 4
 
 
+def test_a_capacity_below_the_ahead_threshold_scans_and_holds_nothing_for_the_pass():
+    # No tree of capacity 1,024 reaches the 2k size class where the search ahead starts: it
+    # scans from the start, without goal lists, norms or pass arrays (nothing to compile for them).
+    from ldh_jax.planner.search import Scan, SearchAhead, search_for
+
+    ahead = EngineConfig(nn="ahead")
+    assert isinstance(search_for(ahead, PlannerConfig(capacity=ahead.ahead_min_prefix - 1)), Scan)
+    assert isinstance(search_for(ahead, PlannerConfig(capacity=ahead.ahead_min_prefix)), SearchAhead)
+    assert isinstance(search_for(EngineConfig(nn="ahead", ahead_min_prefix=0), PlannerConfig(capacity=256)), SearchAhead)
+    small = PlannerConfig(capacity=1024)
+    assert estimate_memory(5, 8, 16, small, ahead) == estimate_memory(5, 8, 16, small, EngineConfig(nn="brute"))
+
+
 def test_searching_ahead_is_in_the_memory_estimate():
     # nn="ahead" holds [T, capacity] bounds per map: 5 maps x 30k slots x 32 steps x 4 B, at least twice.
     cfg = PlannerConfig(capacity=30_000)

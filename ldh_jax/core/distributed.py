@@ -146,7 +146,6 @@ def over_maps(fn: Callable, mesh: Mesh, replicated: Sequence[int] = ()) -> Calla
 
 
 @functools.partial(jax.jit, static_argnames=("mesh",))
-@functools.partial(jax.jit, static_argnames=("mesh",))
 def gather_batch(tree, index: jax.Array, mesh: Mesh):
     """``tree[index]`` along the map axis, laid out over ``mesh`` again (a re-pack).
 

@@ -84,9 +84,14 @@ NearestSearch = Scan | SearchAhead
 
 
 def search_for(engine: EngineConfig, config: PlannerConfig) -> NearestSearch:
-    """The search mode of ``engine`` (resolved for the backend where ``nn`` is None)."""
+    """The search mode of ``engine`` (resolved for the backend where ``nn`` is None).
+
+    Below a capacity of ``ahead_min_prefix`` no tree reaches the size class where the search
+    ahead engages, so such trees scan: they keep no goal list or norms, and the memory estimate
+    holds no pass arrays for them (the same plans either way).
+    """
     nn = engine.nn or engine.resolved().nn
-    if nn == "ahead":
+    if nn == "ahead" and config.capacity >= engine.ahead_min_prefix:
         return SearchAhead(engine.ahead_steps, engine.ahead_min_prefix, engine.ahead_rows, config.goal_bias)
     return Scan()
 
