@@ -191,6 +191,46 @@ def test_learned_heads_plan_the_same_with_and_without_the_encoding_cache():
         _same(x, y)
 
 
+def _compiled_names(fn) -> list[str]:
+    """The programs XLA compiles while ``fn()`` runs (jax_log_compiles, restored after)."""
+    import logging
+
+    import jax
+
+    names = []
+
+    class Names(logging.Handler):
+        def emit(self, record):
+            msg = record.getMessage()
+            if msg.startswith("Compiling "):
+                names.append(msg.split(" ")[1])
+
+    logger, handler = logging.getLogger("jax._src.interpreters.pxla"), Names()
+    logger.addHandler(handler)
+    propagate, logger.propagate = logger.propagate, False
+    jax.config.update("jax_log_compiles", True)
+    try:
+        fn()
+    finally:
+        jax.config.update("jax_log_compiles", False)
+        logger.propagate = propagate
+        logger.removeHandler(handler)
+    return names
+
+
+def test_opening_a_batch_compiles_no_program_per_array():
+    # A batch's problems, budgets and trees are built on the host and placed in one transfer, its
+    # trees by one jitted init: a new batch size compiles the keys' stack, the init and the read of
+    # a finished tree, never one small program per array (as eager jnp work would, in every process).
+    # No iterations, so no planner kernel; a capacity of its own, so the shapes are new here.
+    cfg = bind_variant("NONE", PlannerConfig(capacity=328)).config
+    maps = generate_maps(2, 0.1, 5, 0)
+    plan_instances(maps[:1], cfg, max_iterations=0, progress=False)  # the per-process key derivation
+    names = _compiled_names(lambda: plan_instances(maps[1:], cfg, max_iterations=0, progress=False))
+    assert "jit(_init_trees)" in names, names  # new shapes: the check is live
+    assert set(names) <= {"jit(stack)", "jit(_init_trees)", "jit(_take_slot)"}, names
+
+
 def test_a_plan_with_loaded_heads_compiles_its_kernel_once():
     # A loaded head's parameters are committed to the device, so every chunk's trees come back
     # committed; the first chunk's arguments are committed too, or its kernel (the same program
