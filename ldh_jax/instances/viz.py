@@ -7,7 +7,6 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
@@ -79,22 +78,38 @@ def save_figure(fig, path: str) -> None:
 
 
 def animate(inst: Instance, sol: Solution, path: str, fps: int = 10, max_frames: int = 300) -> None:
-    """Animated GIF of a solution; robots are discs at their true radius."""
+    """Animated GIF of a solution; robots are discs at their true radius.
+
+    The map and the paths are drawn once; each frame restores that background and draws only
+    the moving discs and the clock, instead of the whole figure per frame. The frames are
+    matplotlib's PillowWriter's, pixel for pixel (opaque frames quantized from RGB as it does).
+    """
+    from PIL import Image
+
     frames = int(min(max_frames, max(2, np.ceil(sol.makespan * fps) + 1)))
     times = np.linspace(0.0, sol.makespan, frames)
     pos = np.stack([positions_at(r, times)[0] for r in sol.robots], axis=1)  # [T, N, 2]
     fig = figure(inst, sol)
     ax = fig.axes[0]
-    discs = [ax.add_patch(Circle(pos[0, i], inst.radius[i], fc=c, ec="k", lw=0.8, zorder=5))
+    discs = [ax.add_patch(Circle(pos[0, i], inst.radius[i], fc=c, ec="k", lw=0.8, zorder=5, animated=True))
              for i, c in enumerate(_colors(inst.num_robots))]
-    label = ax.text(0.02, 0.98, "", transform=ax.transAxes, va="top", fontsize=8)
-
-    def update(f):
+    label = ax.text(0.02, 0.98, "", transform=ax.transAxes, va="top", fontsize=8, animated=True)
+    canvas = fig.canvas
+    canvas.draw()  # everything but the animated artists
+    background = canvas.copy_from_bbox(fig.bbox)
+    images = []
+    for f in range(frames):
+        canvas.restore_region(background)
         for i, d in enumerate(discs):
             d.center = pos[f, i]
+            ax.draw_artist(d)
         label.set_text(f"t = {times[f]:.1f} s")
-        return [*discs, label]
-
-    anim = FuncAnimation(fig, update, frames=frames, blit=False)
-    atomic_write_with(path, lambda tmp: anim.save(tmp, writer=PillowWriter(fps=fps)))
+        ax.draw_artist(label)
+        im = Image.frombuffer("RGBA", canvas.get_width_height(), bytes(canvas.buffer_rgba()), "raw", "RGBA", 0, 1)
+        images.append(im if im.getextrema()[3][0] < 255 else im.convert("RGB"))  # opaque: RGB quantizes better
     plt.close(fig)
+
+    def write(tmp: str) -> None:
+        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+
+    atomic_write_with(path, write)
