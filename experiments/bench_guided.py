@@ -45,9 +45,9 @@ from ldh_jax.planner.engine import attach_caches, padded_obstacles
 from ldh_jax.planner.ahead import look_ahead, pass_rows
 from ldh_jax.planner.search import Scan, SearchAhead
 from ldh_jax.planner.rrt import (
-    approx_steer, distance_pick, encode_node, insert, learned_steer, node_encodings, node_fields, sample_target,
-    scan_nearest,
+    approx_steer, distance_pick, encode_node, insert, learned_steer, node_encodings, node_fields, scan_nearest,
 )
+from ldh_jax.planner.sampling import sample_target
 from ldh_jax.planner.nearest import SCAN_TILE
 from ldh_jax.planner.tree import node_table, prefix_for
 from ldh_jax.instances.problem import stack_problems

@@ -13,8 +13,8 @@ from jax.tree_util import Partial
 from ldh_jax.exact.dynamics import propagate
 from ldh_jax.instances.problem import stack_problems
 from ldh_jax.planner import PlannerConfig, init_tree, map_key, planning_problem, run_chunk
-from ldh_jax.planner.rrt import approx_steer, sample_target, state_distance
-from ldh_jax.planner.sampling import uniform_disc
+from ldh_jax.planner.rrt import approx_steer, state_distance
+from ldh_jax.planner.sampling import sample_target, uniform_disc
 from planner_cases import make_instance
 
 C = 64

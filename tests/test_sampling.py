@@ -60,3 +60,36 @@ def test_uniform_lies_in_its_bounds_and_spreads():
     u = np.asarray(jax.jit(lambda k: sampling.uniform(k, (4096,), 2.0, 3.0))(jax.random.key(0)))
     assert u.min() >= 2.0 and u.max() < 3.0
     assert abs(u.mean() - 2.5) < 0.02 and len(np.unique(u)) > 4000
+
+
+@pytest.mark.parametrize("learned", [(False, False), (True, True), (False, True)])
+def test_an_iterations_draws_in_five_chains_are_those_drawn_one_by_one(learned):
+    """iteration_draws (one hash chain per depth of the key tree, what the planner runs) against
+    sample_target and step_draws of iteration_keys (one chain per draw), under look_ahead's vmaps."""
+    from ldh_jax.instances.problem import stack_problems
+    from ldh_jax.planner import PlannerConfig, planning_problem
+    from planner_cases import make_instance
+
+    inst = make_instance([[1, 1, 0, 0], [3, 3, 0, 0], [2, 0.5, 0, 0]], [[3, 1, 0, 0], [1, 3, 0, 0], [0.5, 2, 0, 0]])
+    problem = jax.tree.map(lambda a: a[0], planning_problem(stack_problems([inst])))
+    config = PlannerConfig(num_controls=7, goal_bias=0.4)
+    its = jnp.array([0, 1, 2, 63, 64, 4095, 123_456, 2**31 - 1], jnp.int32)
+
+    def fused(k, i):
+        return sampling.iteration_draws(k, i, problem, config, learned)
+
+    def one_by_one(k, i):
+        ks = sampling.iteration_keys(k, i)
+        return (*sampling.sample_target(ks[0], problem, config), sampling.step_draws(ks, problem, config, learned))
+
+    def vm(f):  # the maps' batch axes, and look_ahead's axis of iterations under one key
+        return _twice(lambda k: jax.vmap(f, in_axes=(None, 0))(k, its))
+
+    mine, ref = vm(fused)(KEYS), vm(one_by_one)(KEYS)
+    assert jax.tree.structure(mine) == jax.tree.structure(ref)
+    coins = {"mix"} if learned[0] else set()
+    assert set(mine[3]) == {"dt", "controls"} | coins | ({"pick"} if learned[1] else set())
+    assert mine[0].shape == (2, 3, 8, 3, 4) and mine[3]["controls"].shape == (2, 3, 8, 7, 3, 2)
+    for a, b in zip(jax.tree.leaves(mine), jax.tree.leaves(ref)):
+        np.testing.assert_array_equal(_bits(a), _bits(b))
+    assert mine[2].any() and not mine[2].all()  # both branches of the goal coin are in the comparison

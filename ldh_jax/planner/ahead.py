@@ -27,7 +27,7 @@ from flax import struct
 from ldh_jax.planner import nearest
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner.lazy import only_if
-from ldh_jax.planner.sampling import iteration_keys, sample_target, step_draws
+from ldh_jax.planner.sampling import iteration_draws
 from ldh_jax.planner.tree import Tree, table_rows
 from ldh_jax.instances.problem import Problem
 
@@ -143,10 +143,9 @@ def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConf
     the steps of any others are not certified (they scan; see :func:`pass_rows`).
     """
     its = tree.iterations + jnp.arange(steps, dtype=jnp.int32)
-    all_keys = jax.vmap(lambda i: iteration_keys(key, i))(its)  # [T, 5]
-    x_rand, t_rand, is_goal = jax.vmap(sample_target, in_axes=(0, None, None))(all_keys[:, 0], problem, config)
-    draws = None if learned is None else jax.vmap(step_draws, in_axes=(0, None, None, None))(
-        all_keys, problem, config, learned)
+    x_rand, t_rand, is_goal, draws = jax.vmap(iteration_draws, in_axes=(None, 0, None, None, None))(
+        key, its, problem, config, (False, False) if learned is None else learned)
+    draws = None if learned is None else draws
     lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)
     k = 1 if k is None else k
     # The table itself, not its search rows (search_points): a slice would be copied every pass. Its

@@ -65,7 +65,7 @@ from ldh_jax.planner.extend import choose, insert_segment, policy_extension, sin
 from ldh_jax.planner.lazy import only_if
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn, head_call
 from ldh_jax.planner.nearest import live_scan, state_distance
-from ldh_jax.planner.sampling import iteration_keys, sample_target, step_draws, uniform_disc
+from ldh_jax.planner.sampling import iteration_draws, uniform_disc
 from ldh_jax.planner.tree import Tree, table_column, table_fields
 from ldh_jax.instances.problem import Problem
 from ldh_jax.learned.types import SplitHead
@@ -260,13 +260,11 @@ def expand(
     # ahead, from the same keys, when searching ahead.
     learned = (steer_fn is not None, distance_fn is not None)
     if ahead is None:
-        keys = iteration_keys(key, tree.iterations)
-        x_rand, t_rand, is_goal = sample_target(keys[0], problem, config)
-        draws = step_draws(keys, problem, config, learned)
+        x_rand, t_rand, is_goal, draws = iteration_draws(key, tree.iterations, problem, config, learned)
     else:
         look, j = ahead
         x_rand, t_rand, is_goal = look.x_rand[j], look.t_rand[j], look.is_goal[j]
-        draws = (step_draws(iteration_keys(key, tree.iterations), problem, config, learned) if look.draws is None
+        draws = (iteration_draws(key, tree.iterations, problem, config, learned)[3] if look.draws is None
                  else jax.tree.map(lambda a: a[j], look.draws))
     lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)  # the goal set has no time
 
