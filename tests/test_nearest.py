@@ -96,6 +96,26 @@ def test_blocked_selection_matches_argmin_and_top_k_ties_included(m):
         np.testing.assert_array_equal(np.asarray(vals), -np.asarray(neg))
 
 
+@pytest.mark.parametrize("n", [1, 4, 16, 32])
+def test_the_scans_distances_are_the_metrics_bit_for_bit_at_every_robot_count(n):
+    # block_distance (the scan's and the pass's, on the coordinate-major table) and node_distance
+    # (state_distance: ApproxSteer's, the brute-force reference) add the robots' squares in one
+    # order, so a tie or a nearest node never depends on which of them measured it. Jitted as the
+    # planner runs them (XLA:CPU fuses a square and its sum); spread magnitudes, so that an
+    # order that rounded differently would show.
+    from ldh_jax.planner.nearest import block_distance
+
+    rng = np.random.default_rng(n)
+    states = (rng.normal(size=(2, 600, n, 4)) * rng.choice([1e-3, 1.0, 30.0], (2, 600, n, 4))).astype(np.float32)
+    times = (rng.random((2, 600)) * 60).astype(np.float32)
+    x = rng.normal(size=(n, 4)).astype(np.float32)
+    blocks = jax.vmap(points_of)(jnp.asarray(states), jnp.asarray(times))
+    for w in (W, 1.7):
+        got = jax.jit(jax.vmap(block_distance, in_axes=(0, None, None, None, None)))(blocks, x, 5.0, LT, w)
+        want = jax.jit(lambda s, t: node_distance(s, t, x, 5.0, LT, w))(states, times)
+        np.testing.assert_array_equal(np.asarray(got).view(np.uint32), np.asarray(want).view(np.uint32))
+
+
 @pytest.mark.parametrize("capacity, tile, counts", [(1000, 256, (1, 7, 255, 256, 257, 700, 744, 745, 999, 1000)),
                                                      (1024, 256, (3, 512, 513, 1024)), (300, 512, (9, 300))])
 def test_the_live_scan_tile_by_tile_is_the_scan_of_the_whole_table_ties_included(capacity, tile, counts):
