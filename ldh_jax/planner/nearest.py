@@ -178,10 +178,8 @@ def live_scan(points: jax.Array, count, x_rand: jax.Array, t_rand, lambda_t, vel
     Each tile's columns are sliced from ``points`` itself (rows past 4N + 1 are not read); a
     capacity that is not a multiple of ``tile`` ends in a shorter tail (:func:`fold_live_tiles`).
     The same values and slots as :func:`scan_smallest` on the whole of ``points``, bit for bit
-    (the same distances, merged by (distance, slot): :func:`merge_smallest`). The choice
-    starts from k entries of +inf at slots ``count, count + 1, ...``: the slots the whole scan
-    gives past the live nodes when there are fewer than k, which the merge's ties keep, so that
-    one loop reads every tile (no copy of the tile's code for a first tile).
+    (the same distances, merged by (distance, slot): :func:`merge_smallest`; the first tile
+    starts the choice, so slots past the live nodes are those the whole scan gives).
     ``tile`` defaults to :data:`SCAN_TILE`.
     """
     rows, c = 4 * x_rand.shape[0] + 1, points.shape[-1]
@@ -196,10 +194,7 @@ def live_scan(points: jax.Array, count, x_rand: jax.Array, t_rand, lambda_t, vel
         return vals, first + pos
 
     merge = lambda best, new: merge_smallest(best, new, k)
-    # typed as varying over the maps under shard_map, as the tiles' merges are
-    start = varying((jnp.full((k,), jnp.inf, points.dtype),
-                     jnp.asarray(count, jnp.int32) + jnp.arange(k, dtype=jnp.int32)))
-    return fold_live_tiles(one_tile, merge, start, count, c, tile, points)
+    return fold_live_tiles(one_tile, merge, one_tile(0, tile, points), count, c, tile, points, start=1)
 
 
 # --- The search of several iterations at once ------------------------------------------
