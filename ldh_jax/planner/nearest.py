@@ -35,29 +35,16 @@ def state_distance(x: jax.Array, target: jax.Array, velocity_weight) -> jax.Arra
     """Hand-tuned joint metric: x [..., N, 4], target [N, 4] -> [...].
 
     Euclidean over all robots' positions, with velocity differences scaled by
-    ``velocity_weight``. The sum over robots is unrolled (N is static, :func:`robot_sum`):
-    XLA then vectorizes along the node axis instead of reducing tiny minor axes, which made
-    the nearest-node scan ~30% faster on CPU for N = 4.
+    ``velocity_weight``. The sum over robots is unrolled (N is static): XLA then
+    vectorizes along the node axis instead of reducing tiny minor axes, which made the
+    nearest-node scan ~30% faster on CPU for N = 4.
     """
-    d = (x - target).reshape(x.shape[:-2] + (4 * x.shape[-2],))
-    return jnp.sqrt(robot_sum(d, velocity_weight**2, axis=-1))
-
-
-def robot_sum(d: jax.Array, w2, axis: int) -> jax.Array:
-    """``sum_i x_i² + y_i² + w2 (vx_i² + vy_i²)`` of the differences d, whose ``axis`` holds
-    4N coordinates (robot-major), summed robot by robot and left to right: the one order of the
-    metric's floats, so that the scan, the pass and :func:`state_distance` give the same
-    distances bit for bit. Each coordinate is one slice squared where it is added (XLA:CPU
-    contracts a square and its sum into one fused multiply-add, so the squares are not taken
-    apart from the sums): indexing them one by one took twice the operations.
-    """
-    def term(j):
-        return jax.lax.slice_in_dim(d, j, j + 1, axis=axis) ** 2
-
+    d = x - target
+    w2 = velocity_weight**2
     sq = 0.0
-    for i in range(d.shape[axis] // 4):
-        sq = sq + term(4 * i) + term(4 * i + 1) + w2 * (term(4 * i + 2) + term(4 * i + 3))
-    return jnp.squeeze(sq, axis)
+    for i in range(x.shape[-2]):
+        sq = sq + d[..., i, 0] ** 2 + d[..., i, 1] ** 2 + w2 * (d[..., i, 2] ** 2 + d[..., i, 3] ** 2)
+    return jnp.sqrt(sq)
 
 
 def node_distance(states: jax.Array, times: jax.Array, x_rand: jax.Array, t_rand, lambda_t,
@@ -116,12 +103,15 @@ def smallest_k(d: jax.Array, k: int) -> tuple[jax.Array, jax.Array]:
 def block_distance(block: jax.Array, x_rand: jax.Array, t_rand, lambda_t, velocity_weight) -> jax.Array:
     """:func:`node_distance` on coordinate-major blocks [..., D, L] -> [..., L].
 
-    The same operations in the same order as ``state_distance`` (:func:`robot_sum`), so the
-    two give bit-identical distances.
+    The same operations in the same order as ``state_distance`` (robot by robot,
+    ``x² + y² + w²(vx² + vy²)``), so the two give bit-identical distances.
     """
-    n = x_rand.shape[0]
-    d = block[..., : 4 * n, :] - x_rand.reshape(4 * n, 1)
-    return jnp.sqrt(robot_sum(d, velocity_weight**2, axis=-2)) + lambda_t * jnp.abs(block[..., -1, :] - t_rand)
+    w2 = velocity_weight**2
+    sq = 0.0
+    for i in range(x_rand.shape[0]):
+        d = [block[..., 4 * i + c, :] - x_rand[i, c] for c in range(4)]
+        sq = sq + d[0] ** 2 + d[1] ** 2 + w2 * (d[2] ** 2 + d[3] ** 2)
+    return jnp.sqrt(sq) + lambda_t * jnp.abs(block[..., -1, :] - t_rand)
 
 
 SCAN_TILE = 1024  # slots per tile of the live scan (:func:`live_scan`)
