@@ -9,17 +9,25 @@ forbids its skip, so a green CI run shows that the OMPL tests ran.
 The run shares one persistent compilation cache (:mod:`ldh_jax.core.compile_cache`), empty at
 its start: a command-line test's subprocess loads the kernels that earlier tests compiled
 instead of compiling them again. ``LDH_JAX_COMPILE_CACHE`` set by the caller is kept.
+
+``LDH_TEST_COMPILE_REPORT=PREFIX`` writes, per worker, ``PREFIX.<worker>.jsonl``: a line per test
+with its wall seconds (setup, call and teardown) and the seconds in it that JAX traced, lowered or
+compiled in this process (a subprocess's compiles count in its wall time only): the map of where
+the suite's time goes, to find the tests worth moving onto shapes already compiled.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import tempfile
+import time
 
 import pytest
 
 from ldh_jax.core import compile_cache
+from ldh_jax.planner import timing
 
 # Reason prefix -> what is missing and how to get it.
 DECLARED_SKIPS = {
@@ -54,6 +62,20 @@ def pytest_configure(config):
 def pytest_unconfigure(config):
     for folder in _own_cache:
         shutil.rmtree(folder, ignore_errors=True)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    prefix = os.environ.get("LDH_TEST_COMPILE_REPORT")
+    start = time.time()
+    yield
+    if prefix:
+        end = time.time()
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        line = {"test": item.nodeid, "wall_s": round(end - start, 3),
+                "compile_s": round(timing.compile_seconds(start, end), 3)}
+        with open(f"{prefix}.{worker}.jsonl", "a") as f:
+            f.write(json.dumps(line) + "\n")
 
 
 def _reason(report) -> str:
