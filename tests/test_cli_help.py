@@ -58,7 +58,7 @@ def parser_of(module: str, monkeypatch) -> argparse.ArgumentParser:
 # Commands that never show a progress bar (fast ones, one batched call, or tables printed row by row).
 NO_BAR = {"ldh_jax.validate", "ldh_jax.merge", "ldh_jax.generate", "experiments.claims", "experiments.heads_report",
           "experiments.bench_sharding", "experiments.bench_throughput", "experiments.bench_first_plan",
-          "experiments.bench_main_job", "experiments.probe_extend", "experiments.baselines.ompl", "train.rollout"}
+          "experiments.bench_main_job", "experiments.bench_suite", "experiments.probe_extend", "experiments.baselines.ompl", "train.rollout"}
 
 
 def test_the_walk_finds_the_documented_commands():
