@@ -12,7 +12,9 @@ instead of compiling them again. ``LDH_JAX_COMPILE_CACHE`` set by the caller is 
 
 ``LDH_TEST_COMPILE_REPORT=PREFIX`` writes, per worker, ``PREFIX.<worker>.jsonl``: a line per test
 with its wall seconds (setup, call and teardown) and the seconds in it that JAX traced, lowered or
-compiled in this process (a subprocess's compiles count in its wall time only): the map of where
+compiled in this process (a subprocess's compiles count in its wall time only), of those the
+seconds in XLA (a load from the persistent cache counts here too), and the persistent cache's
+hits with the compile seconds they saved: the map of where
 the suite's time goes, to find the tests worth moving onto shapes already compiled.
 """
 
@@ -24,6 +26,7 @@ import shutil
 import tempfile
 import time
 
+import jax
 import pytest
 
 from ldh_jax.core import compile_cache
@@ -64,16 +67,32 @@ def pytest_unconfigure(config):
         shutil.rmtree(folder, ignore_errors=True)
 
 
+_counts = {"xla_s": 0.0, "cache_hits": 0, "cache_saved_s": 0.0}
+
+
+def _on_duration(event: str, seconds: float, **_) -> None:
+    if event == "/jax/core/compile/backend_compile_duration":
+        _counts["xla_s"] += seconds
+    elif event == "/jax/compilation_cache/compile_time_saved_sec":
+        _counts["cache_hits"] += 1
+        _counts["cache_saved_s"] += seconds
+
+
+if os.environ.get("LDH_TEST_COMPILE_REPORT"):
+    jax.monitoring.register_event_duration_secs_listener(_on_duration)
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     prefix = os.environ.get("LDH_TEST_COMPILE_REPORT")
-    start = time.time()
+    start, before = time.time(), dict(_counts)
     yield
     if prefix:
         end = time.time()
         worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
         line = {"test": item.nodeid, "wall_s": round(end - start, 3),
-                "compile_s": round(timing.compile_seconds(start, end), 3)}
+                "compile_s": round(timing.compile_seconds(start, end), 3),
+                **{k: round(v - before[k], 3) for k, v in _counts.items()}}
         with open(f"{prefix}.{worker}.jsonl", "a") as f:
             f.write(json.dumps(line) + "\n")
 
