@@ -14,14 +14,18 @@ instead of compiling them again. ``LDH_JAX_COMPILE_CACHE`` set by the caller is 
 with its wall seconds (setup, call and teardown) and the seconds in it that JAX traced, lowered or
 compiled in this process (a subprocess's compiles count in its wall time only), of those the
 seconds in XLA (a load from the persistent cache counts here too), and the persistent cache's
-hits with the compile seconds they saved: the map of where
-the suite's time goes, to find the tests worth moving onto shapes already compiled.
+hits with the compile seconds they saved, and each XLA compile of half a second or more (its
+function, seconds and first argument shapes, from ``jax_log_compiles``, which the variable turns
+on): the map of where the suite's time goes, to find the tests worth moving onto shapes already
+compiled.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -78,21 +82,42 @@ def _on_duration(event: str, seconds: float, **_) -> None:
         _counts["cache_saved_s"] += seconds
 
 
+_kernels: list[list] = []  # [name, XLA seconds, its arguments' shapes], compiles of KERNEL_SECONDS or more
+_signature = {"shapes": ""}
+KERNEL_SECONDS = 0.5
+
+
+class _CompileLog(logging.Handler):
+    """Reads ``jax_log_compiles``'s lines: each XLA compile's function, seconds and argument shapes."""
+
+    def emit(self, record):
+        msg = record.getMessage()
+        if msg.startswith("Compiling ") and " with global shapes and types " in msg:
+            shapes = msg.split(" with global shapes and types ", 1)[1].split(". Argument mapping", 1)[0]
+            _signature["shapes"] = " ".join(re.findall(r"ShapedArray\(([^)]*)\)", shapes)[:6])
+        found = re.match(r"Finished XLA compilation of (.*) in ([0-9.e-]+) sec", msg)
+        if found and float(found.group(2)) >= KERNEL_SECONDS:
+            _kernels.append([found.group(1), round(float(found.group(2)), 2), _signature["shapes"]])
+
+
 if os.environ.get("LDH_TEST_COMPILE_REPORT"):
     jax.monitoring.register_event_duration_secs_listener(_on_duration)
+    jax.config.update("jax_log_compiles", True)
+    logging.getLogger("jax").addHandler(_CompileLog(logging.DEBUG))
 
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item, nextitem):
     prefix = os.environ.get("LDH_TEST_COMPILE_REPORT")
     start, before = time.time(), dict(_counts)
+    _kernels.clear()
     yield
     if prefix:
         end = time.time()
         worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
         line = {"test": item.nodeid, "wall_s": round(end - start, 3),
                 "compile_s": round(timing.compile_seconds(start, end), 3),
-                **{k: round(v - before[k], 3) for k, v in _counts.items()}}
+                **{k: round(v - before[k], 3) for k, v in _counts.items()}, "kernels": list(_kernels)}
         with open(f"{prefix}.{worker}.jsonl", "a") as f:
             f.write(json.dumps(line) + "\n")
 
