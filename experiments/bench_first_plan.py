@@ -32,11 +32,23 @@ COMMAND = ("python -m ldh_jax.plan examples/swap2_double_integrator.yaml --varia
            " --out DIR")
 
 
+def cpu_model() -> str:
+    """The CPU's model name (Linux ``/proc/cpuinfo``): machines of one description compile at rates apart."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 def machine() -> dict:
     """The facts of this machine that the timing depends on."""
-    return {"cpu_count": os.cpu_count(), "platform": platform.platform(), "machine": platform.machine(),
-            "python": platform.python_version(), "jax": metadata.version("jax"), "jaxlib": metadata.version("jaxlib"),
-            "load_average": os.getloadavg()[0]}
+    return {"cpu_count": os.cpu_count(), "cpu_model": cpu_model(), "platform": platform.platform(),
+            "machine": platform.machine(), "python": platform.python_version(), "jax": metadata.version("jax"),
+            "jaxlib": metadata.version("jaxlib"), "load_average": os.getloadavg()[0]}
 
 
 def _argv(out: str) -> list[str]:
@@ -67,7 +79,8 @@ def first_plan_markdown(timing: dict) -> str:
     """The README lines of a ``timing.json``: both runs' wall clocks, on the machine it names."""
     m, runs = timing["machine"], timing["runs"]
     solved = lambda r: "solved" if r["solved"] else "not solved"  # noqa: E731
-    lines = [f"Measured on {m['machine']}, {m['cpu_count']} cores, jax {m['jax']}, load average"
+    model = f" ({m['cpu_model']})" if "cpu_model" in m else ""
+    lines = [f"Measured on {m['machine']}, {m['cpu_count']} cores{model}, jax {m['jax']}, load average"
              f" {m['load_average']:.1f} at the start (`python -m experiments.bench_first_plan --out"
              " docs/results/first_plan`), from process start to exit:", "",
              "| run | wall clock [s] | compiling [s] | map |", "|---|---|---|---|"]

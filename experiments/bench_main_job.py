@@ -23,6 +23,7 @@ import sys
 from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.core.fileio import atomic_write_json
 
+from experiments.bench_first_plan import cpu_model
 from experiments.cold_warm import cold_and_warm
 
 COMMAND = [sys.executable, "-m", "experiments.evaluate", "--no-progress"]
@@ -52,7 +53,7 @@ def run(out: str, extra: list[str]) -> dict:
         return {"wall_s": wall, "compile_s": sum(cells.values()), "cells": cells}
 
     timing = {"command": "python -m experiments.evaluate " + " ".join(["--out", "DIR", *extra]),
-              "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+              "machine": f"{platform.machine()}, {os.cpu_count()} cores ({cpu_model()})",
               "runs": cold_and_warm(lambda folder: [*COMMAND, "--out", folder, *extra], measure,
                                     prefix="ldh_jax_main_job_")}
     atomic_write_json(os.path.join(out, "timing.json"), timing)

@@ -37,17 +37,6 @@ COMMAND = 'python3 -m venv .venv && . .venv/bin/activate && pip install -e ".[te
 SLOWEST = 12
 
 
-def cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown"
-
-
 def junit_summary(path: str, slowest: int = SLOWEST) -> dict:
     """Counts, per-module seconds and the slowest tests of a pytest JUnit XML report."""
     root = ET.parse(path).getroot()
@@ -98,7 +87,7 @@ def run(out: str, root: str = ROOT) -> dict:
         if rc not in (0, 1):  # 1: some test failed, which the report counts; anything else: no report
             raise RuntimeError(f"pytest exited with status {rc}")
         timing = {"command": COMMAND, "commit": commit, "uncommitted_changes_left_out": dirty,
-                  "machine": {**machine(), "cpu_model": cpu_model()}, "install_s": round(install_s, 1),
+                  "machine": machine(), "install_s": round(install_s, 1),
                   "pytest_s": round(pytest_s, 1), "total_s": round(install_s + pytest_s, 1), "exit_status": rc,
                   **junit_summary(report)}
     finally:
