@@ -7,11 +7,12 @@ in it), makes a virtual environment there with the Python running this script, a
 README's test command (:data:`COMMAND`) in it: the install, then ``python -m pytest`` with
 pytest's own options (one worker per core, a compilation cache of the run's own, empty at
 its start). Nothing of this checkout's caches is used. As in the README, the ``baselines``
-extra is not installed, so the OMPL tests skip (CI, ``.ci/run``, installs it). Writes ``OUT/suite.json``: the
-commit, the machine (CPU model and count: the suite's time is mostly compiling, which
-depends on both), the install's and the tests' seconds, the counts of passed, failed and
-skipped tests, each module's summed seconds and the slowest tests (from a JUnit report
-that ``PYTEST_ADDOPTS`` asks for; it changes nothing else). Exits 1 when a test fails.
+extra is not installed, so the OMPL tests skip (CI, ``.ci/run``, installs it). Writes
+``OUT/suite.json``: the commit, the machine before the run (CPU model and count, load
+average: the suite's time is mostly compiling, which depends on them), the install's and
+the tests' seconds, the counts of passed, failed and skipped tests, each module's summed
+seconds and the slowest tests (from a JUnit report that ``PYTEST_ADDOPTS`` asks for; it
+changes nothing else). Exits 1 when a test fails.
 """
 
 from __future__ import annotations
@@ -51,8 +52,8 @@ def junit_summary(path: str, slowest: int = SLOWEST) -> dict:
         elif case.find("skipped") is not None:
             outcome = "skipped"
         counts[outcome] += 1
-        module = case.get("classname", "").split(".")
-        module = next((m for m in module if m.startswith("test_")), ".".join(module))
+        parts = case.get("classname", "").split(".")
+        module = next((p for p in parts if p.startswith("test_")), ".".join(parts))
         modules[module + ".py"] += seconds
         tests.append((seconds, f"{module}.py::{case.get('name')}"))
     tests.sort(reverse=True)
@@ -66,6 +67,7 @@ def run(out: str, root: str = ROOT) -> dict:
                             check=True).stdout.strip()
     dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
                                 capture_output=True, text=True, check=True).stdout.strip())
+    before = machine()  # its load average is the one the run starts under
     work = tempfile.mkdtemp(prefix="ldh_jax_suite_")
     try:
         clone = os.path.join(work, "clone")
@@ -87,7 +89,7 @@ def run(out: str, root: str = ROOT) -> dict:
         if rc not in (0, 1):  # 1: some test failed, which the report counts; anything else: no report
             raise RuntimeError(f"pytest exited with status {rc}")
         timing = {"command": COMMAND, "commit": commit, "uncommitted_changes_left_out": dirty,
-                  "machine": machine(), "install_s": round(install_s, 1),
+                  "machine": before, "install_s": round(install_s, 1),
                   "pytest_s": round(pytest_s, 1), "total_s": round(install_s + pytest_s, 1), "exit_status": rc,
                   **junit_summary(report)}
     finally:

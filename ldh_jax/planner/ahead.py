@@ -6,8 +6,9 @@ T steps and finds each one's nearest nodes among those already in the tree in on
 (:func:`ldh_jax.planner.nearest.nearest_ahead`: one matrix product for all T, then exact
 distances for the candidates). Each step then scans only the nodes added since, and a
 step whose candidates the bound could not certify scans the whole tree. The pass draws the
-steps' other random numbers too (:func:`step_draws`, from the same keys). The steps get the
-same targets, random numbers and nearest nodes as without it, so the trees are the same (tested).
+steps' other random numbers too (:func:`ldh_jax.planner.sampling.iteration_draws`, from the
+same keys). The steps get the same targets, random numbers and nearest nodes as without it,
+so the trees are the same (tested).
 
 What a pass reads besides the node table, kept by the tree as nodes are inserted: the
 goal's k nearest nodes (:func:`with_goal_list`, for the goal targets) and the nodes' state
@@ -108,7 +109,7 @@ class Ahead:
     slots: jax.Array  # [T, k] int32 their slots
     exact: jax.Array  # [T] bool: False where the step must scan the whole tree instead
     count: jax.Array  # [] int32 the tree's count when these were found
-    draws: Optional[dict] = None  # {name: [T, ...]}: the steps' other random numbers (:func:`step_draws`)
+    draws: dict  # {name: [T, ...]}: the steps' other random numbers (sampling.iteration_draws)
 
 
 def pass_rows(steps: int, goal_bias: float) -> int:
@@ -131,21 +132,19 @@ def ahead_steps(trees: Tree, requested: int, nodes_per_step: int = 1) -> int:
 
 
 def look_ahead(tree: Tree, problem: Problem, key: jax.Array, config: PlannerConfig, k: Optional[int], *,
-               steps: int, learned: Optional[tuple[bool, bool]] = None,
+               steps: int, learned: tuple[bool, bool] = (False, False),
                rows: Optional[int] = None) -> Ahead:
     """Alg. 1 (1) and the metric part of (2) for the next ``steps`` iterations of one map, in one pass.
 
     The targets are those :func:`ldh_jax.planner.rrt.expand` would draw at iterations ``tree.iterations + j``
     (the iteration count of a map that is still active); the nearest nodes are over the
-    live slots as the tree is now. ``learned`` given, the steps' other
-    random numbers are drawn too (:func:`step_draws`). ``rows`` < ``steps``: the pass
-    searches for the first ``rows`` targets that are not the goal (in step order), and
+    live slots as the tree is now. The steps' other random numbers are drawn too
+    (:func:`ldh_jax.planner.sampling.iteration_draws`; ``learned``: which heads' mixing coins).
+    ``rows`` < ``steps``: the pass searches for the first ``rows`` targets that are not the goal (in step order), and
     the steps of any others are not certified (they scan; see :func:`pass_rows`).
     """
     its = tree.iterations + jnp.arange(steps, dtype=jnp.int32)
-    x_rand, t_rand, is_goal, draws = jax.vmap(iteration_draws, in_axes=(None, 0, None, None, None))(
-        key, its, problem, config, (False, False) if learned is None else learned)
-    draws = None if learned is None else draws
+    x_rand, t_rand, is_goal, draws = jax.vmap(lambda i: iteration_draws(key, i, problem, config, learned))(its)
     lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)
     k = 1 if k is None else k
     # The table itself, not its search rows (search_points): a slice would be copied every pass. Its

@@ -264,8 +264,7 @@ def expand(
     else:
         look, j = ahead
         x_rand, t_rand, is_goal = look.x_rand[j], look.t_rand[j], look.is_goal[j]
-        draws = (iteration_draws(key, tree.iterations, problem, config, learned)[3] if look.draws is None
-                 else jax.tree.map(lambda a: a[j], look.draws))
+        draws = jax.tree.map(lambda a: a[j], look.draws)
     lambda_t = jnp.where(is_goal, 0.0, config.lambda_t)  # the goal set has no time
 
     # Alg. 1 (2): nearest node over the live slots only, or, with probability beta_d, the

@@ -56,8 +56,8 @@ def _threefry(k1: jax.Array, k2: jax.Array, x1: jax.Array, x2: jax.Array) -> tup
 def _hash_counts(key: jax.Array, count: int) -> tuple[jax.Array, jax.Array]:
     """The hash of the counters 0..count-1 (the high words 0), as jax.random numbers its draws."""
     data = jax.random.key_data(key)
-    lo = lax.iota(np.uint32, count)
-    return _threefry(data[0], data[1], jnp.zeros_like(lo), lo)
+    (b,) = _hash_blocks([((data[0], data[1]), count)])
+    return b
 
 
 def _floats(b: tuple[jax.Array, jax.Array], shape: tuple[int, ...], minval=0.0, maxval=1.0) -> jax.Array:
@@ -180,13 +180,11 @@ def iteration_keys(key: jax.Array, iteration) -> jax.Array:
 
 
 def step_draws(keys: jax.Array, problem: Problem, config: PlannerConfig, learned: tuple[bool, bool]) -> dict:
-    """An iteration's random numbers besides its target, from its :func:`iteration_keys`.
+    """An iteration's random numbers besides its target, from its :func:`iteration_keys`, one chain per draw.
 
     ``learned``: (steer, distance) heads present; a mixing coin is drawn only for a head that
-    is there. :func:`ldh_jax.planner.rrt.expand` draws these itself, or takes them from
-    :func:`ldh_jax.planner.ahead.look_ahead`, which draws T iterations' at once: the same
-    numbers (the same keys), and on XLA:CPU, whose threefry is a rolled loop of small ops,
-    several times cheaper than T separate draws.
+    is there. The definition that :func:`iteration_draws` (the planner's) gives bit for bit in
+    fewer chains; tests/test_sampling.py holds the two together.
     """
     _, k_pick, k_dt, k_steer, k_mix = keys
     draws = {"dt": uniform(k_dt, minval=config.dt_min, maxval=config.dt_max),

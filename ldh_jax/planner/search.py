@@ -66,7 +66,7 @@ class SearchAhead:
 
     def work_nbytes(self, batch: int, num_robots: int, config: PlannerConfig) -> int:
         bounds = batch * config.capacity * self.steps * 4 * AHEAD_ARRAYS
-        # and the T steps' targets and random numbers (sampling.step_draws: ApproxSteer's controls the most)
+        # and the T steps' targets and random numbers (sampling.iteration_draws: ApproxSteer's controls the most)
         draws = batch * self.steps * (config.num_controls * num_robots * 2 + num_robots * 4 + 8) * 4
         return bounds + draws
 
