@@ -99,7 +99,7 @@ def run(out: str, root: str = ROOT) -> dict:
 
 
 def suite_markdown(timing: dict) -> str:
-    """The README lines of a ``suite.json``: the install's and the tests' seconds, counts, the slowest modules."""
+    """The README lines of a ``suite.json``: the install's and the tests' seconds and the counts."""
     m = timing["machine"]
     skipped = f", {timing['skipped']} skipped" if timing["skipped"] else ""
     lines = [f"Measured from a clean clone of commit {timing['commit'][:7]} with a cold cache on {m['machine']},"
@@ -109,11 +109,15 @@ def suite_markdown(timing: dict) -> str:
              "| step | wall clock [s] |", "|---|---|",
              f"| the venv and `pip install -e \".[test]\"` | {timing['install_s']:.0f} |",
              f"| `python -m pytest` | {timing['pytest_s']:.0f} |",
-             f"| both | {timing['total_s']:.0f} |", "",
-             "<details><summary>the slowest modules (seconds summed over their tests, on both workers)</summary>",
-             "", "| module | seconds |", "|---|---|"]
+             f"| both | {timing['total_s']:.0f} |"]
+    return "\n".join(lines) + "\n"
+
+
+def suite_modules_markdown(timing: dict) -> str:
+    """docs/development.md's table of a ``suite.json``: the slowest modules, with the commit measured."""
+    lines = [f"The slowest modules of the run at commit {timing['commit'][:7]} (seconds summed over their"
+             " tests, on both workers):", "", "| module | seconds |", "|---|---|"]
     lines += [f"| {name} | {s:.0f} |" for name, s in list(timing["modules"].items())[:SLOWEST]]
-    lines += ["", "</details>"]
     return "\n".join(lines) + "\n"
 
 

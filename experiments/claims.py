@@ -82,7 +82,7 @@ PAPER = {
 }
 
 KINDS = ("results", "claims", "paper", "policy", "sweep", "bench", "plain", "ratios", "extend", "compile", "mainjob",
-         "firstplan", "suite", "heads", "table", "expert")
+         "firstplan", "suite", "suitemodules", "heads", "table", "expert")
 # Groups: 1 the begin line, 2 the kind, 3 its source (none for heads), 4 the old text, 5 the end line.
 SECTION = re.compile(r"(<!-- (" + "|".join(KINDS) + r"):begin(?: (\S+))? -->\n)(.*?)(<!-- \2:end -->)", re.S)
 # The heads' report reads these folders (relative to the repository) and names them in its text.
@@ -275,6 +275,7 @@ JSON_SECTIONS = {
     "mainjob": ("experiments.bench_main_job", "main_job_markdown"),  # OUT/timing.json
     "firstplan": ("experiments.bench_first_plan", "first_plan_markdown"),  # OUT/timing.json
     "suite": ("experiments.bench_suite", "suite_markdown"),  # OUT/suite.json
+    "suitemodules": ("experiments.bench_suite", "suite_modules_markdown"),  # OUT/suite.json
 }
 
 

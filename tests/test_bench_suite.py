@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from experiments.bench_suite import junit_summary, suite_markdown
+from experiments.bench_suite import junit_summary, suite_markdown, suite_modules_markdown
 
 REPORT = """<?xml version="1.0" encoding="utf-8"?>
 <testsuites><testsuite name="pytest" errors="0" failures="1" skipped="1" tests="5">
@@ -36,4 +36,4 @@ def test_suite_markdown_names_the_commit_machine_and_both_steps(tmp_path):
     text = suite_markdown(timing)
     assert "commit 0123456" in text and "2 cores (Some CPU)" in text and "2 passed, 2 failed, 1 skipped" in text
     assert "| `python -m pytest` | 401 |" in text and "| both | 432 |" in text
-    assert "| test_b.py | 7 |" in text
+    assert "| test_b.py | 7 |" in suite_modules_markdown(timing)
