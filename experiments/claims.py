@@ -18,11 +18,13 @@ file, and the links the text holds are relative to the file it lives in. The kin
 * ``results``, ``claims``, ``paper`` (a committed run folder): its summary table; the claims
   and every comparison; the claims alone;
 * ``policy`` (a run folder with POLICY cells, or several joined by ``+``): the planner beside the policy alone;
+* ``attribution`` (the same): per configuration and cell, learned heads beside the PD controller in their
+  slot: solved maps, those the first rollout solved, ``rescued / failed-first``, control effort and time;
 * ``expert`` (``train.expert``'s results.csv): the keep rate per configuration and the drop reasons;
 * ``table`` (a markdown file a command wrote, such as ``experiments.closed_loop``'s): the file as it is;
 * ``sweep`` (a committed β sweep): :func:`experiments.sweep.markdown_grid`;
 * ``bench``, ``plain``, ``ratios`` (a guided or plain benchmark JSON, a folder of guided
-  ones): :mod:`experiments.bench_report`;
+  ones): :mod:`experiments.bench.report`;
 * ``extend``, ``compile``, ``mainjob``, ``firstplan`` (a benchmark JSON): the function of the
   benchmark that wrote it (:data:`JSON_SECTIONS`);
 * ``heads`` (no SOURCE; ``docs/results/heads`` and ``docs/results/closed_loop``):
@@ -81,7 +83,7 @@ PAPER = {
     ("sequential BOTH vs NONE", "nodes"): 88.0, ("sequential BOTH vs NONE", "failure rate"): 93.0,
 }
 
-KINDS = ("results", "claims", "paper", "policy", "sweep", "bench", "plain", "ratios", "extend", "compile", "mainjob",
+KINDS = ("results", "claims", "paper", "policy", "attribution", "sweep", "bench", "plain", "ratios", "extend", "compile", "mainjob",
          "firstplan", "suite", "suitemodules", "heads", "table", "expert")
 # Groups: 1 the begin line, 2 the kind, 3 its source (none for heads), 4 the old text, 5 the end line.
 SECTION = re.compile(r"(<!-- (" + "|".join(KINDS) + r"):begin(?: (\S+))? -->\n)(.*?)(<!-- \2:end -->)", re.S)
@@ -270,12 +272,12 @@ def claims_markdown(paths: Sequence[str], root: str = ROOT) -> str:
 
 # Marker kinds that name one benchmark JSON -> (module, function rendering it as markdown).
 JSON_SECTIONS = {
-    "extend": ("experiments.bench_extend", "extend_markdown"),  # bench_throughput --sections extend
-    "compile": ("experiments.bench_compile", "compile_markdown"),
-    "mainjob": ("experiments.bench_main_job", "main_job_markdown"),  # OUT/timing.json
-    "firstplan": ("experiments.bench_first_plan", "first_plan_markdown"),  # OUT/timing.json
-    "suite": ("experiments.bench_suite", "suite_markdown"),  # OUT/suite.json
-    "suitemodules": ("experiments.bench_suite", "suite_modules_markdown"),  # OUT/suite.json
+    "extend": ("experiments.bench.extend", "extend_markdown"),  # bench_throughput --sections extend
+    "compile": ("experiments.bench.compile", "compile_markdown"),
+    "mainjob": ("experiments.bench.main_job", "main_job_markdown"),  # OUT/timing.json
+    "firstplan": ("experiments.bench.first_plan", "first_plan_markdown"),  # OUT/timing.json
+    "suite": ("experiments.bench.suite", "suite_markdown"),  # OUT/suite.json
+    "suitemodules": ("experiments.bench.suite", "suite_modules_markdown"),  # OUT/suite.json
 }
 
 
@@ -307,7 +309,7 @@ def render_readme(text: str, root: str, link_from: Optional[str] = None) -> str:
 
             return markdown_grid(path, link_from=link_from)
         if kind in ("bench", "plain", "ratios"):  # bench_throughput's guided or plain JSON, or a folder of guided
-            from experiments import bench_report
+            from experiments.bench import report as bench_report
 
             render = {"bench": bench_report.markdown_guided, "plain": bench_report.markdown_plain,
                       "ratios": bench_report.markdown_ratios}[kind]
@@ -324,6 +326,11 @@ def render_readme(text: str, root: str, link_from: Optional[str] = None) -> str:
         if kind == "table":  # a markdown table a command wrote (e.g. experiments.closed_loop's), as it is
             with open(path) as fh:
                 return fh.read()
+        if kind == "attribution":  # run folders (joined by +): what gave each solution, learned beside analytic
+            from experiments.report import attribution_table
+
+            return attribution_table([row for folder in source.split("+")
+                                      for row in read_results(os.path.join(root, folder, "results.csv"))])
         if kind == "policy":  # run folders (joined by +) with POLICY cells: the planner beside the policy alone
             from experiments.report import policy_table
 

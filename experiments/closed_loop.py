@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import os
 import sys
 
@@ -33,13 +32,15 @@ from jax.tree_util import Partial
 from tqdm import tqdm
 
 from ldh_jax.core.errors import InputError, cli_main
+from ldh_jax.core.settings import guard_settings
 from ldh_jax.generate import PLACEMENTS, VALIDATION_SEED, generate_maps
 from ldh_jax.learned.checkpoints import load_head, pretrained_dir
 from ldh_jax.planner.heuristics import pd_steer
 from ldh_jax.core.fileio import atomic_write_csv, atomic_write_text
 from ldh_jax.learned.policy import REASONS, RolloutConfig
 from ldh_jax.learned.safety import SafetyConfig
-from train.rollout import EVAL_SEED, rollout_instances
+from ldh_jax.generate import EVAL_SEED
+from ldh_jax.learned.policy import rollout_instances
 
 FIELDS = ("policy", "safety", "placement", "robots", "density", "maps", "success", "success_rate", "ci_low", "ci_high",
           "collision", "timeout", "mean_time_to_goal")
@@ -120,14 +121,7 @@ def closed_loop_table(out: str, policies, safety, robots, densities, maps: int, 
     # The shipped head is named as such (not by its path), so the folder resumes in any clone.
     settings = {"maps": maps, "seed": seed, "steer": "shipped" if steer is None else os.path.abspath(steer),
                 "rollout": {"dt": RolloutConfig.dt, "max_steps": RolloutConfig.max_steps}}
-    spath = os.path.join(out, "settings.json")
-    if os.path.exists(spath):
-        with open(spath) as fh:
-            have = json.load(fh)
-        if have != settings:
-            raise InputError(out, "settings.json", f"holds a table made with {have}; use a new --out folder")
-    else:
-        atomic_write_text(spath, json.dumps(settings, indent=1))
+    guard_settings(out, settings, "a closed-loop table")
     csv_path = os.path.join(out, "closed_loop.csv")
     rows = _read(csv_path)
     done = {(r["policy"], r["safety"], int(r["robots"]), float(r["density"]), r["placement"]) for r in rows}

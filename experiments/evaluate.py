@@ -40,6 +40,7 @@ import argparse
 import dataclasses
 import glob
 import itertools
+import json
 import os
 import sys
 import time
@@ -47,10 +48,11 @@ from typing import Callable
 
 from ldh_jax.core import compile_cache
 from ldh_jax.core.errors import InputError, cli_main
-from ldh_jax.core.fileio import deferred_interrupt
+from ldh_jax.core.fileio import atomic_write_text, deferred_interrupt
 from ldh_jax.generate import EVAL_SEED, PLACEMENTS, generate_maps
 from ldh_jax.instances.problem import Instance, save_instance
-from ldh_jax.instances.results import guard_settings, read_results, write_results
+from ldh_jax.core.settings import guard_settings
+from ldh_jax.instances.results import read_results, write_results
 from ldh_jax.planner.config import NN_SEARCHES
 
 from experiments import report
@@ -61,19 +63,46 @@ POLICY = "POLICY"  # the steer head alone in closed loop (ldh_jax.learned.policy
 # A variant may carry modifiers, "<VARIANT>-<modifier>[-<modifier>]": the same binding with other heads or steps.
 MODIFIERS = {
     "analytic": "the analytic heads (PD steer, per-robot metric distance) instead of the learned ones",
-    "safe": "the learned heads, with H_s behind the safety layer (ldh_jax.learned.safety); POLICY-safe: the policy behind it",
+    "safe": "H_s (learned, or PD with -analytic) behind the safety layer (ldh_jax.learned.safety); POLICY-safe: the "
+            "policy behind it",
     "truncate": "a rejected edge keeps its longest valid prefix (PlannerConfig.truncate)",
     "guided": "STEER+/BOTH+: goal extensions, POLICY: the closed loop, toward waypoints on each robot's shortest path "
               "(ldh_jax.learned.guidance)",
+    "perturb": "STEER+/BOTH+: a goal target at a node whose goal rollout the tree holds sends some robots near the "
+               "stuck ones to random spots nearby (PlannerConfig.perturb)",
 }
 BASELINES = {"ompl-rrt": "rrt", "ompl-sst": "sst"}
 PLANNERS = ("joint", "sequential")
 
 
 # The defaults are the README's main job, a first run in minutes: the paper's headline pair (NONE, BOTH),
-# the trivial control (BOTH-analytic), the project's guided BOTH+ and the policy alone without and with
-# guidance (POLICY-safe, POLICY-safe-guided); the paper's STEER and DISTANCE ablations are in both protocols.
-MAIN_JOB_VARIANTS = ("NONE", "BOTH", "BOTH-analytic", "BOTH+-safe-guided", "POLICY-safe", "POLICY-safe-guided")
+# the trivial control (BOTH-analytic), the project's BOTH+ as the command line binds it and the guided policy
+# alone, each beside the PD controller in the same slot (-analytic); the paper's STEER and DISTANCE ablations
+# are in both protocols.
+MAIN_JOB_VARIANTS = ("NONE", "BOTH", "BOTH-analytic", "BOTH+-safe-guided-perturb", "BOTH+-analytic-safe-guided-perturb",
+                     "POLICY-safe-guided", "POLICY-analytic-safe-guided")
+
+
+@dataclasses.dataclass(frozen=True)
+class MapSet:
+    """One configuration's maps: what ``ldh_jax.generate`` draws, and how many."""
+
+    robots: int
+    density: float
+    placement: str = "cells"
+    obstacles: str = "cells"  # the paper's 1 m cells, or db-CBS-style random boxes
+    size: float | None = None  # workspace side [m]; None: the generator's default for the obstacles
+    maps: int | None = None  # None: EvalConfig.maps
+    robot_type: str = "double_integrator"
+    variants: tuple[str, ...] | None = None  # None: EvalConfig.variants
+    # Maps per batched call (None: EvalConfig.batch). A map's budget is its own share either way, but maps in a
+    # batch step in lock-step, each waiting for the longest extension of the step: with 64 robots or more one
+    # map's robots fill the vector units alone.
+    batch: int | None = None
+
+    @property
+    def name(self) -> str:
+        return config_name(self.robots, self.density, self.placement, self.obstacles, self.size)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,17 +125,35 @@ class EvalConfig:
     distance: str | None = None
     workers: int = os.cpu_count() or 1  # OMPL worker processes
     devices: int | None = None  # local devices the planner shards maps over; None: all
-    nn: str | None = None  # nearest-node search, "brute", "ahead" or "index" (same plans); None: per backend
+    nn: str | None = None  # nearest-node search, "brute" or "ahead" (same plans); None: per backend
+    extra: tuple[MapSet, ...] = ()  # configurations beside robots x densities x placements (other sizes, boxes)
+
+    def map_sets(self) -> list[MapSet]:
+        """Every configuration, in run order: robots x densities x placements, then ``extra``."""
+        grid = [MapSet(n, d, p) for n, d, p in itertools.product(self.robots, self.densities, self.placements)]
+        return grid + list(self.extra)
 
 
 # Presets of --protocol; explicit flags override their fields.
 # Beside the paper's variants: the trivial control, the project's BOTH+ and the steer policy alone.
 SIDE_CELLS = dict(sequential=("NONE", "BOTH"), baselines=tuple(BASELINES), side_robots=(4,),
-                  variants=VARIANTS + ("BOTH-analytic", "BOTH+-safe", "BOTH+-safe-guided", "POLICY-safe",
-                                       "POLICY-safe-guided"))
+                  variants=VARIANTS + ("BOTH-analytic", "POLICY-safe") + ("BOTH+-safe-guided-perturb",
+                                       "BOTH+-analytic-safe-guided-perturb", "POLICY-safe-guided",
+                                       "POLICY-analytic-safe-guided"))
+# The classical controller in the learned heads' slot beside every cell of the project's (PD toward the same
+# waypoints behind the same layer, the metric as H_d), so each number shows what learning adds.
+PLUS_CELLS = ("BOTH+-safe-guided-perturb", "BOTH+-analytic-safe-guided-perturb", "POLICY-safe-guided",
+              "POLICY-analytic-safe-guided")
+# Crowds (64 robots on the paper's 8 m maps, 128 on 16 m maps) and db-CBS-style random boxes with db-CBS's robot
+# run the project's cells and their controls; the paper's variants stop at 32 robots.
+CROWDS = tuple(MapSet(64, d, p, variants=PLUS_CELLS, batch=1) for d in (0.1, 0.2) for p in PLACEMENTS) + tuple(
+    MapSet(128, d, p, size=16, maps=10, variants=PLUS_CELLS, batch=1) for d in (0.1, 0.2) for p in PLACEMENTS)
+BOXES = tuple(MapSet(n, 0.1, "free", "boxes", size, robot_type="double_integrator_0",
+                     variants=("BOTH",) + PLUS_CELLS) for n, size in ((2, 5.0), (4, 5.0), (8, 5.0), (16, 10.0)))
 PROTOCOLS: dict[str, dict] = {
     "paper": dict(robots=(4, 8, 16), densities=(0.1, 0.2), maps=100, time_limit=600.0, **SIDE_CELLS),
-    "cpu": dict(robots=(4, 8, 16, 32), densities=(0.1, 0.2), maps=25, time_limit=8.0, **SIDE_CELLS),
+    "cpu": dict(robots=(4, 8, 16, 32), densities=(0.1, 0.2), maps=25, time_limit=8.0, extra=CROWDS + BOXES,
+                **SIDE_CELLS),
 }
 
 
@@ -120,20 +167,43 @@ def ompl_installed() -> bool:
     return True
 
 
-def config_name(n: int, density: float, placement: str = "cells") -> str:
-    """``n4_d10`` (cell-centre maps), ``n4_d10_free`` (starts and goals anywhere in free space)."""
-    return f"n{n}_d{int(round(density * 100)):02d}" + ("" if placement == "cells" else f"_{placement}")
+def config_name(n: int, density: float, placement: str = "cells", obstacles: str = "cells",
+                size: float | None = None) -> str:
+    """``n4_d10`` (the paper's cell-centre maps), ``n4_d10_free`` (starts and goals anywhere in free space),
+    ``n8_b10_free`` (db-CBS-style random boxes), ``n128_d10_w16`` (a 16 m workspace, not the default)."""
+    from ldh_jax.generate import DEFAULT_SIZE
+
+    width = "" if size is None or float(size) == float(DEFAULT_SIZE[obstacles]) else f"_w{size:g}"
+    kind = "d" if obstacles == "cells" else "b"
+    return f"n{n}_{kind}{int(round(density * 100)):02d}{width}" + ("" if placement == "cells" else f"_{placement}")
 
 
 def cell_path(out: str, planner: str, cfg: str, variant: str) -> str:
     return os.path.join(out, "cells", f"{planner}_{cfg}_{variant}.csv")
 
 
-def maps_for(cfg: EvalConfig, out: str, n: int, density: float,
-             placement: str = "cells") -> tuple[list[Instance], list[str]]:
+def parse_config(name: str, **fields) -> MapSet:
+    """The :class:`MapSet` a configuration name stands for (:func:`config_name`'s inverse): ``n64_d10``,
+    ``n8_b10_free``, ``n128_d20_w16``; ``fields`` set the rest (maps, robot_type, ...). InputError on a bad name."""
+    import re
+
+    m = re.fullmatch(r"n(\d+)_([db])(\d\d)(?:_w([0-9.]+))?(_free)?", name)
+    if not m:
+        raise InputError(None, "configuration", f"cannot read {name!r} (e.g. n16_d20, n64_d10_free, n8_b10_free, "
+                                                 "n128_d10_w16)")
+    robots, kind, density, width, free = m.groups()
+    obstacles = "cells" if kind == "d" else "boxes"
+    size = None if width is None else (int(float(width)) if obstacles == "cells" else float(width))
+    if obstacles == "boxes":
+        fields.setdefault("robot_type", "double_integrator_0")
+    return MapSet(int(robots), int(density) / 100, "free" if free else "cells", obstacles, size, **fields)
+
+
+def maps_for(cfg: EvalConfig, out: str, spec: MapSet) -> tuple[list[Instance], list[str]]:
     """The config's maps, generated from the seed and written once to OUT/maps/<config>/."""
-    directory = os.path.join(out, "maps", config_name(n, density, placement))
-    insts = generate_maps(n, density, cfg.maps, cfg.seed, placement=placement)
+    directory = os.path.join(out, "maps", spec.name)
+    insts = generate_maps(spec.robots, spec.density, spec.maps or cfg.maps, cfg.seed, robot_type=spec.robot_type,
+                          placement=spec.placement, obstacles=spec.obstacles, size=spec.size)
     paths = []
     for inst in insts:
         path = os.path.join(directory, inst.name + ".yaml")
@@ -151,12 +221,13 @@ def _heads(cfg: EvalConfig, cache: dict):
     return cache["heads"]
 
 
-def plan_options(cfg: EvalConfig, progress: bool):
-    """The planner options of every cell: the per-map budgets, seed, batch and devices."""
+def plan_options(cfg: EvalConfig, progress: bool, batch: int | None = None):
+    """The planner options of every cell: the per-map budgets, seed, batch (``batch``: a configuration's own)
+    and devices."""
     from ldh_jax.planner import EngineConfig, PlanOptions
 
     return PlanOptions(seed=cfg.seed, time_limit=cfg.time_limit or None, max_iterations=cfg.max_iterations,
-                       batch=cfg.batch, progress=progress, keep_trees=False,
+                       batch=batch or cfg.batch, progress=progress, keep_trees=False,
                        engine=EngineConfig(devices=cfg.devices, nn=cfg.nn))
 
 
@@ -170,10 +241,12 @@ def parse_variant(variant: str) -> tuple[str, tuple[str, ...], dict]:
     mods = tuple(m for m in mods if not (m[:1] in STEP_MODIFIERS and m[1:].isdigit()))
     known = VARIANTS + EXTENDED + (POLICY,)
     if (base not in known or any(m not in MODIFIERS for m in mods) or (numeric and base not in EXTENDED)
-            or (base == POLICY and set(mods) - {"safe", "guided"}) or ("guided" in mods and base not in EXTENDED + (POLICY,))):
+            or (base == POLICY and set(mods) - {"safe", "guided", "analytic"})
+            or ("guided" in mods and base not in EXTENDED + (POLICY,)) or ("perturb" in mods and base not in EXTENDED)):
         raise InputError(None, "--variants", f"unknown variant {variant!r} (known: {', '.join(known)}, each optionally"
                          f" with -{'/-'.join(MODIFIERS)}, and for {'/'.join(EXTENDED)} -L<steps> -G<goal steps>; "
-                         "POLICY takes -safe and -guided only; -guided goes with STEER+, BOTH+ and POLICY)")
+                         "POLICY takes -safe, -guided and -analytic only; -guided goes with STEER+, BOTH+ and POLICY, -perturb with "
+                         "STEER+ and BOTH+)")
     return base, mods, {STEP_MODIFIERS[k]: v for k, v in numeric.items()}
 
 
@@ -185,32 +258,42 @@ def run_policy_cell(cfg: EvalConfig, insts: list[Instance], variant: str, out: s
     from ldh_jax.learned.safety import SafetyConfig
     from ldh_jax.instances.solution import save_solution
     from ldh_jax.exact.validator import validate
-    from train.rollout import rollout_instances, to_solution
+    from ldh_jax.learned.policy import rollout_instances
+    from ldh_jax.core.timing import compile_seconds
+    from train.rollout import to_solution
 
-    steer_fn, _ = _heads(cfg, cache)
     _, mods, _ = parse_variant(variant)
+    if "analytic" in mods:
+        from ldh_jax.planner import analytic_heuristics
+
+        steer_fn, _ = analytic_heuristics()
+    else:
+        steer_fn, _ = _heads(cfg, cache)
     rcfg = RolloutConfig(safety=SafetyConfig() if "safe" in mods else None,
                          guidance=GuidanceConfig() if "guided" in mods else None)
     sol_dir = os.path.join(out, "solutions", "rollout", variant, cfgname)
     rows = []
-    t0 = time.perf_counter()
-    results = rollout_instances(steer_fn, insts, rcfg, batch=len(insts))
-    seconds = (time.perf_counter() - t0) / max(len(insts), 1)  # compilation included: one batch for all maps
-    for inst, (res, _) in zip(insts, results):
+    t0, w0 = time.perf_counter(), time.time()
+    # A map's time is its own share, as the planner's cells count it: its guidance fields and its share
+    # of the rollouts' run, compilation apart (compile_seconds, as in the planner's rows).
+    results = rollout_instances(steer_fn, insts, rcfg, batch=len(insts), seed=cfg.seed)
+    wall, compiled = time.perf_counter() - t0, compile_seconds(w0, time.time())
+    for inst, (res, seconds) in zip(insts, results):
+        reason = REASONS[int(res.reason)]
         sol = to_solution(res, rcfg, {"planner": "rollout", "variant": variant, "dt": rcfg.dt})
         row = dict(map=inst.name, n_robots=inst.num_robots, variant=variant, planner="rollout", seed=cfg.seed,
-                   success=False, reason=REASONS[int(res.reason)], iterations=int(res.num_steps),
-                   map_seconds=seconds, nodes=int(res.num_steps) + 1, wall_time=seconds, compile_seconds="",
-                   cost="", makespan="", solution="", config=cfgname)
+                   success=False, reason=reason, iterations=1, map_seconds=seconds, nodes=int(res.num_steps) + 1,
+                   wall_time=wall, compile_seconds=compiled, cost="", makespan="", solution="",
+                   solution_iteration="", first_rollout=reason or "solved", config=cfgname)
         if bool(res.success):
             report = validate(inst, sol)
             if report.valid:
                 path = os.path.join(sol_dir, f"{inst.name}.yaml")
                 save_solution(sol, path)
                 row.update(success=True, cost=sol.computed_cost, makespan=sol.makespan,
-                           solution=os.path.relpath(path, out))
+                           solution=os.path.relpath(path, out), solution_iteration=1)
             else:
-                row.update(reason=f"invalid: {report.errors[0]}")
+                row.update(reason=f"invalid: {report.errors[0]}", first_rollout="invalid")
         rows.append(row)
     return rows
 
@@ -227,21 +310,15 @@ def variant_binding(variant: str, capacity: int, learned: Callable[[], tuple]):
         steer_fn, distance_fn = analytic_heuristics()
     elif base != "NONE":
         steer_fn, distance_fn = learned()
-        if "safe" in mods:
-            from ldh_jax.learned.safety import with_safety
-
-            steer_fn = with_safety(steer_fn)
-    guidance = None
-    if "guided" in mods:
-        from ldh_jax.learned.guidance import GuidanceConfig
-
-        guidance = GuidanceConfig()
-    config = PlannerConfig(capacity=capacity, truncate="truncate" in mods, guidance=guidance, **steps)
-    return bind_variant(base, config, steer_fn, distance_fn)
+    # Every component a cell binds is in its name: -safe (also -analytic-safe: PD behind the same layer),
+    # -guided, -perturb; a "+" variant without them binds none (bind_variant's keywords).
+    config = PlannerConfig(capacity=capacity, truncate="truncate" in mods, **steps)
+    return bind_variant(base, config, steer_fn, distance_fn, safety="safe" in mods, guidance="guided" in mods,
+                        perturb="perturb" in mods)
 
 
 def run_planner_cell(cfg: EvalConfig, insts: list[Instance], planner: str, variant: str, out: str, cfgname: str,
-                     cache: dict, progress: bool, partial: str) -> list[dict]:
+                     cache: dict, progress: bool, partial: str, batch: int | None = None) -> list[dict]:
     """The cell's rows; ``partial`` holds the finished maps' rows while it runs (:func:`partial_path`)."""
     from ldh_jax.plan import result_rows
 
@@ -268,12 +345,12 @@ def run_planner_cell(cfg: EvalConfig, insts: list[Instance], planner: str, varia
 
     if todo:
         if planner == "sequential":  # it reports every map at the end of its call
-            results = plan(todo, binding.config, plan_options(cfg, progress), steer_fn=binding.steer_fn,
+            results = plan(todo, binding.config, plan_options(cfg, progress, batch), steer_fn=binding.steer_fn,
                            distance_fn=binding.distance_fn)
             for i, result in enumerate(results):
                 finished(i, result)
         else:
-            plan(todo, binding.config, plan_options(cfg, progress), steer_fn=binding.steer_fn,
+            plan(todo, binding.config, plan_options(cfg, progress, batch), steer_fn=binding.steer_fn,
                  distance_fn=binding.distance_fn, on_result=finished)
     order = {inst.name: i for i, inst in enumerate(insts)}
     return sorted(rows, key=lambda r: order[r["map"]])
@@ -297,25 +374,35 @@ def run_baseline_cell(cfg: EvalConfig, paths: list[str], name: str, out: str, cf
     return rows
 
 
-def cells_of(cfg: EvalConfig, n: int) -> list[tuple[str, str]]:
-    """The (planner, variant) cells of the configs with ``n`` robots, in run order."""
-    cells = [("rollout" if v.split("-")[0] == POLICY else cfg.planner, v) for v in cfg.variants]
-    if cfg.side_robots is None or n in cfg.side_robots:
+def cells_of(cfg: EvalConfig, spec: MapSet) -> list[tuple[str, str]]:
+    """The (planner, variant) cells of a configuration, in run order."""
+    n = spec.robots
+    variants = cfg.variants if spec.variants is None else spec.variants
+    cells = [("rollout" if v.split("-")[0] == POLICY else cfg.planner, v) for v in variants]
+    if spec.variants is None and (cfg.side_robots is None or n in cfg.side_robots):
         cells += [("sequential", v) for v in cfg.sequential if ("sequential", v) not in cells]
         cells += [("ompl", b) for b in cfg.baselines]
     return cells
 
 
-def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=None) -> list[dict]:
+def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=None,
+             report_only: bool = False) -> list[dict]:
     """Run every missing cell, then rebuild the merged outputs. Returns all rows.
 
-    ``heads`` = (steer_fn, distance_fn) overrides the checkpoints named in ``cfg``.
+    ``heads`` = (steer_fn, distance_fn) overrides the checkpoints named in ``cfg``. ``report_only``: run
+    nothing, only rebuild the outputs from the cells in the folder.
     """
+    if report_only:
+        rows = folder_rows(out)
+        if not rows:
+            raise InputError(out, None, "holds no finished cells to report")
+        write_outputs(rows, out, budget_line(cfg))
+        return rows
     if cfg.planner not in PLANNERS:
         raise InputError(None, "--planner", f"unknown planner {cfg.planner!r} (known: {', '.join(PLANNERS)})")
     if cfg.baselines and not cfg.time_limit:
         raise InputError(None, "--baselines", "the OMPL peers need a --time-limit (they have no iteration budget)")
-    for v in cfg.variants + cfg.sequential:
+    for v in cfg.variants + cfg.sequential + tuple(v for spec in cfg.extra for v in spec.variants or ()):
         parse_variant(v)
     for b in cfg.baselines:
         if b not in BASELINES:
@@ -337,40 +424,49 @@ def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=
     procs, me = jax.process_count(), jax.process_index()
     cache: dict = {} if heads is None else {"heads": heads}
     all_rows: list[dict] = []
-    for n, d, placement in itertools.product(cfg.robots, cfg.densities, cfg.placements):
-        cfgname = config_name(n, d, placement)
-        insts, paths = maps_for(cfg, out, n, d, placement)
-        if procs > 1:  # several hosts: this process plans every P-th map of each cell
-            mine = distributed.host_slice(len(insts))
-            insts, paths = [insts[i] for i in mine], [paths[i] for i in mine]
-        for planner, variant in cells_of(cfg, n):
-            label = variant if planner != "ompl" else variant.upper()
-            path = cell_path(out, planner, cfgname, label)
-            if procs > 1:
-                path = path[:-4] + f".{me}of{procs}.csv"
-            if not os.path.exists(path) and procs == 1:
-                merged = merged_parts(path)
-                if merged is not None:
-                    write_results(path, merged)
-                    log(f"[merge] {planner} {cfgname} {label}: joined the parts of a multi-host run")
-            if os.path.exists(path):
-                log(f"[skip] {planner} {cfgname} {label}: done ({path})")
-                all_rows += read_results(path)
-                continue
-            t0 = time.perf_counter()
-            if planner == "ompl":
-                rows = run_baseline_cell(cfg, paths, variant, out, cfgname)
-            elif planner == "rollout":
-                rows = run_policy_cell(cfg, insts, variant, out, cfgname, cache)
-            else:
-                rows = run_planner_cell(cfg, insts, planner, variant, out, cfgname, cache, progress,
-                                        partial_path(path))
-            write_results(path, rows)
-            if os.path.exists(partial_path(path)):
-                os.remove(partial_path(path))
-            solved = sum(int(r["success"]) for r in rows)
-            log(f"[done] {planner} {cfgname} {label}: {solved}/{len(rows)} solved in {time.perf_counter() - t0:.1f}s")
+    maps: dict[str, tuple] = {}
+    # The project's cells (the "+" variants, the policy alone) of every configuration first, then the paper's:
+    # an interrupted protocol has the newest results first.
+    jobs = [(spec, cell) for spec in cfg.map_sets() for cell in cells_of(cfg, spec)]
+    jobs.sort(key=lambda job: job[1][1].split("-")[0] not in EXTENDED + (POLICY,))
+    for spec, (planner, variant) in jobs:
+        cfgname = spec.name
+        if cfgname not in maps:
+            insts, paths = maps_for(cfg, out, spec)
+            if procs > 1:  # several hosts: this process plans every P-th map of each cell
+                mine = distributed.host_slice(len(insts))
+                insts, paths = [insts[i] for i in mine], [paths[i] for i in mine]
+            maps[cfgname] = (insts, paths)
+        insts, paths = maps[cfgname]
+        label = variant if planner != "ompl" else variant.upper()
+        path = cell_path(out, planner, cfgname, label)
+        if procs > 1:
+            path = path[:-4] + f".{me}of{procs}.csv"
+        if not os.path.exists(path) and procs == 1:
+            merged = merged_parts(path)
+            if merged is not None:
+                write_results(path, merged)
+                log(f"[merge] {planner} {cfgname} {label}: joined the parts of a multi-host run")
+        if os.path.exists(path):
+            log(f"[skip] {planner} {cfgname} {label}: done ({path})")
             all_rows += read_results(path)
+            continue
+        t0 = time.perf_counter()
+        if planner == "ompl":
+            rows = run_baseline_cell(cfg, paths, variant, out, cfgname)
+        elif planner == "rollout":
+            rows = run_policy_cell(cfg, insts, variant, out, cfgname, cache)
+        else:
+            rows = run_planner_cell(cfg, insts, planner, variant, out, cfgname, cache, progress,
+                                    partial_path(path), spec.batch)
+        write_results(path, rows)
+        if os.path.exists(partial_path(path)):
+            os.remove(partial_path(path))
+        solved = sum(int(r["success"]) for r in rows)
+        log(f"[done] {planner} {cfgname} {label}: {solved}/{len(rows)} solved in {time.perf_counter() - t0:.1f}s")
+        all_rows += read_results(path)
+        if procs == 1:  # the merged outputs after every cell: an interrupted run's tables are as far as it got
+            write_outputs(folder_rows(out), out, budget_line(cfg))
     if procs > 1:
         log(f"process {me}/{procs}: cells written; rerun the same command as one process to merge them")
         return all_rows
@@ -386,7 +482,9 @@ def budget_line(cfg: EvalConfig) -> str:
     budget = [f"{cfg.time_limit:g} s of its own share of the machine"] if cfg.time_limit else []
     if cfg.max_iterations:
         budget.append(f"{cfg.max_iterations} expansions")
-    return (f"Budget per map: {' and '.join(budget) or 'none'} (seed {cfg.seed}, {cfg.maps} maps per configuration, "
+    own = sorted({f"{spec.maps} for {spec.name}" for spec in cfg.map_sets() if spec.maps not in (None, cfg.maps)})
+    maps = f"{cfg.maps} maps per configuration" + (f" ({', '.join(own)})" if own else "")
+    return (f"Budget per map: {' and '.join(budget) or 'none'} (seed {cfg.seed}, {maps}, "
             f"tree capacity {cfg.capacity}).")
 
 
@@ -422,6 +520,18 @@ TIME_BUDGET = "per-map share"
 def check_settings(cfg: EvalConfig, out: str) -> None:
     """Record the cell-defining settings in OUT/settings.json; refuse a rerun that changes them."""
     guard_settings(out, {k: getattr(cfg, k, None) for k in CELL_SETTINGS} | {"time_budget": TIME_BUDGET}, "cells")
+    # Each configuration's map count (some have their own): a rerun must keep it, or its cells would mix.
+    path = os.path.join(out, "map_counts.json")
+    counts = {}
+    if os.path.exists(path):
+        with open(path) as fh:
+            counts = json.load(fh)
+    for spec in cfg.map_sets():
+        want = spec.maps or cfg.maps
+        if counts.setdefault(spec.name, want) != want:
+            raise InputError(path, spec.name, f"this folder holds {counts[spec.name]} maps of {spec.name}, not {want}; "
+                                              "use another --out")
+    atomic_write_text(path, json.dumps(counts, indent=1, sort_keys=True) + "\n")
 
 
 def write_outputs(rows: list[dict], out: str, budget: str = "") -> None:
@@ -470,8 +580,12 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
     ap.add_argument("--devices", type=int, default=None, help="local devices to shard maps over (default: all)")
     ap.add_argument("--nn", default=None, choices=NN_SEARCHES,
                     help="nearest-node search (same plans; default: per backend)")
+    ap.add_argument("--only", nargs="+", metavar="CONFIG",
+                    help="run only these configurations of the protocol (names as in results.csv, e.g. n64_d10)")
     ap.add_argument("--out", metavar="DIR", default="runs/eval", help="output folder (resumable)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
+    ap.add_argument("--report-only", action="store_true",
+                    help="plan nothing: rebuild results.csv, summary.md and fig3.png from the finished cells in --out")
     compile_cache.add_argument(ap)
     a = ap.parse_args(argv)
     fields = {f.name for f in dataclasses.fields(EvalConfig)}
@@ -481,7 +595,17 @@ def parse_args(argv=None) -> tuple[EvalConfig, argparse.Namespace]:
         # OMPL has no iteration budget: under --time-limit 0 the default is no peers.
         timed = given.get("time_limit", preset.get("time_limit", EvalConfig.time_limit))
         given["baselines"] = tuple(BASELINES) if timed and ompl_installed() else ()
-    return EvalConfig(**{**preset, **given}), a
+    if {"robots", "densities", "placements"} & given.keys():
+        given.setdefault("extra", ())  # a grid given by hand replaces the protocol's, its extra configurations too
+    cfg = EvalConfig(**{**preset, **given})
+    if a.only:
+        sets = {spec.name: spec for spec in cfg.map_sets()}
+        unknown = [c for c in a.only if c not in sets]
+        if unknown:
+            raise InputError(None, "--only", f"unknown configuration {unknown[0]!r} (known: {', '.join(sets)})")
+        keep = [sets[c] for c in a.only]
+        cfg = dataclasses.replace(cfg, robots=(), extra=tuple(keep))
+    return cfg, a
 
 
 @cli_main(ImportError)
@@ -495,7 +619,7 @@ def main(argv=None) -> int:
     distributed.initialize()  # several processes (Slurm, mpirun, JAX_* variables): before any backend
 
     check_devices(cfg.devices)
-    rows = evaluate(cfg, a.out, progress=not a.no_progress)
+    rows = evaluate(cfg, a.out, progress=not a.no_progress, report_only=a.report_only)
     import jax
 
     if jax.process_count() == 1:

@@ -141,6 +141,66 @@ def policy_table(rows) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _first(row) -> str:
+    return str(row.get("first_rollout") or "")
+
+
+def attribution(rows) -> dict:
+    """{(config, planner, variant): counts} of what gave each cell's solutions.
+
+    ``first``: maps solved by the first rollout from the start (iteration 1, where the cell has one);
+    ``failed_first``: maps whose first rollout did not solve them; ``rescued``: of those, the ones the
+    search solved later; ``effort``: mean control effort Σ‖u‖²Δt over the solved maps.
+    """
+    groups = defaultdict(list)
+    for r in rows:
+        groups[(r.get("config", f"n{r['n_robots']}"), r.get("planner", ""), r["variant"])].append(r)
+    out = {}
+    for key, rs in groups.items():
+        ok = [_num(r["success"]) > 0 for r in rs]
+        has_first = all(_first(r) for r in rs)
+        first = sum(o and _first(r) == "solved" and _num(r.get("solution_iteration")) == 1 for o, r in zip(ok, rs))
+        failed = [o for o, r in zip(ok, rs) if _first(r) and _first(r) != "solved"]
+        effort = np.array([_num(r["cost"]) for o, r in zip(ok, rs) if o])
+        effort = effort[np.isfinite(effort)]
+        times = np.array([map_time(r) for r in rs])
+        out[key] = {"maps": len(rs), "solved": sum(ok), "first": first if has_first else None,
+                    "failed_first": len(failed) if has_first else None, "rescued": sum(failed) if has_first else None,
+                    "effort": float(effort.mean()) if len(effort) else math.nan,
+                    "time": float(np.nanmean(times)) if len(times) else math.nan}
+    return out
+
+
+def heads_of(variant: str) -> str:
+    """Which heads a cell binds: 'analytic' (PD and the metric) or 'learned'."""
+    return "analytic" if "-analytic" in variant or "heuristics=analytic" in variant else "learned"
+
+
+def attribution_table(rows, variants=None) -> str:
+    """Per configuration and cell: solved maps, those the first rollout solved, ``rescued / failed-first`` (of the
+    maps whose first rollout failed, those the search solved later), control effort and time.
+
+    ``variants``: the cells to show, in order (default: every cell with a first rollout: the project's
+    BOTH+/STEER+ and POLICY cells). A cell's heads (learned, or the PD controller and the metric in the same
+    slot) are a column of their own, so each pair of rows shows what learning adds.
+    """
+    stats = attribution(rows)
+    keys = [k for k in stats if (k[2] in variants if variants else stats[k]["first"] is not None)]
+    order = {v: i for i, v in enumerate(variants or ())}
+    keys.sort(key=lambda k: (config_order(k[0]), order.get(k[2], len(order)), k[1] != "rollout",
+                             k[2].replace("-analytic", ""), heads_of(k[2])))
+    lines = ["| config | cell | heads | solved | first rollout | rescued / failed-first | control effort | time [s] |",
+             "|---|---|---|---|---|---|---|---|"]
+    for cfg, planner, variant in keys:
+        s = stats[(cfg, planner, variant)]
+        first = "–" if s["first"] is None else str(s["first"])
+        rescued = "–" if s["failed_first"] is None or planner == "rollout" else f"{s['rescued']}/{s['failed_first']}"
+        effort = "–" if math.isnan(s["effort"]) else f"{s['effort']:.3g}"
+        lines.append(f"| {cfg} | {variant.replace('-analytic', '')} ({planner}) | {heads_of(variant)} | "
+                     f"{s['solved']}/{s['maps']} | {first} | {rescued} | {effort} | {s['time']:.2g} |")
+    return "\n".join(lines) + "\n"
+
+
 def expert_table(rows) -> str:
     """The expert's keep rate per configuration of ``train.expert``'s rows, with the reasons of what it dropped."""
     by: dict[str, list[dict]] = {}

@@ -24,7 +24,7 @@ from ldh_jax.generate import EVAL_SEED
 from ldh_jax.instances.results import read_results, write_results
 
 from experiments import report
-from experiments.evaluate import EvalConfig, check_settings, config_name, maps_for, plan_options
+from experiments.evaluate import EvalConfig, MapSet, check_settings, maps_for, plan_options
 from experiments.tables import budget_of, rate_ci
 
 
@@ -41,8 +41,8 @@ def sweep(beta_s, beta_d, cfg: EvalConfig, out: str, progress=True, log=print, h
             raise InputError(None, "--beta-s/--beta-d", f"betas must lie in [0, 1], got {b}")
     check_settings(cfg, out)  # a rerun with other budgets must not reuse finished points
     n, d = cfg.robots[0], cfg.densities[0]
-    cfgname = config_name(n, d)
-    insts, _ = maps_for(cfg, out, n, d)
+    cfgname = MapSet(n, d).name
+    insts, _ = maps_for(cfg, out, MapSet(n, d))
     if heads is None:
         from ldh_jax.learned import checkpoints as heads_mod
 

@@ -11,7 +11,7 @@ The validator is :func:`ldh_jax.exact.validator.validate`; it is not re-exported
 ``python -m ldh_jax.validate`` imports cleanly.
 """
 
-from ldh_jax.exact.dynamics import clip_norm, edge_check, goal_distance_sq, in_goal, propagate, state_valid
+from ldh_jax.exact.dynamics import clip_norm, edge_check, goal_distance_sq, in_goal, propagate
 from ldh_jax.core.errors import InputError
 from ldh_jax.learned.observation import Observation, ObservationConfig, observe
 from ldh_jax.instances.problem import Instance, Problem, load_instance, save_instance, stack_problems, to_problem
@@ -27,7 +27,7 @@ __all__ = [
     "InputError", "Instance", "Observation", "ObservationConfig", "Problem", "ROBOT_TYPES",
     "RobotTrajectory", "RobotType", "Solution", "clip_norm", "edge_check", "goal_distance_sq", "in_goal",
     "load_instance", "load_solution", "observe", "propagate", "save_instance", "save_solution",
-    "stack_problems", "state_valid", "to_problem",
+    "stack_problems", "to_problem",
     "VARIANTS", "DistanceFn", "EngineConfig", "MapResult", "PlannerConfig", "PlanOptions", "SteerFn", "bind_variant",
     "plan_instances", "plan_sequential", "load_default_heads", "load_distance", "load_steer",
 ]

@@ -39,13 +39,14 @@ import jax
 
 from ldh_jax.core import compile_cache, distributed
 from ldh_jax.core.errors import InputError, cli_main
-from ldh_jax.core.fileio import atomic_write_text, deferred_interrupt
+from ldh_jax.core.fileio import atomic_write_text, deferred_interrupt, safe_load_yaml
+from ldh_jax.planner.heuristics import EXTENDED_DEFAULTS
 from ldh_jax.planner import (
     EXTENDED_VARIANTS, NN_SEARCHES, VARIANTS, EngineConfig, MapResult, PlannerConfig, PlanOptions, analytic_heuristics, bind_variant, plan_instances,
 )
 from ldh_jax.instances.problem import Instance, load_instance
-from ldh_jax.learned.guidance import GuidanceConfig
-from ldh_jax.instances.results import guard_settings, read_results, write_results
+from ldh_jax.core.settings import guard_settings
+from ldh_jax.instances.results import read_results, write_results
 from ldh_jax.instances.solution import save_solution
 from ldh_jax.exact.validator import validate
 
@@ -61,65 +62,120 @@ HEURISTICS: dict[str, Callable[..., tuple]] = {"learned": learned_heuristics,
                                                "analytic": lambda steer=None, distance=None: analytic_heuristics()}
 
 
-def find_maps(paths: list[str]) -> list[str]:
+def find_maps(paths: list[str], log: Callable[[str], None] = lambda line: print(line, file=sys.stderr)) -> list[str]:
+    """The instance files among ``paths`` (files, or folders of ``*.yaml``/``*.yml``).
+
+    A file named on the command line is read as an instance whatever it holds (a bad one is an
+    error). In a folder, a YAML file whose document is not an instance (no ``environment`` and
+    ``robots``: a solution, a config) is skipped with one line saying so; a broken instance is still
+    an error.
+    """
     files: list[str] = []
     for p in paths:
-        if os.path.isdir(p):
-            found = sorted(glob.glob(os.path.join(p, "*.yaml")) + glob.glob(os.path.join(p, "*.yml")))
-            if not found:
-                raise InputError(p, None, "folder holds no .yaml instance files")
-            files += found
-        else:
+        if not os.path.isdir(p):
             files.append(p)
+            continue
+        found = sorted(glob.glob(os.path.join(p, "*.yaml")) + glob.glob(os.path.join(p, "*.yml")))
+        kept = []
+        for f in found:
+            why = not_an_instance(f)
+            if why:
+                log(f"skipping {f}: {why}")
+            else:
+                kept.append(f)
+        if not kept:
+            raise InputError(p, None, "folder holds no instance files (*.yaml with environment and robots)")
+        files += kept
     return files
 
 
+def not_an_instance(path: str) -> str:
+    """Why the YAML file at ``path`` is not an instance file ('' when it looks like one, or cannot be read:
+    reading it as an instance then says what is wrong)."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            doc = safe_load_yaml(fh)
+    except Exception:  # unreadable or malformed: the instance reader reports it, naming the file
+        return ""
+    if isinstance(doc, dict) and ("environment" in doc or "robots" in doc):
+        return ""
+    if isinstance(doc, dict) and ("result" in doc or "cost" in doc):
+        return "a solution file, not an instance"
+    return "not an instance file (no environment and robots)"
+
+
 def result_rows(instances: Sequence[Instance], results: Sequence[MapResult], sol_dir: str, out: str, *,
-                variant: str, seed: int, planner: str = "joint") -> list[dict]:
+                variant: str, seed: int, planner: str = "joint", export: Optional[str] = None) -> list[dict]:
     """Validate each solution, write the valid ones to ``sol_dir/<map>.yaml``, return CSV rows.
 
     Rows carry :data:`ldh_jax.instances.results.RESULT_FIELDS`; ``solution`` is relative to ``out``.
-    A solution that fails validation (never expected) is not written; its row says why.
+    A solution that fails validation (never expected) is not written; its row says why. With
+    ``export="dbcbs"`` each valid solution is also written on db-CBS's fixed step, settled on every
+    robot's goal (:mod:`ldh_jax.exact.export`), to ``out/dbcbs/<map>.yaml``, validated again; the row's
+    ``export`` column holds that path, or why it could not be written.
     """
     rows = []
     for inst, r in zip(instances, results):
         row = dict(map=r.name, n_robots=r.n_robots, variant=variant, planner=planner, seed=seed,
                    success=False, reason=r.reason, iterations=r.iterations, map_seconds=r.map_seconds, nodes=r.nodes,
-                   wall_time=r.wall_time, compile_seconds=r.compile_seconds, cost="", makespan="", solution="")
+                   wall_time=r.wall_time, compile_seconds=r.compile_seconds, cost="", makespan="", solution="",
+                   solution_iteration="", first_rollout=r.first_rollout)
         if r.solution is not None:
             sol = dataclasses.replace(r.solution, meta={**r.solution.meta, "variant": variant})
             report = validate(inst, sol)
             if report.valid:
                 path = os.path.join(sol_dir, f"{r.name}.yaml")
                 save_solution(sol, path)
-                row.update(success=True, cost=r.cost, makespan=r.makespan, solution=os.path.relpath(path, out))
+                row.update(success=True, cost=r.cost, makespan=r.makespan, solution=os.path.relpath(path, out),
+                           solution_iteration=r.solution_iteration)
+                if export == "dbcbs":
+                    row["export"] = _export_dbcbs(inst, sol, os.path.join(out, "dbcbs", f"{r.name}.yaml"), out)
             else:
                 row.update(reason=f"invalid: {report.errors[0]}")
         rows.append(row)
     return rows
 
 
+def _export_dbcbs(inst: Instance, sol, path: str, out: str) -> str:
+    """Write ``sol`` on db-CBS's step to ``path``; return the path relative to ``out``, or why not."""
+    from ldh_jax.exact.export import ExportError, fixed_step
+
+    try:
+        fixed = fixed_step(inst, sol)
+    except ExportError as err:
+        return f"failed: {err}"
+    save_solution(fixed, path)
+    return os.path.relpath(path, out)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m ldh_jax.plan", description=__doc__.split("\n")[0])
     ap.add_argument("maps", nargs="+", help="instance files or folders of them")
-    ap.add_argument("--variant", default="NONE", choices=VARIANTS + EXTENDED_VARIANTS,
-                    help="the paper's NONE STEER DISTANCE BOTH, or STEER+ BOTH+: the same with policy extensions")
+    ap.add_argument("--variant", default="BOTH+", choices=VARIANTS + EXTENDED_VARIANTS,
+                    help="the paper's NONE STEER DISTANCE BOTH, or the project's STEER+ BOTH+: the same with policy "
+                         "extensions (default BOTH+, which binds the safety layer, guidance and perturbations unless "
+                         "turned off below)")
     ap.add_argument("--extend-steps", type=int, default=0,
                     help="L: an H_s pick rolls the policy out for up to L steps of 0.1 s (0: the paper's one edge; "
                          "STEER+/BOTH+ take 30 when 0)")
     ap.add_argument("--truncate", default="off", choices=("off", "on"),
                     help="a rejected edge keeps its longest valid prefix (at least dt_min) instead of nothing")
     ap.add_argument("--heuristics", default="learned", choices=sorted(HEURISTICS),
-                    help="heuristics bound to STEER/DISTANCE/BOTH (learned: the shipped heads, or --steer/--distance)")
+                    help="heuristics bound to STEER/DISTANCE/BOTH (learned: the shipped heads, or --steer/--distance; "
+                         "analytic: a PD steer and the metric distance, in the same slots)")
     ap.add_argument("--steer", default=None, help="steer checkpoint for --heuristics learned (default: shipped)")
     ap.add_argument("--distance", default=None, help="distance checkpoint for --heuristics learned (default: shipped)")
     ap.add_argument("--safety", default=None, choices=("on", "off"),
                     help="put H_s behind the safety layer (ldh_jax.learned.safety); every edge is still checked exactly "
-                         "(default: on for STEER+/BOTH+, measured better at every team size; off for the paper's)")
+                         "(default: on for STEER+/BOTH+, off for the paper's variants)")
     ap.add_argument("--guidance", default=None, choices=("on", "off"),
                     help="STEER+/BOTH+: goal extensions steer each robot toward waypoints on its own shortest path "
-                         "(ldh_jax.learned.guidance) (default: on for STEER+/BOTH+, measured better at every team size "
-                         "and density; the paper's variants have no extensions to guide)")
+                         "(ldh_jax.learned.guidance; default on for STEER+/BOTH+; the paper's variants have no "
+                         "extensions to guide)")
+    ap.add_argument("--perturb", default=None, choices=("on", "off"),
+                    help="STEER+/BOTH+: a goal target at a node whose goal rollout the tree holds sends some robots "
+                         "near the stuck ones to random spots nearby instead of drawing ApproxSteer's random edge "
+                         "(PlannerConfig.perturb; default on for STEER+/BOTH+)")
     ap.add_argument("--time-limit", type=float, default=60.0,
                     help="seconds of its own share of the machine per map (map_seconds; 0: none); machine-dependent")
     ap.add_argument("--batch-time-limit", type=float, default=0.0,
@@ -135,6 +191,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--nn", default=None, choices=NN_SEARCHES,
                     help="nearest-node search: the brute-force scan or the search of several steps at once (ahead); "
                          "same plans (default: per backend)")
+    ap.add_argument("--export", default="off", choices=("off", "dbcbs"),
+                    help="dbcbs: also write each solution on db-CBS's fixed 0.1 s step, every robot settled on its "
+                         "goal (DIR/dbcbs/<map>.yaml, validated), for db-CBS's checker and visualizer; ApproxSteer's "
+                         "edges then last 0.1 s, as the policy's steps do (ldh_jax.exact.export)")
     ap.add_argument("--out", required=True, metavar="DIR", help="output folder (a rerun resumes)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     compile_cache.add_argument(ap)
@@ -143,9 +203,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 # Arguments that decide what a finished row holds: a rerun into the same folder must repeat them.
 SETTINGS = ("variant", "heuristics", "steer", "distance", "safety", "seed", "time_limit", "batch_time_limit",
-            "max_iterations", "capacity", "extend_steps", "truncate", "guidance")
+            "max_iterations", "capacity", "extend_steps", "truncate", "guidance", "perturb", "export")
 # What a folder written before a setting existed holds for it.
-OLDER_SETTINGS = {"guidance": "off"}
+OLDER_SETTINGS = {"guidance": "off", "perturb": "off", "export": "off"}
 
 
 def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
@@ -162,19 +222,16 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
     for flag, value in (("--time-limit", args.time_limit), ("--batch-time-limit", args.batch_time_limit)):
         if value < 0:
             raise InputError(None, flag, f"must be >= 0, got {value}")
-    if args.safety is None:
-        args.safety = "on" if args.variant in EXTENDED_VARIANTS else "off"
-    if args.guidance is None:
-        args.guidance = "on" if args.variant in EXTENDED_VARIANTS else "off"
-    if args.guidance == "on" and args.variant not in EXTENDED_VARIANTS:
-        raise InputError(None, "--guidance", f"steers policy extensions: it needs STEER+ or BOTH+, not {args.variant}")
+    extended = args.variant in EXTENDED_VARIANTS
+    for flag in ("safety", "guidance", "perturb"):  # unset: the variant's own (bind_variant's defaults)
+        if getattr(args, flag) is None:
+            setattr(args, flag, "on" if extended and EXTENDED_DEFAULTS[flag] else "off")
+    for flag in ("guidance", "perturb"):
+        if getattr(args, flag) == "on" and not extended:
+            raise InputError(None, f"--{flag}", f"works on policy extensions: it needs STEER+ or BOTH+, not {args.variant}")
     if args.variant != "NONE" and heuristics is None:
         heuristics = HEURISTICS[args.heuristics](args.steer, args.distance)
     steer_fn, distance_fn = heuristics or (None, None)
-    if steer_fn is not None and args.safety == "on":
-        from ldh_jax.learned.safety import with_safety
-
-        steer_fn = with_safety(steer_fn)
     files = find_maps(args.maps)
     instances = [load_instance(f) for f in files]
     seen: dict[str, str] = {}
@@ -183,9 +240,25 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
             raise InputError(f, None, f"map name {inst.name!r} repeats {seen[inst.name]} (solutions would collide)")
         seen[inst.name] = f
     instances = [instances[i] for i in distributed.host_slice(len(instances))]  # this process's share
-    config = PlannerConfig(capacity=args.capacity, extend_steps=args.extend_steps, truncate=args.truncate == "on",
-                           guidance=GuidanceConfig() if args.guidance == "on" else None)
-    binding = bind_variant(args.variant, config, steer_fn, distance_fn)
+    if heuristics is not None:  # robots unlike those the heads were trained on: said once, and planned all the same
+        from ldh_jax.learned.checkpoints import outside_training
+
+        for line in outside_training(instances, {"steer": steer_fn, "distance": distance_fn}):
+            print(line, file=sys.stderr)
+    config = PlannerConfig(capacity=args.capacity, extend_steps=args.extend_steps, truncate=args.truncate == "on")
+    if args.export == "dbcbs":
+        from ldh_jax.exact.export import DBCBS_DT
+
+        if args.truncate == "on":
+            raise InputError(None, "--export", "a db-CBS export needs edges of one length: it cannot go with --truncate on")
+        config = config.replace(dt_min=DBCBS_DT, dt_max=DBCBS_DT, policy_dt=DBCBS_DT)
+    binding = bind_variant(args.variant, config, steer_fn, distance_fn, safety=args.safety == "on",
+                           guidance=args.guidance == "on", perturb=args.perturb == "on")
+    try:
+        binding.config.check()
+    except ValueError as err:  # e.g. a capacity below the longest policy extension
+        flag = "--capacity" if "capacity" in str(err) else "--variant"
+        raise InputError(None, flag, str(err)) from None
     try:  # fail now, not after the planning
         os.makedirs(os.path.join(args.out, "solutions"), exist_ok=True)
     except OSError as err:
@@ -221,7 +294,8 @@ def run(args: argparse.Namespace, heuristics: Optional[tuple] = None) -> dict:
     def finished(i: int, result: MapResult) -> None:
         with deferred_interrupt():  # the solution file, its row and the summary, all or none
             rows.extend(result_rows([todo[i]], [result], os.path.join(args.out, "solutions"), args.out,
-                                    variant=args.variant, seed=args.seed))
+                                    variant=args.variant, seed=args.seed, export=None if args.export == "off" else
+                                    args.export))
             save(rows)
 
     options = PlanOptions(seed=args.seed, time_limit=args.time_limit or None,

@@ -27,14 +27,16 @@ import logging
 import os
 import re
 import shutil
+import signal
 import tempfile
+import threading
 import time
 
 import jax
 import pytest
 
 from ldh_jax.core import compile_cache
-from ldh_jax.planner import timing
+from ldh_jax.core import timing
 
 # Reason prefix -> what is missing and how to get it.
 DECLARED_SKIPS = {
@@ -50,7 +52,7 @@ _own_cache: list[str] = []  # the run's cache folder, when this run made it
 # The slowest modules (pytest --durations), started first so that the suite's workers finish
 # together rather than one of them running a long test alone at the end.
 SLOW_FIRST = ("test_sharding_extend.py", "test_sharding.py", "test_paper_frozen.py", "test_sequential.py",
-              "test_nearest.py", "test_evaluate_extend.py", "test_training.py", "test_extend_floor.py",
+              "test_nearest.py", "test_evaluate_extend.py", "test_training.py", "test_crowds.py",
               "test_compile_cache.py", "test_extend.py", "test_experiments.py", "test_planner_engine.py")
 
 
@@ -120,6 +122,25 @@ def pytest_runtest_protocol(item, nextitem):
                 **{k: round(v - before[k], 3) for k, v in _counts.items()}, "kernels": list(_kernels)}
         with open(f"{prefix}.{worker}.jsonl", "a") as f:
             f.write(json.dumps(line) + "\n")
+
+
+@pytest.fixture(autouse=True)
+def _sigint_default():
+    """Every test runs with Python's own Ctrl-C handler, whatever the suite was started with.
+
+    A suite started with SIGINT ignored (``nohup``, a shell's background job, some CI runners)
+    would otherwise hand the tests an ignored SIGINT: in-process tests that raise one would see
+    nothing, and a child process started here would inherit it ignored. A handled signal is reset
+    to its default in a child at exec, so the children of these tests get Python's handler too.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _reason(report) -> str:

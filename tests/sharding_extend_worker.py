@@ -35,8 +35,8 @@ def main(path: str) -> None:
     steer, dist = analytic_heuristics()
     maps = generate_maps(4, 0.1, 3, 0)
     out = {}
-    # BOTH+ with H_s behind the safety layer (evaluate's BOTH+-safe): its Dykstra loop
-    # runs inside the extensions under shard_map.
+    # BOTH+ with H_s behind the safety layer and perturbations (evaluate's BOTH+-safe-perturb): its Dykstra
+    # loop runs inside the extensions under shard_map.
     # Each case compiles only the kernels it is about (one per device count and search mode): BOTH+
     # never re-packs (tests/test_sharding.py re-packs over devices), and BOTH searches ahead from its
     # first step (NONE covers the step-by-step scan over the default capacity's tiles, sharded).
@@ -46,7 +46,8 @@ def main(path: str) -> None:
              ("BOTH", 3200, PlannerConfig(), (heads.load_steer(), heads.load_distance()), generate_maps(8, 0.2, 3, 0)[::2],
               dict(ahead_min_prefix=0))]
     for variant, iterations, config, (s, h), instances, engine in cases:
-        b = bind_variant(variant, config, s, h)
+        # BOTH+ unguided (guided, these maps end at the first rollout), with the layer and perturbations.
+        b = bind_variant(variant, config, s, h, **({"guidance": False} if variant == "BOTH+" else {}))
         for d in (1, 2):
             cached = []
             res = plan_instances(instances, b.config, max_iterations=iterations, progress=False,

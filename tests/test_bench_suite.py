@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from experiments.bench_suite import junit_summary, suite_markdown, suite_modules_markdown
+from experiments.bench.suite import junit_summary, suite_markdown, suite_modules_markdown
 
 REPORT = """<?xml version="1.0" encoding="utf-8"?>
 <testsuites><testsuite name="pytest" errors="0" failures="1" skipped="1" tests="5">

@@ -5,7 +5,7 @@ import pytest
 
 from ldh_jax.generate import generate_maps
 
-from experiments.bench_guided import synthetic_states
+from experiments.bench.guided import synthetic_states
 
 
 def test_synthetic_states_are_valid_joint_states():
@@ -25,7 +25,7 @@ def test_synthetic_states_are_valid_joint_states():
 def test_guided_markdown_and_ratios_from_a_json(tmp_path):
     import json
 
-    from experiments.bench_report import guided_ratios, markdown_guided
+    from experiments.bench.report import guided_ratios, markdown_guided
 
     def row(variant, n, live, path, rate, near):
         # The median call's rate is the row's; the mean over all calls is kept beside it.
@@ -55,7 +55,7 @@ def test_guided_markdown_and_ratios_from_a_json(tmp_path):
 
 
 def test_ompl_comparison_names_the_rows_below_the_peer():
-    from experiments.bench_report import ompl_comparison
+    from experiments.bench.report import ompl_comparison
 
     rows = [{"variant": v, "N": 4, "live": live, "B": b, "path": p, "iterations_per_s": r, "mean_iterations_per_s": r}
             for v, live, b, p, r in [("NONE", 1000, 1, "ahead", 9000.0), ("BOTH", 30000, 1, "ahead", 3000.0),
@@ -71,7 +71,7 @@ def test_ompl_comparison_names_the_rows_below_the_peer():
 def test_repeated_runs_ratios_side_by_side(tmp_path):
     import json
 
-    from experiments.bench_report import markdown_ratios
+    from experiments.bench.report import markdown_ratios
 
     (tmp_path / "b_run2.json").write_text(json.dumps({"guided_ratios": {"A_over_old": 5.014, "B_1k_over_30k": 1.8}}))
     (tmp_path / "a_run1.json").write_text(json.dumps({"guided_ratios": {"B_1k_over_30k": 2.391}}))
@@ -88,7 +88,7 @@ def test_repeated_runs_ratios_side_by_side(tmp_path):
 def test_plain_markdown_from_a_json(tmp_path):
     import json
 
-    from experiments.bench_report import markdown_plain
+    from experiments.bench.report import markdown_plain
 
     rows = [{"B": 1, "N": 4, "step_ms": 0.02, "expansions_per_s": 50000.0, "nodes_per_s": 30000.0, "speedup_vs_B1": 1.0},
             {"B": 16, "N": 4, "step_ms": 0.3, "expansions_per_s": 53333.0, "nodes_per_s": 25000.0, "speedup_vs_B1": 1.07}]
@@ -111,7 +111,7 @@ def test_plain_markdown_from_a_json(tmp_path):
 
 
 def test_compile_markdown_sets_the_earlier_code_beside_and_refuses_other_trees():
-    from experiments.bench_compile import compile_markdown
+    from experiments.bench.compile import compile_markdown
 
     row = dict(N=4, variant="NONE", maps=3, iterations=48000, solved=0, max_nodes=10814, kernels=2, compile_s=13.6,
                wall_s=15.0, ms_per_iteration=0.021)

@@ -57,14 +57,14 @@ def parser_of(module: str, monkeypatch) -> argparse.ArgumentParser:
 
 # Commands that never show a progress bar (fast ones, one batched call, or tables printed row by row).
 NO_BAR = {"ldh_jax.validate", "ldh_jax.merge", "ldh_jax.generate", "experiments.claims", "experiments.heads_report",
-          "experiments.bench_sharding", "experiments.bench_throughput", "experiments.bench_first_plan",
-          "experiments.bench_main_job", "experiments.bench_suite", "experiments.probe_extend", "experiments.baselines.ompl", "train.rollout"}
+          "experiments.bench.sharding", "experiments.bench.throughput", "experiments.bench.first_plan",
+          "experiments.bench.main_job", "experiments.bench.suite", "experiments.baselines.ompl", "train.rollout"}
 
 
 def test_the_walk_finds_the_documented_commands():
     found = entry_points()
     for module in ("ldh_jax.plan", "ldh_jax.generate", "ldh_jax.validate", "experiments.evaluate", "train.steer",
-                   "train.distance", "experiments.bench_compile", "experiments.bench_main_job"):
+                   "train.distance", "experiments.bench.compile", "experiments.bench.main_job"):
         assert module in found
     assert len(found) >= 25
 

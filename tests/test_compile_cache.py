@@ -34,7 +34,8 @@ def test_the_setting_the_environment_and_the_default_in_that_order(monkeypatch, 
 def _plan(maps: str, out: str, *extra: str, env: dict) -> list[dict]:
     # One map per batch at a small capacity: the same shapes every run (two maps in a batch
     # re-pack to one when either finishes first, which depends on the chunk timing).
-    cmd = [sys.executable, "-m", "ldh_jax.plan", maps, "--capacity", "256", "--max-iterations", "300", "--seed", "1",
+    cmd = [sys.executable, "-m", "ldh_jax.plan", maps, "--variant", "NONE", "--capacity", "256", "--max-iterations", "300",
+           "--seed", "1",
            "--time-limit", "0", "--batch", "1", "--out", out, "--no-progress", *extra]
     done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]

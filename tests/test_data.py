@@ -51,7 +51,7 @@ def test_data_bad_input_exit_2(tmp_path, capsys):
         assert len(err.splitlines()) == 1 and err.startswith("error:")
     assert data.main(TINY + ["--workers", "0", "--maps", "1", "--out", out]) == 0
     assert data.main(TINY + ["--workers", "0", "--seed", "1", "--out", out]) == 2  # other settings, same folder
-    assert "other settings" in capsys.readouterr().err
+    assert "seed=0, not 1" in capsys.readouterr().err  # the refusal names the setting
 
 
 def test_free_placement_data_come_from_the_free_maps_and_keep_their_folder(tmp_path, capsys):

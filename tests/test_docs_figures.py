@@ -111,14 +111,14 @@ def test_the_readme_names_every_entry_point():
 def test_the_readmes_first_plan_is_the_command_its_measurement_timed():
     import json
 
-    from experiments import bench_first_plan
+    from experiments.bench import first_plan as bench_first_plan
 
     with open(os.path.join(ROOT, "README.md"), encoding="utf-8") as fh:
         readme = fh.read()
     assert bench_first_plan.COMMAND.replace("DIR", "runs/first_plan") + "\n" in readme
     with open(os.path.join(ROOT, "docs", "results", "first_plan", "timing.json")) as fh:
         timing = json.load(fh)
-    assert timing["command"] == bench_first_plan.COMMAND, "rerun python -m experiments.bench_first_plan"
+    assert timing["command"] == bench_first_plan.COMMAND, "rerun python -m experiments.bench.first_plan"
     first = timing["runs"]["first"]
     assert first["solved"] and first["wall_s"] < 60, "the README promises a first plan within a minute"
 
@@ -126,13 +126,13 @@ def test_the_readmes_first_plan_is_the_command_its_measurement_timed():
 def test_the_readmes_test_command_is_the_one_its_measurement_timed():
     import json
 
-    from experiments import bench_suite
+    from experiments.bench import suite as bench_suite
 
     with open(os.path.join(ROOT, "README.md"), encoding="utf-8") as fh:
         readme = fh.read()
     assert "```bash\n" + bench_suite.COMMAND + "\n```" in readme
     with open(os.path.join(ROOT, "docs", "results", "bench", "suite.json")) as fh:
         timing = json.load(fh)
-    assert timing["command"] == bench_suite.COMMAND, "rerun python -m experiments.bench_suite"
+    assert timing["command"] == bench_suite.COMMAND, "rerun python -m experiments.bench.suite"
     assert timing["failed"] == 0 and timing["exit_status"] == 0
     assert timing["total_s"] <= 600, "the suite is to take at most ten minutes from a clean clone (issue 29)"

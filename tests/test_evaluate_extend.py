@@ -23,7 +23,13 @@ def test_variant_names_parse_and_bad_ones_are_refused():
     guided = evaluate.variant_binding("BOTH+-safe-guided", 1024, load_default_heads)
     assert guided.config.guidance is not None and guided.config.extend_goal_steps == 800
     assert evaluate.variant_binding("BOTH+-safe", 1024, load_default_heads).config.guidance is None
-    for bad in ("BOTH++", "BOTH-L10", "POLICY-analytic", "BOTH+-fast", "NONE-x", "BOTH-guided", "POLICY-truncate"):
+    assert evaluate.parse_variant("POLICY-analytic-safe-guided") == ("POLICY", ("analytic", "safe", "guided"), {})
+    pd = evaluate.variant_binding("BOTH+-analytic-safe-guided-perturb", 1024, load_default_heads)
+    from ldh_jax.learned.safety import behind_layer
+
+    assert behind_layer(pd.steer_fn) and pd.config.perturb  # -analytic keeps -safe: PD behind the same layer
+    for bad in ("BOTH++", "BOTH-L10", "POLICY-perturb", "BOTH+-fast", "NONE-x", "BOTH-guided", "POLICY-truncate",
+                "BOTH-perturb"):
         with pytest.raises(evaluate.InputError, match="unknown variant"):
             evaluate.parse_variant(bad)
     b = evaluate.variant_binding("BOTH+-L10", 1024, load_default_heads)
@@ -52,7 +58,7 @@ def test_policy_cells_run_beside_the_planner_on_the_same_maps(tmp_path):
 
 
 def test_extension_benchmark_table_is_rendered_from_its_rows():
-    from experiments.bench_extend import extend_markdown
+    from experiments.bench.extend import extend_markdown
 
     row = dict(N=16, variant="BOTH+-safe", maps=4, solved=3, iterations=100, nodes=2000, map_seconds=2.0,
                ms_per_iteration=20.0, nodes_per_iteration=20.0, solved_per_map_second=1.5, seconds_per_map=4.0)

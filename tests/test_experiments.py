@@ -181,18 +181,29 @@ def test_protocols_set_the_papers_design_and_explicit_flags_override_them():
     assert cpu.seed == cfg.seed == EVAL_SEED  # evaluations default to maps no training set drew
     assert evaluate.PROTOCOLS["cpu"]["maps"] >= 25
     cfg = evaluate.EvalConfig(**{**cfg.__dict__, "baselines": ("ompl-rrt", "ompl-sst")})
-    four = evaluate.cells_of(cfg, 4)
-    # The trivial control rides along, and so do the project's BOTH+ and the policy alone (a closed-loop cell).
-    joint = ([("joint", v) for v in evaluate.VARIANTS + ("BOTH-analytic", "BOTH+-safe", "BOTH+-safe-guided")]
-             + [("rollout", "POLICY-safe"), ("rollout", "POLICY-safe-guided")])
-    assert four == joint + [("sequential", "NONE"), ("sequential", "BOTH"),
-                                                                 ("ompl", "ompl-rrt"), ("ompl", "ompl-sst")]
-    assert evaluate.cells_of(cfg, 16) == joint
+    four = evaluate.cells_of(cfg, evaluate.MapSet(4, 0.1))
+    # The trivial control rides along, and so do the project's BOTH+ and the policy alone (closed-loop cells),
+    # each beside the PD controller in the heads' slot (-analytic).
+    joint = ([("joint", v) for v in evaluate.VARIANTS + ("BOTH-analytic",)] + [("rollout", "POLICY-safe")]
+             + [("joint", "BOTH+-safe-guided-perturb"), ("joint", "BOTH+-analytic-safe-guided-perturb")]
+             + [("rollout", "POLICY-safe-guided"), ("rollout", "POLICY-analytic-safe-guided")])
+    assert sorted(four) == sorted(joint + [("sequential", "NONE"), ("sequential", "BOTH"), ("ompl", "ompl-rrt"),
+                                           ("ompl", "ompl-sst")])
+    assert sorted(evaluate.cells_of(cfg, evaluate.MapSet(16, 0.1))) == sorted(joint)
     plain, _ = evaluate.parse_args(["--robots", "2", "--baselines"])  # no protocol: the main job's defaults
     assert (plain.robots, plain.densities, plain.maps, plain.time_limit, plain.sequential) == ((2,), (0.1,), 3, 3.0, ())
-    assert evaluate.cells_of(plain, 2) == [("joint", "NONE"), ("joint", "BOTH"), ("joint", "BOTH-analytic"),
-                                           ("joint", "BOTH+-safe-guided"), ("rollout", "POLICY-safe"),
-                                           ("rollout", "POLICY-safe-guided")]
+    assert evaluate.cells_of(plain, evaluate.MapSet(2, 0.1)) == [
+        ("joint", "NONE"), ("joint", "BOTH"), ("joint", "BOTH-analytic"), ("joint", "BOTH+-safe-guided-perturb"),
+        ("joint", "BOTH+-analytic-safe-guided-perturb"), ("rollout", "POLICY-safe-guided"),
+        ("rollout", "POLICY-analytic-safe-guided")]
+    # The CPU protocol's crowds (64 robots on 8 m maps, 128 on 16 m maps) and random-box maps with db-CBS's robot
+    # run the project's cells beside their controls.
+    names = {spec.name: spec for spec in cpu.map_sets()}
+    for name in ("n64_d10", "n64_d20", "n64_d10_free", "n64_d20_free", "n128_d10_w16", "n128_d20_w16"):
+        cells = evaluate.cells_of(cpu, names[name])
+        assert ("joint", "BOTH+-safe-guided-perturb") in cells and ("joint", "BOTH+-analytic-safe-guided-perturb") in cells
+    assert names["n64_d10"].maps in (None, 25) and names["n128_d10_w16"].maps >= 10
+    assert names["n8_b10_free"].robot_type == "double_integrator_0" and names["n16_b10_w10_free"].size == 10.0
 
 
 def test_evaluate_refuses_a_folder_made_under_the_batch_clock(tmp_path):

@@ -13,13 +13,16 @@ R = 0.125
 D_SAFE = 2 * R + 0.06
 
 
-def make_instance(starts, goals, boxes=(), size=(8.0, 8.0)):
+def make_instance(starts, goals, boxes=(), size=(8.0, 8.0), robot="double_integrator"):
+    from ldh_jax.instances.robots import ROBOT_TYPES
+
+    rt = ROBOT_TYPES[robot]
     n = len(starts)
     lo = np.array([b[0] for b in boxes], float).reshape(-1, 2)
     hi = np.array([b[1] for b in boxes], float).reshape(-1, 2)
     rest = lambda ps: np.array([[x, y, 0.0, 0.0] for x, y in ps])  # noqa: E731
-    return Instance(np.zeros(2), np.asarray(size, float), lo, hi, rest(starts), rest(goals),
-                    ("double_integrator",) * n, np.full(n, R), np.full(n, 0.5), np.full(n, 0.5), name="hand")
+    return Instance(np.zeros(2), np.asarray(size, float), lo, hi, rest(starts), rest(goals), (robot,) * n,
+                    np.full(n, rt.radius), np.full(n, rt.max_velocity), np.full(n, rt.max_acceleration), name="hand")
 
 
 def corridor_instance():
@@ -121,10 +124,20 @@ def test_expert_drops_unreachable_goal_with_reason():
     assert not res.kept and res.reason == "unreachable" and res.solution is None
 
 
-def test_expert_drops_starts_closer_than_conflict_distance():
-    # 0.28 m apart: valid discs, but closer than d_safe, so the discrete model cannot start.
-    res = solve_expert(make_instance([(1.0, 1.0), (1.28, 1.0)], [(5.0, 5.0), (6.0, 6.0)]))
-    assert not res.kept and res.reason == "starts_closer_than_d_safe"
+def test_expert_keeps_starts_closer_than_its_conflict_distance():
+    # 0.28 m apart: valid discs (0.25 m), closer than the default d_safe (0.31 m): the expert shrinks its own margin.
+    inst = make_instance([(1.0, 1.0), (1.28, 1.0)], [(5.0, 5.0), (6.0, 6.0)])
+    res = solve_expert(inst)
+    assert res.kept, res.reason
+    assert validate(inst, res.solution).valid
+
+
+def test_expert_keeps_db_cbs_robots_placed_close_together():
+    # db-CBS's robot (0.15 m): goals 0.31 m apart, discs 1 cm apart.
+    inst = make_instance([(1.0, 1.0), (1.0, 3.0)], [(4.0, 2.0), (4.31, 2.0)], robot="double_integrator_0")
+    res = solve_expert(inst)
+    assert res.kept, res.reason
+    assert validate(inst, res.solution).valid
 
 
 def test_expert_time_stretch_retry_recovers_from_too_short_steps():

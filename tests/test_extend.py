@@ -134,10 +134,11 @@ def test_insert_segment_stops_at_the_capacity():
     assert int(tree.count) == 8 and int(valid.sum()) == 7
 
 
-def _plan(maps, variant, heads, safety=True, **kw):
+def _plan(maps, variant, heads, safety=True, guidance=False, perturb=True, **kw):
+    """BOTH+ as ``plan --variant BOTH+ --guidance off`` binds it (the layer and perturbations on), by default."""
     steer, dist = heads
-    steer = with_safety(steer) if safety else steer
-    b = bind_variant(variant, CONFIG.replace(**kw.pop("config", {})), steer, dist)
+    b = bind_variant(variant, CONFIG.replace(**kw.pop("config", {})), steer, dist, safety=safety, guidance=guidance,
+                     perturb=perturb)
     return plan_instances(maps, b.config, PlanOptions(seed=0, progress=False, **kw), steer_fn=b.steer_fn,
                           distance_fn=b.distance_fn)
 
@@ -164,15 +165,46 @@ def test_both_plus_results_do_not_depend_on_batch_or_nearest_search(both_plus, m
         assert tree_digest(a.tree) == tree_digest(b.tree)
 
 
-def test_truncation_ablation_plans_validate(maps, heads):
-    res = _plan(maps[:1], "BOTH+", heads, max_iterations=100, config=dict(truncate=True))
-    r = res[0]
-    assert r.iterations == 100 or r.success
-    if r.success:
-        assert validate(maps[0], r.solution).valid
-    # A truncated edge is shorter than dt_min nowhere and longer than dt_max nowhere.
-    d = np.asarray(r.tree.durations)[1:]
-    assert np.all((d >= 0.1 - 1e-6) & (d <= 0.75 + 1e-6))
+def test_truncation_keeps_the_valid_prefixes_of_rejected_edges(maps):
+    """Plain RRT on a 20% map, with and without truncation, the same seed and iteration budget: the
+    truncated tree holds edges that were cut (so it holds more nodes), each still a valid edge."""
+    def plan(truncate):
+        b = bind_variant("NONE", CONFIG.replace(truncate=truncate))
+        return plan_instances(maps[:1], b.config, PlanOptions(seed=0, progress=False, max_iterations=400))[0]
+
+    whole, cut = plan(False), plan(True)
+    assert cut.nodes > whole.nodes, (whole.nodes, cut.nodes)  # rejected edges kept as prefixes
+    # An edge is the drawn Δt of its iteration, or, truncated, a grid fraction j/8 of it: the truncated tree
+    # holds such fractions, the whole one none.
+    from ldh_jax.core.seeding import map_key
+    from ldh_jax.planner.extend import TRUNCATE_GRID
+    from ldh_jax.planner.rrt import planning_problem
+    from ldh_jax.planner.sampling import iteration_draws
+
+    problem = to_problem(maps[0])
+    config = bind_variant("NONE", CONFIG).config
+    key = map_key(0, maps[0].name)
+    drawn = np.asarray(jax.vmap(lambda i: iteration_draws(key, i, planning_problem(problem), config,
+                                                          (False, False))[3]["dt"])(jnp.arange(400)))
+    fractions = (drawn[:, None] * np.arange(1, TRUNCATE_GRID)[None] / TRUNCATE_GRID).ravel()
+
+    def cut_edges(tree):
+        d = np.asarray(tree.durations)[1:]
+        exact = np.isclose(d[:, None], drawn[None], rtol=0, atol=1e-7).any(axis=1)
+        part = np.isclose(d[:, None], fractions[None], rtol=0, atol=1e-7).any(axis=1)
+        return int(np.sum(part & ~exact)), int(np.sum(exact))
+
+    assert cut_edges(whole.tree)[0] == 0 and cut_edges(whole.tree)[1] == whole.nodes - 1
+    assert cut_edges(cut.tree)[0] >= 1, cut_edges(cut.tree)
+    tree = cut.tree
+    d = np.asarray(tree.durations)[1:]
+    assert np.all((d >= 0.1 - 1e-6) & (d <= 0.75 + 1e-6))  # never shorter than dt_min
+    # Every edge of the truncated tree, parent to node, is valid under the exact check.
+    parents = np.asarray(tree.parents)[1:]
+    x0, u = np.asarray(tree.states)[parents], np.asarray(tree.controls)[1:]
+    x1, ok = jax.vmap(lambda a, b, c: edge_check(a, b, c, problem))(jnp.asarray(x0), jnp.asarray(u), jnp.asarray(d))
+    assert bool(np.all(ok))
+    np.testing.assert_allclose(np.asarray(x1), np.asarray(tree.states)[1:], atol=1e-5)
 
 
 def test_plan_cli_runs_both_plus_behind_the_layer_by_default(both_plus, maps, tmp_path):

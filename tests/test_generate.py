@@ -96,3 +96,82 @@ def test_free_maps_load_back_with_their_meta_and_robots_may_share_a_cell(tmp_pat
         cells = [tuple(c) for c in np.floor(inst.starts[:, :2]).astype(int)]
         shared += len(cells) - len(set(cells))
     assert shared > 0
+
+
+def _reachable_disc_paths(inst) -> bool:
+    """Every robot's start and goal lie in one component of the 5 cm grid of points its disc clears."""
+    from scipy import ndimage
+
+    size = float(inst.workspace_max[0])
+    g = int(round(size / 0.05))
+    c = (np.arange(g) + 0.5) * (size / g)
+    pts = np.stack(np.meshgrid(c, c, indexing="ij"), -1).reshape(-1, 2)
+    r = float(inst.radius.max())
+    ok = np.all((pts >= r) & (pts <= size - r), axis=-1)
+    for lo, hi in zip(inst.box_lo, inst.box_hi):
+        ok &= np.linalg.norm(np.maximum(np.maximum(lo - pts, pts - hi), 0), axis=-1) >= r
+    labels, _ = ndimage.label(ok.reshape(g, g))
+    cell = lambda p: labels[min(int(p[0] / size * g), g - 1), min(int(p[1] / size * g), g - 1)]  # noqa: E731
+    return all(cell(s) == cell(t) != 0 for s, t in zip(inst.starts[:, :2], inst.goals[:, :2]))
+
+
+def test_64_robots_fit_the_paper_maps_on_half_cells_and_128_on_16_m_maps():
+    for n, d, size in ((64, 0.1, None), (64, 0.2, None), (128, 0.1, 16), (128, 0.2, 16)):
+        for placement in ("cells", "free"):
+            for inst in generate_maps(n, d, 2, seed=5, placement=placement, size=size):
+                load_back = inst  # the loader's own checks run in save/load below
+                assert inst.num_robots == n and inst.workspace_max[0] == (size or 8)
+                assert inst.num_obstacles == round(d * (size or 8) ** 2)
+                if placement == "cells":
+                    pitch = 0.5 if size is None else 1.0  # 64 robots need more places than 58 or 51 free cells
+                    frac = np.mod(inst.starts[:, :2] / pitch, 1.0)
+                    np.testing.assert_allclose(frac, 0.5, atol=1e-9)
+                assert _reachable_disc_paths(load_back)
+    assert generate_maps(128, 0.1, 1, seed=5, size=16)[0].name.startswith("n128_d10_w16_s5_")
+
+
+def test_random_box_maps_like_db_cbs(tmp_path):
+    for n, size, placement in ((2, 5.0, "cells"), (8, 5.0, "free"), (16, 10.0, "free")):
+        maps = generate_maps(n, 0.1, 3, seed=9, robot_type="double_integrator_0", placement=placement,
+                             obstacles="boxes", size=size)
+        for inst in maps:
+            sides = inst.box_hi - inst.box_lo
+            assert np.all(sides >= 0.1)
+            covered = np.prod(sides, axis=1).sum() / size**2
+            assert 0.1 <= covered < 0.1 + np.prod(sides, axis=1).max() / size**2 + 1e-9  # filled up to the density
+            for a in range(inst.num_obstacles):  # boxes do not overlap
+                for b in range(a):
+                    assert not (np.all(inst.box_lo[a] < inst.box_hi[b]) and np.all(inst.box_lo[b] < inst.box_hi[a]))
+            assert _reachable_disc_paths(inst)
+            assert inst.meta["obstacles"] == "boxes" and inst.meta["size"] == size
+            np.testing.assert_allclose(inst.radius, 0.15)
+            save_path = tmp_path / f"{inst.name}.yaml"
+            from ldh_jax.instances.problem import save_instance
+
+            save_instance(inst, save_path)
+            back = load_instance(save_path)  # start/goal checks of the loader
+            np.testing.assert_allclose(back.goals, inst.goals)
+        assert maps[0].name.startswith(f"n{n}_b10_") and (size == 5.0) == ("_w" not in maps[0].name)
+
+
+def test_mixed_teams_take_their_types_cyclically_and_keep_their_own_gaps():
+    types = ("double_integrator", "double_integrator_0")
+    for inst in generate_maps(9, 0.1, 3, seed=2, robot_type=types, placement="free", obstacles="boxes"):
+        assert inst.robot_types == tuple(types[i % 2] for i in range(9))
+        np.testing.assert_allclose(inst.radius, [0.125 if i % 2 == 0 else 0.15 for i in range(9)])
+        for pts in (inst.starts[:, :2], inst.goals[:, :2]):
+            d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) - inst.radius[:, None] - inst.radius[None]
+            assert (d + np.eye(9) * 10).min() >= 0.15 - 1e-9
+
+
+def test_cli_writes_box_maps_and_refuses_a_fractional_cell_size(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "ldh_jax.generate", "--robots", "4", "--obstacles", "boxes", "--size",
+                        "6", "--count", "2", "--robot-type", "double_integrator_0", "--out", str(tmp_path)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    files = sorted(tmp_path.glob("*.yaml"))
+    assert [f.name for f in files] == ["n4_b10_w6_s0_0000.yaml", "n4_b10_w6_s0_0001.yaml"]
+    assert load_instance(files[0]).workspace_max.tolist() == [6.0, 6.0]
+    r = subprocess.run([sys.executable, "-m", "ldh_jax.generate", "--size", "7.5", "--out", str(tmp_path)],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "--size" in r.stderr

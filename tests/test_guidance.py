@@ -14,7 +14,7 @@ from ldh_jax.learned.safety import SafetyConfig, with_safety
 from ldh_jax.planner import PlannerConfig, analytic_heuristics, bind_variant, pd_steer, plan_instances
 from planner_cases import make_instance
 
-CFG = GuidanceConfig()  # 80 cells on the 6 m side: 0.075 m; waypoints 10 cells ahead
+CFG = GuidanceConfig()  # 60 cells of 0.1 m on the 6 m side; waypoints 10 cells ahead
 
 
 def wall_instance():
@@ -25,7 +25,7 @@ def wall_instance():
 def test_fields_are_path_lengths_around_the_boxes():
     inst = wall_instance()
     field, h = map_fields(to_problem(inst), CFG)
-    assert field.shape == (1, 80, 80) and h == pytest.approx(0.075)
+    assert field.shape == (1, 60, 60) and h == pytest.approx(0.1)
     f = field[0]
     cell = lambda x, y: f[int(round(x / h, 6)), int(round(y / h, 6))]  # noqa: E731
     src = np.array(np.unravel_index(np.argmin(f), f.shape))
@@ -69,7 +69,7 @@ def test_guided_both_plus_solves_the_wall_at_its_first_iteration_and_validates()
     config = PlannerConfig(capacity=2048)  # the shapes of the command line's run below
     out = {}
     for name, g in (("plain", None), ("guided", CFG)):
-        b = bind_variant("BOTH+", config.replace(guidance=g), with_safety(steer), dist)
+        b = bind_variant("BOTH+", config.replace(guidance=g), steer, dist, guidance=g is not None)
         (out[name],) = plan_instances([inst], b.config, seed=0, max_iterations=1, progress=False,
                                       steer_fn=b.steer_fn, distance_fn=b.distance_fn)
     assert not out["plain"].success
@@ -80,8 +80,8 @@ def test_guided_both_plus_solves_the_wall_at_its_first_iteration_and_validates()
 def test_guidance_needs_policy_extensions_and_a_sane_grid():
     with pytest.raises(ValueError, match="needs extend_steps"):
         PlannerConfig(guidance=CFG).check()
-    with pytest.raises(ValueError, match="cells >= 2"):
-        GuidanceConfig(cells=1)
+    with pytest.raises(ValueError, match="cell > 0"):
+        GuidanceConfig(cell=0.0)
 
 
 def test_plan_cli_guides_both_plus_by_default_and_refuses_guidance_without_extensions(tmp_path):
@@ -106,3 +106,29 @@ def test_plan_cli_guides_both_plus_by_default_and_refuses_guidance_without_exten
     del settings["guidance"]
     (old / "settings.json").write_text(json.dumps(settings))
     assert plan.main([*args, "--variant", "NONE", "--out", str(old)]) == 0
+
+
+def test_a_maps_guidance_fields_are_charged_to_its_own_time(monkeypatch):
+    """The fields are host work for the map they belong to: made slow on purpose, they show in map_seconds and
+    count against the map's time limit (which they here spend before its first iteration)."""
+    import time
+
+    from ldh_jax.learned import guidance
+
+    slow = 1.5
+    real = guidance.map_fields
+
+    def slow_fields(problem, cfg):
+        time.sleep(slow)
+        return real(problem, cfg)
+
+    monkeypatch.setattr(guidance, "map_fields", slow_fields)
+    inst = wall_instance()
+    steer, dist = analytic_heuristics()
+    b = bind_variant("BOTH+", PlannerConfig(capacity=2048), steer, dist)
+    (res,) = plan_instances([inst], b.config, seed=0, max_iterations=1, progress=False, steer_fn=b.steer_fn,
+                            distance_fn=b.distance_fn)
+    assert res.success and res.map_seconds >= slow
+    (cut,) = plan_instances([inst], b.config, seed=0, time_limit=1.0, progress=False, steer_fn=b.steer_fn,
+                            distance_fn=b.distance_fn)
+    assert not cut.success and cut.iterations == 0 and cut.reason == "timeout" and cut.map_seconds >= slow

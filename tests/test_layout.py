@@ -123,3 +123,34 @@ def test_every_flat_module_of_ldh_jax_is_a_command():
     flat = sorted(m for m in modules() if m.count(".") == 1 and m.startswith("ldh_jax.")
                   and not os.path.isdir(os.path.join(ROOT, *m.split("."))))
     assert flat == sorted(COMMANDS)
+
+
+# Modules of experiments/ that are no command: the tables' and the benchmarks' shared helpers.
+EXPERIMENT_HELPERS = {"experiments", "experiments.report", "experiments.tables", "experiments.baselines",
+                      "experiments.bench", "experiments.bench.report", "experiments.bench.cold_warm",
+                      "experiments.bench.extend", "experiments.bench.guided"}
+
+
+def _is_command(path: str) -> bool:
+    import re
+
+    with open(path) as fh:
+        text = fh.read()
+    return bool(re.search(r'^if __name__ == "__main__":', text, re.M) and re.search(r"^def main\(", text, re.M))
+
+
+def test_experiments_hold_commands_and_named_helpers_and_the_timing_scripts_live_in_bench():
+    mods = {m: p for m, p in modules().items() if m == "experiments" or m.startswith("experiments.")}
+    orphans = sorted(m for m, p in mods.items() if not _is_command(p) and m not in EXPERIMENT_HELPERS)
+    assert orphans == [], f"neither a command nor a named helper: {orphans}"
+    timing = sorted(m for m in mods if ("bench" in m.split(".")[-1] or m.endswith("cold_warm"))
+                    and not m.startswith("experiments.bench"))
+    assert timing == [], f"timing scripts outside experiments/bench/: {timing}"
+
+
+def test_every_command_a_user_runs_is_in_the_readme():
+    with open(os.path.join(ROOT, "README.md")) as fh:
+        readme = fh.read()
+    commands = sorted(m for m, p in modules().items() if _is_command(p) and not m.startswith("tests"))
+    missing = [m for m in commands if f"python -m {m}" not in readme]
+    assert missing == [], f"commands the README does not list: {missing}"

@@ -41,7 +41,8 @@ def test_plan_writes_validated_solutions_results_and_summary(easy_file, tmp_path
 
 def test_unsolved_maps_still_exit_zero(tmp_path, capsys):
     out = tmp_path / "out"
-    assert main([SWAP2, "--capacity", "256", "--max-iterations", "3", "--out", str(out), "--no-progress"]) == 0
+    assert main([SWAP2, "--variant", "NONE", "--capacity", "256", "--max-iterations", "3", "--out", str(out),
+                 "--no-progress"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["solved"] == 0 and summary["unsolved"] == 1
     assert not os.listdir(out / "solutions")
@@ -67,7 +68,9 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, easy_file, capsys):
     assert "repeats" in _bad(tmp_path, capsys, easy_file, easy_file)
     assert "--batch" in _bad(tmp_path, capsys, easy_file, "--batch", "0")
     (tmp_path / "empty").mkdir()
-    assert "no .yaml" in _bad(tmp_path, capsys, str(tmp_path / "empty"))
+    assert "no instance files" in _bad(tmp_path, capsys, str(tmp_path / "empty"))
+    # A capacity below the longest policy extension of the default BOTH+: one line naming the flag.
+    assert "--capacity" in _bad(tmp_path, capsys, easy_file, "--capacity", "256")
     (tmp_path / "afile").write_text("")
     assert "--out" in _bad(tmp_path, capsys, easy_file, "--out", str(tmp_path / "afile"))
     assert "exceeds" in _bad(tmp_path, capsys, easy_file, "--memory-limit-gb", "1e-6")
@@ -101,16 +104,12 @@ def test_ctrl_c_keeps_every_finished_map_and_a_rerun_resumes(tmp_path, capsys):
     for inst in easy + [hard]:
         save_instance(inst, maps / f"{inst.name}.yaml")
     out = tmp_path / "out"
-    args = [str(maps), "--capacity", "2048", "--max-iterations", "100000", "--time-limit", "0", "--seed", "3",
-            "--out", str(out), "--no-progress"]
-    # A shell's background job inherits SIGINT ignored, and so would the child: handled here
-    # while it starts, SIGINT reaches the child's Python with its default handler.
-    outer = signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
-        proc = subprocess.Popen([sys.executable, "-m", "ldh_jax.plan", *args], stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
-    finally:
-        signal.signal(signal.SIGINT, outer)
+    args = [str(maps), "--variant", "NONE", "--capacity", "2048", "--max-iterations", "100000", "--time-limit", "0",
+            "--seed", "3", "--out", str(out), "--no-progress"]
+    # SIGINT reaches the child's Python with its default handler, also where the suite was started
+    # with it ignored (tests/conftest.py's _sigint_default hands each test Python's handler).
+    proc = subprocess.Popen([sys.executable, "-m", "ldh_jax.plan", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline and proc.poll() is None:
         if (out / "results.csv").exists() and len(list(csv.DictReader(open(out / "results.csv")))) == 3:
@@ -157,13 +156,9 @@ def test_ctrl_c_during_a_compilation_exits_130_and_keeps_the_finished_maps(tmp_p
     save_instance(hard, maps / f"{hard.name}.yaml")
     out = tmp_path / "out"
     env = {**os.environ, "JAX_LOG_COMPILES": "1", "LDH_JAX_COMPILE_CACHE": str(tmp_path / "cold")}
-    cmd = [sys.executable, "-m", "ldh_jax.plan", str(maps), "--capacity", "2048", "--max-iterations", "100000",
-           "--time-limit", "0", "--seed", "3", "--out", str(out), "--no-progress"]
-    outer = signal.signal(signal.SIGINT, signal.default_int_handler)  # see the test above
-    try:
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    finally:
-        signal.signal(signal.SIGINT, outer)
+    cmd = [sys.executable, "-m", "ldh_jax.plan", str(maps), "--variant", "NONE", "--capacity", "2048",
+           "--max-iterations", "100000", "--time-limit", "0", "--seed", "3", "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # see above
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True)
     reader.start()

@@ -240,8 +240,10 @@ def test_a_plan_with_loaded_heads_compiles_its_kernel_once():
     from ldh_jax.learned.checkpoints import load_distance, load_steer
     from ldh_jax.planner import run_chunk
 
-    # BOTH+ (policy extensions): its trees also carry which nodes' goal rollouts they hold.
-    b = bind_variant("BOTH+", PlannerConfig(capacity=832), load_steer(None), load_distance(None))
+    # BOTH+ (bare policy extensions: guided, this map ends at the first rollout): its trees also carry which
+    # nodes' goal rollouts they hold.
+    b = bind_variant("BOTH+", PlannerConfig(capacity=832), load_steer(None), load_distance(None), safety=False,
+                     guidance=False, perturb=False)
     before = run_chunk._cache_size()
     (res,) = plan_instances(generate_maps(8, 0.2, 6, 1)[3:4], b.config, steer_fn=b.steer_fn, distance_fn=b.distance_fn,
                             seed=0, max_iterations=192, progress=False)

@@ -5,7 +5,7 @@ import time
 import jax
 import jax.numpy as jnp
 
-from ldh_jax.planner import timing
+from ldh_jax.core import timing
 
 
 def test_nested_and_overlapping_spans_count_once(monkeypatch):

@@ -16,7 +16,8 @@ from ldh_jax.learned.checkpoints import load_head, pretrained_dir
 from ldh_jax.planner.heuristics import pd_steer
 from ldh_jax.learned.policy import RolloutConfig
 from ldh_jax.learned.safety import SafetyConfig
-from train.rollout import EVAL_SEED, rollout_instances
+from ldh_jax.generate import EVAL_SEED
+from ldh_jax.learned.policy import rollout_instances
 
 MAPS = 16
 # Measured with the shipped head (steer_big) on these 16 maps: 15 with the safety layer, 14

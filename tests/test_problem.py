@@ -1,4 +1,5 @@
 import pathlib
+import re
 import subprocess
 import sys
 
@@ -128,3 +129,47 @@ def test_stack_pads_obstacles():
     assert jax.tree.leaves(to_problem(a))[0].dtype == np.float32
     with pytest.raises(ValueError, match="one robot count"):
         stack_problems([a, load_instance(EXAMPLES / "swap2_double_integrator.yaml")])
+
+
+def test_a_mixed_team_takes_each_types_own_parameters_and_new_types(tmp_path):
+    import yaml
+
+    from ldh_jax.instances.problem import load_instance, save_instance
+
+    doc = {
+        "environment": {"min": [0, 0], "max": [5, 5], "obstacles": []},
+        "parameters": {"max_velocity": 0.8,  # every robot's, unless its type says otherwise
+                       "double_integrator_0": {"robot_radius": 0.2},
+                       "small": {"robot_radius": 0.1, "max_velocity": 1.0, "max_acceleration": 1.5}},
+        "robots": [{"type": "double_integrator", "start": [1, 1, 0, 0], "goal": [4, 4, 0, 0]},
+                   {"type": "double_integrator_0", "start": [1, 4, 0, 0], "goal": [4, 1, 0, 0]},
+                   {"type": "small", "start": [2.5, 2.5, 0, 0], "goal": [2.5, 4.0, 0, 0]}],
+    }
+    path = tmp_path / "mixed.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    inst = load_instance(path)
+    np.testing.assert_allclose(inst.radius, [0.125, 0.2, 0.1])
+    np.testing.assert_allclose(inst.max_velocity, [0.8, 0.8, 1.0])
+    np.testing.assert_allclose(inst.max_acceleration, [0.5, 2.0, 1.5])
+    save_instance(inst, tmp_path / "again.yaml")
+    back = load_instance(tmp_path / "again.yaml")
+    np.testing.assert_allclose(back.radius, inst.radius)
+    np.testing.assert_allclose(back.max_acceleration, inst.max_acceleration)
+
+
+@pytest.mark.parametrize("params,field", [
+    ({"small": {"robot_radius": 0.1}}, "parameters.small"),  # a new type needs all three
+    ({"double_integrator": {"size": 0.1}}, "parameters.double_integrator.size"),
+    ({"double_integrator": {"robot_radius": -0.1}}, "parameters.double_integrator.robot_radius"),
+])
+def test_bad_type_parameters_name_their_field(tmp_path, params, field):
+    import yaml
+
+    from ldh_jax.instances.problem import load_instance
+
+    doc = {"environment": {"min": [0, 0], "max": [5, 5]}, "parameters": params,
+           "robots": [{"type": "double_integrator", "start": [1, 1, 0, 0], "goal": [4, 4, 0, 0]}]}
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(InputError, match=re.escape(field)):
+        load_instance(path)

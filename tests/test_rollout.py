@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 
+import os
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -132,7 +134,17 @@ def test_rollout_cli_defaults_to_the_shipped_head(tmp_path):
     save_instance(inst, tmp_path / "m.yaml")
     assert rollout_cli.main([str(tmp_path / "m.yaml"), "--out", str(tmp_path / "out"), "--max-steps", "50"]) == 0
     row = read_results(tmp_path / "out" / "results.csv")[0]
-    assert validate(inst, load_solution(tmp_path / "out" / row["solution"])).valid
+    sol = load_solution(tmp_path / "out" / row["solution"])
+    assert validate(inst, sol).valid
+    from ldh_jax.learned.checkpoints import load_head, pretrained_dir
+    from ldh_jax.learned.safety import SafetyConfig
+
+    # The head that ran is the shipped one: the file names it, and its trajectory is the shipped head's.
+    shipped = load_head(pretrained_dir("steer"), "steer")
+    assert os.path.realpath(sol.meta["steer"]) == os.path.realpath(shipped.path)
+    ref = rollout(shipped.fn, to_problem(inst), RolloutConfig(max_steps=50, safety=SafetyConfig()))
+    got = np.stack([np.asarray(t.states) for t in sol.robots], axis=1)  # [K + 1, N, 4]
+    np.testing.assert_allclose(got, np.asarray(ref.states)[:len(got)], atol=1e-5)
 
 
 @pytest.mark.parametrize("safety", ["on", "off"])

@@ -16,10 +16,14 @@ from ldh_jax.learned.safety import SafetyConfig, constraints, safe_action, with_
 K = 3
 
 
-def _obs(velocity, obstacles=(), neighbors=()):
-    """One robot's observation with the given boxes [(c - p, h)] and neighbours [x^j - x^i]."""
-    def pad(rows):
-        a = np.zeros((K, 4), np.float32)
+PAPER = (0.125, 0.5, 0.5)  # the paper's robot: radius, v_max, a_max
+
+
+def _obs(velocity, obstacles=(), neighbors=(), robot=PAPER, others=None):
+    """One robot's observation with the given boxes [(c - p, h)] and neighbours [x^j - x^i]; ``robot`` its own
+    (radius, v_max, a_max), ``others`` each neighbour's (default: the same robot)."""
+    def pad(rows, width=4):
+        a = np.zeros((K, width), np.float32)
         m = np.zeros(K, bool)
         for k, r in enumerate(rows):
             a[k], m[k] = r, True
@@ -27,7 +31,9 @@ def _obs(velocity, obstacles=(), neighbors=()):
 
     o, om = pad(obstacles)
     n, nm = pad(neighbors)
-    return Observation(jnp.zeros(4), n, nm, o, om, jnp.asarray(velocity, jnp.float32))
+    params, _ = pad(others if others is not None else [robot] * len(neighbors), 3)
+    return Observation(jnp.zeros(4), n, nm, o, om, jnp.asarray(velocity, jnp.float32), jnp.asarray(robot, jnp.float32),
+                       params)
 
 
 def test_nothing_near_leaves_the_action_alone():
@@ -55,6 +61,39 @@ def test_neighbours_share_the_braking():
     b = safe_action(_obs([-0.3, 0.0], neighbors=[[-0.6, 0.0, 0.6, 0.0]]), jnp.asarray([-0.2, 0.0]))
     assert float(a[0]) < 0.0
     np.testing.assert_allclose(a, -b, atol=1e-5)
+
+
+def test_each_robot_keeps_its_own_clearance_and_takes_its_share_of_the_braking():
+    # Head-on at 0.3 m/s each, 0.9 m apart: for two paper robots there is room to spare, for a 0.4 m
+    # neighbour (r_i + r_j = 0.525 m) the pair must brake now.
+    head_on = [[0.9, 0.0, -0.6, 0.0]]
+    u = jnp.asarray([0.2, 0.0])
+    small = safe_action(_obs([0.3, 0.0], neighbors=head_on), u)
+    big = safe_action(_obs([0.3, 0.0], neighbors=head_on, others=[(0.4, 0.5, 0.5)]), u)
+    np.testing.assert_allclose(small, u, atol=1e-6)
+    assert float(big[0]) < 0.0
+    # A neighbour that brakes three times as hard (a_max 1.5) leaves this robot a quarter of the change.
+    close = [[0.6, 0.0, -0.6, 0.0]]
+    even = safe_action(_obs([0.3, 0.0], neighbors=close), u)
+    strong = safe_action(_obs([0.3, 0.0], neighbors=close, others=[(0.125, 0.5, 1.5)]), u)
+    assert float(strong[0]) > float(even[0])  # it brakes less: the other robot takes more of it
+    # Its own a_max bounds the result: a db-CBS robot (2 m/s^2) is clipped at 2, not at the paper's 0.5.
+    fast = safe_action(_obs([0.0, 0.0], robot=(0.15, 0.5, 2.0)), jnp.asarray([3.0, 0.0]))
+    np.testing.assert_allclose(jnp.linalg.norm(fast), 2.0, atol=1e-5)
+
+
+def test_a_wall_is_a_line_seen_from_after_the_step():
+    # Sliding along a wall 0.16 m away (zero-size element at the closest point): the gap after the step is
+    # the same 0.16 m, not the larger distance to that point; moving toward the wall shrinks it.
+    wall = [[0.0, -0.16, 0.0, 0.0]]
+    normals, bounds = constraints(_obs([0.5, 0.0], [wall[0]]), SafetyConfig())
+    along = float(bounds[K])
+    _, toward = constraints(_obs([0.5, -0.2], [wall[0]]), SafetyConfig())
+    assert float(toward[K]) < along
+    # By hand: gap 0.16 - 0.125 - 0.03 = 0.005 m, A = 0.25, dt = 0.1: S = -A dt + sqrt((A dt)^2 + 2 A gap),
+    # nothing closing, so the bound is S / dt (a point at the wall's closest point would allow about 2 m/s^2).
+    speed = -0.025 + np.sqrt(0.025**2 + 2 * 0.25 * 0.005)
+    np.testing.assert_allclose(along, speed / 0.1, rtol=1e-4)
 
 
 def test_gradients_flow_through_the_layer():

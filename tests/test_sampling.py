@@ -15,6 +15,8 @@ import pytest
 
 from ldh_jax.planner import sampling
 
+import sampling_oracle
+
 KEYS = jax.random.split(jax.random.key(7), 6).reshape(2, 3)  # batch axes, as look_ahead's vmaps give them
 
 
@@ -51,7 +53,7 @@ def test_fold_in_is_jax_randoms_bit_for_bit_for_every_iteration_count():
     ref = jax.jit(jax.vmap(lambda i: jax.random.key_data(jax.random.fold_in(key, i))))(its)
     np.testing.assert_array_equal(np.asarray(mine), np.asarray(ref))
     # the iteration keys, the planner's composition of both
-    mine = jax.jit(jax.vmap(lambda i: jax.random.key_data(sampling.iteration_keys(key, i))))(its)
+    mine = jax.jit(jax.vmap(lambda i: jax.random.key_data(sampling_oracle.iteration_keys(key, i))))(its)
     ref = jax.jit(jax.vmap(lambda i: jax.random.key_data(jax.random.split(jax.random.fold_in(key, i), 5))))(its)
     np.testing.assert_array_equal(np.asarray(mine), np.asarray(ref))
 
@@ -79,8 +81,8 @@ def test_an_iterations_draws_in_five_chains_are_those_drawn_one_by_one(learned):
         return sampling.iteration_draws(k, i, problem, config, learned)
 
     def one_by_one(k, i):
-        ks = sampling.iteration_keys(k, i)
-        return (*sampling.sample_target(ks[0], problem, config), sampling.step_draws(ks, problem, config, learned))
+        ks = sampling_oracle.iteration_keys(k, i)
+        return (*sampling.sample_target(ks[0], problem, config), sampling_oracle.step_draws(ks, problem, config, learned))
 
     def vm(f):  # the maps' batch axes, and look_ahead's axis of iterations under one key
         return _twice(lambda k: jax.vmap(f, in_axes=(None, 0))(k, its))

@@ -166,7 +166,7 @@ def test_two_processes_plan_their_own_maps_and_merge_to_the_single_process_resul
         save_instance(inst, maps / f"{inst.name}.yaml")
     # The default capacity, and a 4-robot map that plain RRT does not solve in 3,000 iterations:
     # its tree passes the search-ahead threshold, the path users reach at real sizes.
-    args = [str(maps), "--max-iterations", "3000", "--no-progress"]
+    args = [str(maps), "--variant", "NONE", "--max-iterations", "3000", "--no-progress"]
     codes, logs = run_processes("ldh_jax.plan", args, tmp_path / "multi")
     assert codes == [0, 0], logs
     assert "process 1 of 2" in logs[1]

@@ -50,7 +50,8 @@ from ldh_jax.learned.checkpoints import load_head
 from ldh_jax.instances.problem import Instance
 from ldh_jax.learned.policy import RolloutConfig, add_outcomes, outcome_counts, rollout_in_batches
 from ldh_jax.learned.safety import SafetyConfig
-from train.data import (DataConfig, ShardSpec, aggregate, config_tag, guard_settings, list_shards, read_stats,
+from ldh_jax.core.settings import guard_settings
+from train.data import (DataConfig, ShardSpec, aggregate, config_tag, list_shards, read_stats,
                         report, write_expert_shards)
 
 def _dagger_data() -> DataConfig:
@@ -98,7 +99,8 @@ def policy_instances(policy, maps: list[Instance], cfg: DaggerConfig, rcfg: Roll
     rng = np.random.default_rng([seed, 29])
     out: list[Instance] = []
     counts = outcome_counts(len(maps))
-    for _, chunk, _, res in rollout_in_batches(policy, maps, rcfg, cfg.rollout_batch):
+    for part in rollout_in_batches(policy, maps, rcfg, cfg.rollout_batch):
+        chunk, res = part.maps, part.result
         states = np.asarray(res.states, np.float64)[: len(chunk)]
         steps = np.asarray(res.num_steps)[: len(chunk)]
         add_outcomes(counts, res, len(chunk))
@@ -130,7 +132,7 @@ def build_dagger(steer: str, out_dir: str, cfg: DaggerConfig, workers: int = 1, 
         cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, obs=head.obs_cfg))
     settings = _settings(cfg, _digest(head))
     defaults = _settings(DaggerConfig(), settings["steer_params_sha256"])
-    guard_settings(out_dir, settings, "DAgger data", defaults=defaults)
+    guard_settings(out_dir, settings, "DAgger data", older=defaults)
     shard_dir = os.path.join(out_dir, "shards")
     existing = {os.path.splitext(os.path.basename(p))[0]: p for p in list_shards(shard_dir)}
     rcfg = RolloutConfig(obs=head.obs_cfg, safety=SafetyConfig() if cfg.safety else None)

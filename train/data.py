@@ -36,12 +36,12 @@ from tqdm import tqdm
 from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.expert import ExpertConfig, solve_expert
 from ldh_jax.core.fileio import atomic_write_text
+from ldh_jax.core.settings import guard_settings
 from ldh_jax.generate import PLACEMENTS, generate_maps
 from ldh_jax.learned.observation import Observation, ObservationConfig, observe
 from ldh_jax.instances.problem import Instance, to_problem
 from train.shards import list_shards, write_shard
 
-SETTINGS_FILE = "settings.json"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -293,42 +293,8 @@ def _fixed(settings: dict) -> dict:
     return {k: v for k, v in settings.items() if k not in _EXTENDABLE}
 
 
-def _flat(settings: dict, prefix: str = "") -> dict:
-    """Nested settings as one level of dotted keys (data.placement), so a refusal names the field."""
-    out = {}
-    for k, v in settings.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[prefix + k] = v
-    return out
-
-
-def guard_settings(out_dir: str, settings: dict, what: str = "a dataset", fixed=lambda s: s,
-                   defaults: dict | None = None) -> None:
-    """A data folder holds one set of settings (``fixed`` picks those that may not change);
-    record them on first use, refuse a rerun with others (it would mix datasets).
-
-    A setting that a folder's file lacks (one added after the folder was made) takes its value
-    from ``defaults``, the settings of today's default config: a new field's default keeps the
-    behaviour the folder was made with (``placement``: cell centres).
-    """
-    path = os.path.join(out_dir, SETTINGS_FILE)
-    want = _flat(fixed(settings))
-    if os.path.exists(path):
-        with open(path) as fh:
-            have = {**_flat(fixed(defaults or {})), **_flat(fixed(json.load(fh)))}
-        if have != want:
-            diff = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
-            raise InputError(out_dir, SETTINGS_FILE, f"holds {what} made with other settings ({', '.join(diff)});"
-                             " use a new --out folder")
-    else:
-        os.makedirs(out_dir, exist_ok=True)
-        atomic_write_text(path, json.dumps(settings, indent=1))
-
-
 def check_settings(out_dir: str, cfg: DataConfig) -> None:
-    guard_settings(out_dir, _settings(cfg), "a dataset", _fixed, _settings(DataConfig()))
+    guard_settings(out_dir, _settings(cfg), "a dataset", fixed=_fixed, older=_settings(DataConfig()))
 
 
 def _drop_overlaps(spec: ShardSpec, existing: dict) -> None:

@@ -94,7 +94,8 @@ def rollout_points(policy, maps, cfg: RolloutConfig, batch: int = 128):
     stride = max(1, int(round(SAMPLE_PERIOD / cfg.dt)))
     obs_parts, tgt_parts, id_parts = [], [], []
     counts = {**outcome_counts(len(maps)), "robot_runs": 0, "robots_arrived": 0}
-    for start, chunk, probs, res in rollout_in_batches(policy, maps, cfg, batch):
+    for part in rollout_in_batches(policy, maps, cfg, batch):
+        start, chunk, probs, res = part.first, part.maps, part.problems, part.result
         obs, ctg, keep = _label(res.states, res.controls, res.num_steps, cfg.obs, cfg.dt, stride, probs)
         add_outcomes(counts, res, len(chunk))
         rows = np.asarray(keep)[: len(chunk)]  # [b, J+N, N]

@@ -22,7 +22,8 @@ from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.core.fileio import deferred_interrupt
 from ldh_jax.expert import ExpertConfig, ExpertResult, solve_expert
 from ldh_jax.instances.problem import Instance, load_instance
-from ldh_jax.instances.results import guard_settings, read_results, write_results
+from ldh_jax.core.settings import guard_settings
+from ldh_jax.instances.results import read_results, write_results
 from ldh_jax.instances.solution import save_solution
 
 

@@ -12,48 +12,20 @@ import argparse
 import itertools
 import os
 import sys
-import time
-from collections import defaultdict
 from typing import Sequence
 
-import jax
 import numpy as np
 
 from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.generate import EVAL_SEED, generate_maps
 from ldh_jax.learned.checkpoints import load_head, pretrained_dir
-from ldh_jax.instances.problem import Instance, load_instance, stack_problems
+from ldh_jax.instances.problem import load_instance
 from ldh_jax.instances.results import write_results
-from ldh_jax.learned.policy import REASONS, RolloutConfig, RolloutResult, make_rollout_fn
+from ldh_jax.learned.policy import REASONS, RolloutConfig, RolloutResult, rollout_instances
 from ldh_jax.learned.safety import SafetyConfig
 from ldh_jax.instances.solution import Solution, save_solution
 
 EVAL_CONFIGS = ((4, 0.1), (4, 0.2), (8, 0.1), (8, 0.2))
-
-
-def rollout_instances(policy, instances: Sequence[Instance], cfg: RolloutConfig, batch: int = 64):
-    """Roll out instances (any robot counts), batched per robot count.
-
-    Returns one (RolloutResult as numpy, seconds of its batch) per instance, in order.
-    """
-    by_n = defaultdict(list)
-    for k, inst in enumerate(instances):
-        by_n[inst.num_robots].append(k)
-    fn = make_rollout_fn(policy, cfg)
-    out: list = [None] * len(instances)
-    for _, idx in sorted(by_n.items()):
-        for start in range(0, len(idx), batch):
-            chunk = idx[start:start + batch]
-            # Pad the batch to a fixed size and obstacles to a fixed count: one compile per N.
-            insts = [instances[k] for k in chunk]
-            insts += [insts[-1]] * (min(batch, len(idx)) - len(insts))
-            cap = max(1, max(i.num_obstacles for i in instances))
-            t0 = time.perf_counter()
-            res = jax.device_get(fn(stack_problems(insts, cap)))
-            seconds = time.perf_counter() - t0
-            for j, k in enumerate(chunk):
-                out[k] = (jax.tree.map(lambda a: a[j], res), seconds)
-    return out
 
 
 def to_solution(res: RolloutResult, cfg: RolloutConfig, meta: dict) -> Solution:
@@ -119,8 +91,8 @@ def main(argv=None) -> int:
     ap.add_argument("--max-steps", type=int, default=RolloutConfig.max_steps, help="steps before a rollout times out")
     ap.add_argument("--seed", type=int, default=0, help="recorded in results.csv (rollouts are deterministic)")
     ap.add_argument("--safety", default="on", choices=("on", "off"),
-                    help="the safety layer between the head and the robots (ldh_jax.learned.safety), as experiments.closed_loop "
-                         "runs it (default on: it solves more held-out maps at every team size measured)")
+                    help="the safety layer between the head and the robots (ldh_jax.learned.safety), as "
+                         "experiments.closed_loop runs it (default on)")
     args = ap.parse_args(argv)
     if args.dt <= 0 or args.max_steps < 1:
         raise InputError(None, "--dt/--max-steps", "must be positive")

@@ -69,14 +69,3 @@ def goal_distance_sq(x: jnp.ndarray, goal: jnp.ndarray) -> jnp.ndarray:
 def in_goal(x: jnp.ndarray, problem: Problem) -> jnp.ndarray:
     """Joint goal set: sum_i ||x^i - g^i||^2 <= goal_threshold."""
     return jnp.sum(goal_distance_sq(x, problem.goal)) <= problem.goal_threshold
-
-
-def state_valid(x: jnp.ndarray, problem: Problem, margin: float = 0.0) -> jnp.ndarray:
-    """A single joint state x [N, 4] is valid: speeds within bounds, discs clear."""
-    p = x[:, :2]
-    obstacle, pair, wall = geometry.segment_clearances(
-        p, p, problem.radius, problem.box_lo, problem.box_hi, problem.box_mask,
-        problem.workspace_min, problem.workspace_max,
-    )
-    vel_ok = jnp.all(jnp.linalg.norm(x[:, 2:], axis=-1) <= problem.max_velocity * (1 + BOUND_RTOL))
-    return vel_ok & (jnp.min(obstacle) >= margin) & (jnp.min(pair) >= margin) & (jnp.min(wall) >= margin)

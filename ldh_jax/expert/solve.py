@@ -72,18 +72,34 @@ def _segments(rm, paths: list[list[int]], settle: int) -> tuple[np.ndarray, np.n
     return pos[:, :-1], pos[:, 1:]
 
 
+def conflict_distance(instance: Instance, config: ExpertConfig) -> float:
+    """The roadmap's conflict distance d_safe: ``2 r_max + conflict_gap``, shrunk where starts or goals lie
+    closer (robots placed that close would conflict from their first step), down to just over ``2 r_max``.
+
+    The discs of a valid instance are apart, so the expert takes every one; the refinement keeps each pair
+    ``r_i + r_j`` apart with the room that remains (less of it for robots placed close together).
+    """
+    two_r = 2 * float(np.max(instance.radius))
+    d_safe = two_r + config.conflict_gap
+    n = instance.num_robots
+    if n > 1:
+        for states in (instance.starts, instance.goals):
+            gap = np.linalg.norm(states[:, None, :2] - states[None, :, :2], axis=-1) + np.eye(n) * 1e9
+            d_safe = min(d_safe, float(np.min(gap)) - MIN_CONFLICT_ROOM)
+    return max(d_safe, two_r + MIN_CONFLICT_ROOM)
+
+
+MIN_CONFLICT_ROOM = 1e-3  # d_safe stays this far above 2 r_max, and this far below the closest start or goal pair [m]
+
+
 def solve_expert(instance: Instance, config: ExpertConfig = ExpertConfig()) -> ExpertResult:
     """Plan, refine and validate one instance. Never raises on a hard map: it drops it."""
     t0 = time.perf_counter()
-    d_safe = 2 * float(np.max(instance.radius)) + config.conflict_gap
+    d_safe = conflict_distance(instance, config)
 
     def dropped(reason, retries=0, cbs_s=0.0, steps=0):
         return ExpertResult(DROPPED, reason, retries, None, time.perf_counter() - t0, cbs_s, steps)
 
-    for kind, states in (("starts", instance.starts), ("goals", instance.goals)):
-        gap = np.linalg.norm(states[:, None, :2] - states[None, :, :2], axis=-1) + np.eye(instance.num_robots) * 1e9
-        if np.min(gap) < d_safe:
-            return dropped(f"{kind}_closer_than_d_safe")
     try:
         rm = build_roadmap(instance, config.spacing, config.node_margin, d_safe)
     except ValueError:

@@ -126,10 +126,15 @@ def instance_from_dict(data: Any, source: str = "<dict>", name: str | None = Non
     params = {} if params is None else params  # an empty list, 0 or "" is malformed, not "none given"
     if not isinstance(params, dict):
         raise InputError(source, "parameters", "expected a mapping")
-    for key in params:
-        if key not in PARAMETER_KEYS:
-            raise InputError(source, f"parameters.{key}", f"unknown parameter (known: {', '.join(PARAMETER_KEYS)})")
-    over = {k: _positive(v, source, f"parameters.{k}") for k, v in params.items()}
+    over, per_type = {}, {}
+    for key, value in params.items():
+        if isinstance(value, dict):  # a robot type's own parameters (a new type, or a known one changed)
+            per_type[str(key)] = _type_parameters(str(key), value, source)
+        elif key not in PARAMETER_KEYS:
+            raise InputError(source, f"parameters.{key}", f"unknown parameter (known: {', '.join(PARAMETER_KEYS)}, "
+                                                          "or a robot type's mapping of them)")
+        else:
+            over[key] = _positive(value, source, f"parameters.{key}")
 
     robots = _field(data, "robots", source, "")
     if not isinstance(robots, list) or len(robots) == 0:
@@ -140,15 +145,18 @@ def instance_from_dict(data: Any, source: str = "<dict>", name: str | None = Non
     for i, r in enumerate(robots):
         f = f"robots[{i}]"
         rtype = _field(r, "type", source, f)
-        if not isinstance(rtype, str) or rtype not in ROBOT_TYPES:
-            raise InputError(source, f + ".type", f"unknown robot type {reprlib.repr(rtype)} (known: {', '.join(ROBOT_TYPES)})")
-        rt = ROBOT_TYPES[rtype]
+        if not isinstance(rtype, str) or (rtype not in ROBOT_TYPES and rtype not in per_type):
+            known = ", ".join(list(ROBOT_TYPES) + [t for t in per_type if t not in ROBOT_TYPES])
+            raise InputError(source, f + ".type", f"unknown robot type {reprlib.repr(rtype)} (known: {known}; a new "
+                                                  "type is defined under parameters)")
         starts.append(_vector(_field(r, "start", source, f), 4, source, f + ".start"))
         goals.append(_vector(_field(r, "goal", source, f), 4, source, f + ".goal"))
         types.append(rtype)
-        radius.append(over.get("robot_radius", rt.radius))
-        vmax.append(over.get("max_velocity", rt.max_velocity))
-        amax.append(over.get("max_acceleration", rt.max_acceleration))
+        # The type's own parameters, then the file's for every robot, then the type's defaults.
+        own, rt = per_type.get(rtype, {}), ROBOT_TYPES.get(rtype)
+        for out, key, attr in ((radius, "robot_radius", "radius"), (vmax, "max_velocity", "max_velocity"),
+                               (amax, "max_acceleration", "max_acceleration")):
+            out.append(own.get(key, over.get(key, getattr(rt, attr, None))))
 
     inst = Instance(
         workspace_min=wmin,
@@ -163,11 +171,28 @@ def instance_from_dict(data: Any, source: str = "<dict>", name: str | None = Non
         max_acceleration=np.asarray(amax),
         goal_radius=over.get("goal_radius", DEFAULT_GOAL_RADIUS),
         name=name or "instance",
-        parameters=dict(over),
+        parameters={**over, **per_type},
         meta=_meta(data.get("meta"), source),
     )
     check_endpoints(inst, source)
     return inst
+
+
+ROBOT_KEYS = ("robot_radius", "max_velocity", "max_acceleration")  # what a robot type's block may set
+
+
+def _type_parameters(name: str, block: dict, source: str) -> dict:
+    """``parameters.<type>``: a robot type's radius and bounds (all three for a type ldh_jax does not know)."""
+    f = f"parameters.{name}"
+    for key in block:
+        if key not in ROBOT_KEYS:
+            raise InputError(source, f"{f}.{key}", f"unknown robot parameter (known: {', '.join(ROBOT_KEYS)})")
+    vals = {k: _positive(v, source, f"{f}.{k}") for k, v in block.items()}
+    if name not in ROBOT_TYPES and set(vals) != set(ROBOT_KEYS):
+        missing = ", ".join(k for k in ROBOT_KEYS if k not in vals)
+        raise InputError(source, f, f"a robot type ldh_jax does not know needs {', '.join(ROBOT_KEYS)} (missing: "
+                                    f"{missing})")
+    return vals
 
 
 def _meta(value: Any, source: str) -> dict:
@@ -246,7 +271,8 @@ def instance_to_dict(inst: Instance) -> dict:
         ],
     }
     if inst.parameters:
-        out["parameters"] = {k: float(v) for k, v in inst.parameters.items()}
+        out["parameters"] = {k: {kk: float(vv) for kk, vv in v.items()} if isinstance(v, dict) else float(v)
+                             for k, v in inst.parameters.items()}
     if inst.meta:
         out["meta"] = dict(inst.meta)
     return out

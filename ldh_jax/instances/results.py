@@ -7,12 +7,10 @@ through :func:`write_results`, which replaces the file atomically.
 from __future__ import annotations
 
 import csv
-import json
 import os
 from typing import Iterable, Mapping
 
-from ldh_jax.core.errors import InputError
-from ldh_jax.core.fileio import atomic_write_csv, atomic_write_text
+from ldh_jax.core.fileio import atomic_write_csv
 
 RESULT_FIELDS = (
     "map",  # instance name (file stem)
@@ -30,6 +28,8 @@ RESULT_FIELDS = (
     "cost",  # sum_i sum_k ||u_k^i||^2 dt_k
     "makespan",  # seconds
     "solution",  # path of the solution file, relative to the output directory
+    "solution_iteration",  # the iteration (1, 2, ...) whose expansion reached the goal; empty when unsolved
+    "first_rollout",  # how the first rollout from the start ended (solved, collision, timeout); empty without one
 )
 
 
@@ -50,21 +50,3 @@ def _fmt(v):
     if isinstance(v, float):
         return f"{v:.6g}"
     return v
-
-
-def guard_settings(out: str | os.PathLike, settings: Mapping, what: str = "rows", older: Mapping = {}) -> None:
-    """Record the settings that decide what a folder's results hold in ``out/settings.json``
-    on first use; raise :class:`InputError` on a rerun that changes one (it would mix results).
-
-    ``older``: the value a setting had before it was recorded, for folders written before it existed."""
-    path = os.path.join(out, "settings.json")
-    if not os.path.exists(path):
-        atomic_write_text(path, json.dumps(dict(settings), indent=1) + "\n")
-        return
-    with open(path) as fh:
-        theirs = json.load(fh)
-    theirs = {**older, **theirs}
-    for k, v in settings.items():
-        if theirs.get(k) != v:
-            raise InputError(path, k, f"this folder holds {what} made with {k}={theirs.get(k)!r}, not {v!r}; "
-                                      f"use another --out")

@@ -275,6 +275,33 @@ def export_head(workdir: str | os.PathLike, out_dir: str | os.PathLike, info: di
     return save_head(out_dir, head.params, head.model_cfg, head.obs_cfg, merged)
 
 
+def outside_training(instances, heads, tol: float = 1e-9) -> list[str]:
+    """One line per robot parameter that some robot of ``instances`` has outside the range a head was trained on,
+    naming the first such robot and the heads; ``heads``: {name: head}, each a HeadFn (or a wrapper of one: its
+    ``steer_fn``; analytic heads have no range). Empty where every robot lies inside.
+    """
+    from ldh_jax.learned.models import ROBOT_PARAMETERS
+
+    cfgs = {name: getattr(getattr(fn, "steer_fn", fn), "model_cfg", None) for name, fn in heads.items()}
+    cfgs = {name: cfg for name, cfg in cfgs.items() if cfg is not None}
+    lines = []
+    for k, param in enumerate(ROBOT_PARAMETERS):
+        line = next((_outside_line(inst, i, param, value, out) for inst in instances
+                     for i, value in enumerate(np.asarray(getattr(inst, param), float))
+                     for out in [[(n, c.robot_ranges[k]) for n, c in cfgs.items()
+                                  if not c.robot_ranges[k][0] - tol <= value <= c.robot_ranges[k][1] + tol]] if out),
+                    None)
+        if line:
+            lines.append(line)
+    return lines
+
+
+def _outside_line(inst, i: int, param: str, value: float, out) -> str:
+    ranges = ", ".join(f"{n} head [{lo:g}, {hi:g}]" for n, (lo, hi) in out)
+    return (f"warning: {inst.name}: robot {i} ({inst.robot_types[i]}) has {param} {value:g}, outside the trained "
+            f"range ({ranges}); planning on, every edge still checked exactly")
+
+
 def load_steer(path: str | os.PathLike | None = None, obs_cfg: ObservationConfig | None = None) -> SteerFn:
     return load_head(path or pretrained_dir("steer"), "steer", obs_cfg).fn
 

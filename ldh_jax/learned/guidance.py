@@ -6,10 +6,11 @@ closed loop; on 20% maps this, not robots blocking each other, is most of what t
 fails on). With guidance the head's goal input is a *waypoint* instead of the goal:
 
 * **Fields** (host, once per map): for each robot, the cost-to-go to its goal over a grid
-  of ``cells`` × ``cells`` square cells covering the workspace, 8-connected, through the
+  of square cells of ``cell`` metres covering the workspace, 8-connected, through the
   cells whose centres clear every box and wall by the robot's radius (Dijkstra,
-  :func:`scipy.sparse.csgraph.dijkstra`). It ignores the other robots: each robot's field is
-  its own, so the guidance is as decentralized as the head.
+  :func:`scipy.sparse.csgraph.dijkstra`). It ignores the other robots, so each robot's field is
+  its own; but it is built from every box on the map, far beyond the head's sensing radius:
+  the guidance gives each robot global knowledge of the map (not of the other robots).
 * **Waypoints** (in the jitted step): from the robot's cell, ``lookahead`` steps of steepest
   descent on its field; the waypoint is that cell's centre, at rest. Within ``lookahead``
   cells of path from its goal, or off the grid's free cells, the robot steers toward its
@@ -22,6 +23,8 @@ and every exact check are the same. The paper's variants do not use it.
 from __future__ import annotations
 
 import dataclasses
+import math
+import time
 
 import jax
 import jax.numpy as jnp
@@ -34,12 +37,18 @@ _OFFSETS = np.array([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)], np.int32) 
 
 @dataclasses.dataclass(frozen=True)
 class GuidanceConfig:
-    cells: int = 80  # grid cells per side over the workspace's longer side (0.1 m on the 8 m maps)
-    lookahead: int = 10  # descent steps from the robot's cell to its waypoint (1 m on the 8 m maps)
+    cell: float = 0.1  # grid cell side [m] (the workspace's longer side in whole cells: 80 on the 8 m maps)
+    lookahead: int = 10  # descent steps from the robot's cell to its waypoint (1 m at 0.1 m cells)
+    max_cells: int = 400  # at most this many cells per side (a coarser grid on workspaces over 40 m)
 
     def __post_init__(self):
-        if self.cells < 2 or self.lookahead < 1:
-            raise ValueError(f"guidance needs cells >= 2 and lookahead >= 1, got {self.cells}, {self.lookahead}")
+        if not self.cell > 0 or self.lookahead < 1 or self.max_cells < 2:
+            raise ValueError(f"guidance needs cell > 0, lookahead >= 1 and max_cells >= 2, got {self.cell}, "
+                             f"{self.lookahead}, {self.max_cells}")
+
+    def cells(self, side: float) -> int:
+        """Grid cells per side over a workspace whose longer side is ``side`` metres."""
+        return int(min(self.max_cells, max(2, math.ceil(side / self.cell - 1e-9))))
 
 
 def _free_cells(centres: np.ndarray, lo, hi, box_lo, box_hi, radius: float) -> np.ndarray:
@@ -72,7 +81,7 @@ def map_fields(problem: Problem, cfg: GuidanceConfig) -> tuple[np.ndarray, float
     from scipy.sparse.csgraph import dijkstra
 
     lo, hi = np.asarray(problem.workspace_min, np.float64), np.asarray(problem.workspace_max, np.float64)
-    g = cfg.cells
+    g = cfg.cells(float(np.max(hi - lo)))
     h = float(np.max(hi - lo)) / g
     c = lo + (np.arange(g) + 0.5)[:, None] * h  # [G, 2]: centres along each axis
     centres = np.stack(np.meshgrid(c[:, 0], c[:, 1], indexing="ij"), -1).reshape(-1, 2)
@@ -80,29 +89,38 @@ def map_fields(problem: Problem, cfg: GuidanceConfig) -> tuple[np.ndarray, float
     box_lo, box_hi = np.asarray(problem.box_lo)[mask], np.asarray(problem.box_hi)[mask]
     goals, radii = np.asarray(problem.goal), np.asarray(problem.radius)
     out = np.full((goals.shape[0], g, g), np.inf, np.float32)
-    graphs: dict = {}
-    for i, (goal, r) in enumerate(zip(goals, radii)):
-        key = float(r)
-        if key not in graphs:
-            free = _free_cells(centres, lo, hi, box_lo, box_hi, key)
-            graphs[key] = (free, _graph(free, g, h))
-        free, graph = graphs[key]
+    for r in np.unique(radii):  # one graph per radius; all of its robots' searches in one call
+        robots = np.flatnonzero(radii == r)
+        free = _free_cells(centres, lo, hi, box_lo, box_hi, float(r))
         if not free.any():
             continue
-        # The goal's cell, or the free cell nearest the goal where that one is not free.
-        d = np.linalg.norm(centres - goal[:2], axis=-1)
-        src = int(np.argmin(np.where(free, d, np.inf)))
-        dist = dijkstra(graph, indices=src) + d[src]
-        out[i] = np.where(free, dist, np.inf).reshape(g, g)
+        graph = _graph(free, g, h)
+        # Each goal's cell, or the free cell nearest the goal where that one is not free.
+        d = np.linalg.norm(centres[None] - goals[robots, None, :2], axis=-1)  # [R, G*G]
+        src = np.argmin(np.where(free[None], d, np.inf), axis=1)
+        dist = dijkstra(graph, indices=src) + d[np.arange(len(robots)), src][:, None]
+        out[robots] = np.where(free[None], dist, np.inf).reshape(len(robots), g, g)
     return out, h
 
 
 def with_fields(problems: Problem, cfg: GuidanceConfig) -> Problem:
     """Batched ``problems`` [B, ...] with their guidance fields ``guide`` [B, N, G, G] and ``guide_cell`` [B]."""
+    return timed_fields(problems, cfg)[0]
+
+
+def timed_fields(problems: Problem, cfg: GuidanceConfig) -> tuple[Problem, np.ndarray]:
+    """:func:`with_fields` and the seconds each map's fields took [B] (host work: a map's time charges them)."""
     host = jax.device_get(problems)
     b = host.start.shape[0]
-    fields, cells = zip(*(map_fields(jax.tree.map(lambda a: a[k], host), cfg) for k in range(b)))
-    return problems.replace(guide=np.stack(fields), guide_cell=np.asarray(cells, np.float32))  # host arrays: placed with the rest
+    fields, cells, seconds = [], [], np.zeros(b)
+    for k in range(b):
+        t0 = time.perf_counter()
+        f, h = map_fields(jax.tree.map(lambda a: a[k], host), cfg)
+        seconds[k] = time.perf_counter() - t0
+        fields.append(f)
+        cells.append(h)
+    # Host arrays: placed with the rest.
+    return problems.replace(guide=np.stack(fields), guide_cell=np.asarray(cells, np.float32)), seconds
 
 
 def _cell(p: jax.Array, problem: Problem) -> jax.Array:

@@ -34,6 +34,7 @@ from flax import nnx
 from ldh_jax.learned.observation import ELEMENT_DIM, Observation, ObservationConfig
 
 KINDS = ("steer", "distance")
+ROBOT_PARAMETERS = ("radius", "max_velocity", "max_acceleration")  # ModelConfig.robot_ranges' order
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,6 +50,9 @@ class ModelConfig:
     position_scale: float = 3.0  # [m], r_sense
     velocity_scale: float = 0.5  # [m/s], v_max
     distance_scale: float = 1.0  # distance output unit (cost-to-go in m^2/s^3)
+    # The robots the head was trained on: (low, high) of radius [m], v_max [m/s], a_max [m/s^2]. Heads saved before
+    # this field were trained on the paper's robot alone, which is the default.
+    robot_ranges: tuple = ((0.125, 0.125), (0.5, 0.5), (0.5, 0.5))
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -82,6 +86,8 @@ class ModelConfig:
         for k in ("phi_hidden", "rho_hidden", "psi_hidden"):
             if k in d:
                 d[k] = tuple(d[k])
+        if "robot_ranges" in d:
+            d["robot_ranges"] = tuple(tuple(float(x) for x in r) for r in d["robot_ranges"])
         return cls(**d)
 
 

@@ -13,6 +13,10 @@ For robot i at joint state x (and a per-robot "goal", which in the planner is x_
 * ``velocity``: the robot's own velocity v^i. In the planner the goal part is x_rand, whose
   velocity is random, so the goal part alone does not tell a head how fast the robot moves;
   the safety layer (:mod:`ldh_jax.learned.safety`) needs it for its braking distances.
+* ``robot`` and ``neighbor_robot``: the robot's own (radius, v_max, a_max) and each observed
+  neighbour's, from the problem (every robot its own, so mixed teams are seen as they are).
+  The safety layer reads them for its clearances and braking; heads read them only where
+  their :class:`ldh_jax.learned.models.ModelConfig` says so (``robot_features``).
 
 Sets are padded to ``max_neighbors``/``max_obstacles``, nearest first, with boolean masks.
 Everything is pure JAX: jit- and vmap-able over robots and maps.
@@ -21,6 +25,7 @@ Everything is pure JAX: jit- and vmap-able over robots and maps.
 from __future__ import annotations
 
 import dataclasses
+from typing import Optional
 
 import jax
 import jax.numpy as jnp
@@ -30,6 +35,7 @@ from ldh_jax.exact.dynamics import clip_norm
 from ldh_jax.instances.problem import Problem
 
 ELEMENT_DIM = 4  # every set element and the goal part are [dx, dy, dvx, dvy]
+ROBOT_DIM = 3  # a robot's own parameters: [radius, v_max, a_max]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,10 +56,15 @@ class Observation:
     obstacles: jnp.ndarray  # [max_obstacles, 4]: box centre - p^i, half-size [m]
     obstacle_mask: jnp.ndarray  # [max_obstacles] bool
     velocity: jnp.ndarray  # [2] own velocity [m/s]
+    # Robot parameters, None in data written before they were observed (train.shards reads them so).
+    robot: Optional[jnp.ndarray] = None  # [3] own radius [m], v_max [m/s], a_max [m/s^2]
+    neighbor_robot: Optional[jnp.ndarray] = None  # [max_neighbors, 3] each neighbour's, zeros where padded
 
 
 def _nearest(rel: jnp.ndarray, dist: jnp.ndarray, valid: jnp.ndarray, k: int):
-    """Pick the k nearest valid rows of rel [M, 4] by dist [M]; pad when M < k."""
+    """Pick the k nearest valid rows of rel [M, 4] by dist [M]; pad when M < k.
+
+    Returns (rows [k, 4], mask [k], indices [k] into the M rows; padded slots index row 0)."""
     m = rel.shape[0]
     if m < k:
         rel = jnp.concatenate([rel, jnp.zeros((k - m, rel.shape[1]), rel.dtype)])
@@ -62,7 +73,12 @@ def _nearest(rel: jnp.ndarray, dist: jnp.ndarray, valid: jnp.ndarray, k: int):
     key = jnp.where(valid, dist, jnp.inf)
     _, idx = jax.lax.top_k(-key, k)
     mask = valid[idx]
-    return jnp.where(mask[:, None], rel[idx], 0.0), mask
+    return jnp.where(mask[:, None], rel[idx], 0.0), mask, jnp.where(mask, idx, 0)
+
+
+def robot_parameters(problem: Problem) -> jnp.ndarray:
+    """Every robot's (radius, v_max, a_max): [N, 3]."""
+    return jnp.stack([problem.radius, problem.max_velocity, problem.max_acceleration], axis=-1)
 
 
 def goal_part(xi: jnp.ndarray, gi: jnp.ndarray, cfg: ObservationConfig) -> jnp.ndarray:
@@ -86,7 +102,7 @@ def observe_robot(i, x, goal, problem: Problem, cfg: ObservationConfig) -> Obser
     rel = x - xi  # [N, 4]
     d = jnp.linalg.norm(rel[:, :2], axis=-1)
     near = (d <= cfg.r_sense) & (jnp.arange(n) != i)
-    neighbors, nmask = _nearest(rel, d, near, cfg.max_neighbors)
+    neighbors, nmask, nidx = _nearest(rel, d, near, cfg.max_neighbors)
 
     closest = jnp.clip(pi, problem.box_lo, problem.box_hi)  # [M, 2]
     centre = 0.5 * (problem.box_lo + problem.box_hi)
@@ -104,8 +120,10 @@ def observe_robot(i, x, goal, problem: Problem, cfg: ObservationConfig) -> Obser
         valid = jnp.concatenate([valid, jnp.ones(4, bool)])
     od = jnp.linalg.norm(closest - pi, axis=-1)
     orel = jnp.concatenate([centre - pi, half], axis=-1)
-    obstacles, omask = _nearest(orel, od, valid & (od <= cfg.r_sense), cfg.max_obstacles)
-    return Observation(g, neighbors, nmask, obstacles, omask, xi[2:])
+    obstacles, omask, _ = _nearest(orel, od, valid & (od <= cfg.r_sense), cfg.max_obstacles)
+    params = robot_parameters(problem).astype(x.dtype)  # [N, 3]
+    return Observation(g, neighbors, nmask, obstacles, omask, xi[2:], params[i],
+                       jnp.where(nmask[:, None], params[nidx], 0.0))
 
 
 def observe(x: jnp.ndarray, goal: jnp.ndarray, problem: Problem, cfg: ObservationConfig) -> Observation:

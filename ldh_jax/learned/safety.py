@@ -19,11 +19,14 @@ linear in ``a``: each element gives one half-plane ``n' . a <= (S(d') - s'_0) / 
 A continuous-time barrier would let a robot cover several centimetres per 0.1 s step past
 its bound; this form is exact for the Euler model.
 
-For a box the closest point comes from the observed centre and half-size, and
-``A = brake * a_max``. For a neighbour, both robots brake (relative deceleration
-``2 A``, both moving by their current velocities this step) and each takes half of the
-required change: the same form with half the bound on its own acceleration, assuming the
-other does likewise (the reciprocal split of ORCA-style methods).
+Every robot brings its own radius and a_max (the observation's ``robot`` and
+``neighbor_robot``: mixed teams are seen as they are). For a box the closest point comes
+from the observed centre and half-size, the gap is beyond the robot's own radius, and
+``A_i = brake * a_max_i``. For a neighbour j the gap is beyond ``r_i + r_j``; both robots
+brake (relative deceleration ``A_i + A_j``, both moving by their current velocities this
+step), and the required change of closing speed is split between them in proportion to
+their braking, each assuming the other does its part (the reciprocal split of ORCA-style
+methods): robot i takes ``A_i / (A_i + A_j)`` of it, half each for equal robots.
 
 ``a`` is the Euclidean projection of ``u`` onto those half-planes and the disc
 ``‖a‖ <= a_max``, computed by Dykstra's alternating projections (a fixed number of
@@ -35,10 +38,10 @@ every edge is still checked exactly, in rollouts and in the planner.
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from ldh_jax.core.distributed import varying
 from ldh_jax.exact.dynamics import clip_norm
@@ -50,8 +53,7 @@ _INACTIVE = 1e6  # bound of a constraint that does not bind (not closing, or a p
 
 @dataclasses.dataclass(frozen=True)
 class SafetyConfig:
-    radius: float = 0.125  # robot radius, the same for the neighbours [m]
-    max_acceleration: float = 0.5  # a_max [m/s^2]
+    # Radii and a_max are each robot's own, from the observation (Observation.robot, .neighbor_robot).
     margin: float = 0.03  # clearance the barrier keeps beyond the radii [m]
     brake: float = 0.5  # share of a_max the barrier plans to brake with
     dt: float = 0.1  # the step the action is held for [s] (the rollout's; planner edges are checked anyway)
@@ -69,25 +71,43 @@ def _unit(d):
     return d / jnp.maximum(n, 1e-9), n[..., 0]
 
 
+def _robots(obs: Observation):
+    """(own [..., 3], neighbours' [..., K, 3]) (radius, v_max, a_max) of an observation."""
+    if obs.robot is None or obs.neighbor_robot is None:
+        raise ValueError("the safety layer needs the robots' parameters in the observation (Observation.robot, "
+                         "as observe() gives them)")
+    return obs.robot, obs.neighbor_robot
+
+
 def constraints(obs: Observation, cfg: SafetyConfig):
     """Half-planes n . a <= beta of one observation: normals [..., M, 2], bounds [..., M].
 
     M = max_obstacles + max_neighbors; padded slots get a bound that never binds.
     """
-    accel, dt = cfg.brake * cfg.max_acceleration, cfg.dt
+    own, other = _robots(obs)
+    radius, accel, dt = own[..., None, 0], cfg.brake * own[..., None, 2], cfg.dt  # [..., 1]
     v = obs.velocity[..., None, :]  # [..., 1, 2]
     # Obstacles, seen from the position after this step: the closest point of the box,
     # from its centre c and half-size hs.
     c, hs = obs.obstacles[..., :2] - v * dt, obs.obstacles[..., 2:]
     n_o, d_o = _unit(jnp.clip(0.0, c - hs, c + hs))
+    # A wall is observed as a box of zero size at its closest point, but it is a line: seen from
+    # after the step, its closest point moves along it. Its gap after the step is the gap now less
+    # the step's motion toward it (a point there would be nearer the robot's path than the line is).
+    wall = jnp.all(hs == 0.0, axis=-1)
+    n_w, d_w = _unit(obs.obstacles[..., :2])
+    n_o = jnp.where(wall[..., None], n_w, n_o)
+    d_o = jnp.where(wall, d_w - jnp.sum(v * n_w, -1) * dt, d_o)
     closing_o = jnp.sum(v * n_o, -1)
-    beta_o = (_speed_bound(d_o - cfg.radius - cfg.margin, accel, dt) - closing_o) / dt
+    beta_o = (_speed_bound(d_o - radius - cfg.margin, accel, dt) - closing_o) / dt
     beta_o = jnp.where(obs.obstacle_mask, beta_o, _INACTIVE)
-    # Neighbours: relative position and velocity (x^j - x^i); half of the pair's braking each.
+    # Neighbours: relative position and velocity (x^j - x^i); the pair's braking split by their a_max.
     n_v, d_v = _unit(obs.neighbors[..., :2] + obs.neighbors[..., 2:] * dt)
     closing_v = -jnp.sum(obs.neighbors[..., 2:] * n_v, -1)
-    beta_v = (_speed_bound(d_v - 2 * cfg.radius - cfg.margin, 2 * accel, dt) - closing_v) / (2 * dt)
-    beta_v = jnp.where(obs.neighbor_mask, beta_v, _INACTIVE)
+    pair = accel + cfg.brake * other[..., 2]  # [..., K] the pair's relative braking
+    share = accel / jnp.maximum(pair, 1e-9)
+    room = _speed_bound(d_v - radius - other[..., 0] - cfg.margin, pair, dt) - closing_v
+    beta_v = jnp.where(obs.neighbor_mask, share * room / dt, _INACTIVE)
     # Neighbours first: where the sets conflict, the last projections (the boxes) win.
     return jnp.concatenate([n_v, n_o], axis=-2), jnp.concatenate([beta_v, beta_o], axis=-1)
 
@@ -96,10 +116,11 @@ def safe_action(obs: Observation, u: jnp.ndarray, cfg: SafetyConfig = SafetyConf
     """Project accelerations u [..., 2] onto the safe set of obs (leading axes [...])."""
     normals, bounds = constraints(obs, cfg)
     m = bounds.shape[-1]
+    a_max = _robots(obs)[0][..., 2]
 
     def project(k, y):
         if k == m:
-            return clip_norm(y, cfg.max_acceleration)
+            return clip_norm(y, a_max)
         n, b = normals[..., k, :], bounds[..., k]
         excess = jnp.maximum(jnp.sum(n * y, -1) - b, 0.0)
         return y - excess[..., None] * n
@@ -113,22 +134,33 @@ def safe_action(obs: Observation, u: jnp.ndarray, cfg: SafetyConfig = SafetyConf
             new.append(y - x)
         return x, jnp.stack(new)
 
-    u = clip_norm(u, cfg.max_acceleration)
+    u = clip_norm(u, a_max)
     # varying: under shard_map the loop's fresh corrections vary over the maps, as the projections do.
     x, _ = jax.lax.fori_loop(0, cfg.rounds, round_, varying((u, jnp.zeros((m + 1,) + u.shape, u.dtype))))
     return x
 
 
 def with_safety(steer_fn: SteerFn, cfg: SafetyConfig = SafetyConfig()) -> SteerFn:
-    """H_s followed by the safety layer: still a ``SteerFn`` (obs -> u) for rollouts and planner."""
-    return jax.tree_util.Partial(_safe_steer_for(cfg), steer_fn)
+    """H_s followed by the safety layer: still a ``SteerFn`` (obs -> u) for rollouts and planner.
+
+    A plain function is wrapped in a ``Partial`` first, so the wrapper is a pytree whose leaves are
+    the head's arrays and a jitted caller compiles once per head architecture and config."""
+    if not jax.tree.leaves(steer_fn) or jax.tree.leaves(steer_fn) == [steer_fn]:
+        steer_fn = steer_fn if isinstance(steer_fn, jax.tree_util.Partial) else jax.tree_util.Partial(steer_fn)
+    return SafeSteer(steer_fn, cfg)
 
 
-@functools.lru_cache(maxsize=None)
-def _safe_steer_for(cfg: SafetyConfig):
-    """One reused function per config, so a jitted caller compiles once per config."""
-    return functools.partial(_safe_steer, cfg)
+def behind_layer(steer_fn) -> bool:
+    """Whether ``steer_fn`` is already behind the layer (a :func:`with_safety` wrapper)."""
+    return isinstance(steer_fn, SafeSteer)
 
 
-def _safe_steer(cfg: SafetyConfig, steer_fn, obs: Observation) -> jnp.ndarray:
-    return safe_action(obs, steer_fn(obs), cfg)
+@struct.dataclass
+class SafeSteer:
+    """H_s followed by the safety layer: a ``SteerFn`` and a pytree (the head's arrays its leaves)."""
+
+    steer_fn: SteerFn
+    cfg: SafetyConfig = struct.field(pytree_node=False, default=SafetyConfig())
+
+    def __call__(self, obs: Observation) -> jnp.ndarray:
+        return safe_action(obs, self.steer_fn(obs), self.cfg)

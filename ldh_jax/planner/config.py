@@ -41,6 +41,23 @@ class PlannerConfig:
     stall_steps: int = 100  # an extension stops after this many steps without getting nearer its target
     truncate: bool = struct.field(pytree_node=False, default=False)  # a rejected edge keeps its longest valid prefix
     park: bool = struct.field(pytree_node=False, default=False)  # in a goal extension, robots home brake to rest
+    # A goal target at a node whose goal rollout the tree holds: where H_s is picked, a perturbation (some robots
+    # near those not home sent to random spots nearby, the rest home; extend.perturbation_target) instead of
+    # ApproxSteer's random edge. Off (False) in the paper's variants.
+    perturb: bool = struct.field(pytree_node=False, default=False)
+    # With extensions and H_s, a map's first iteration is the goal rollout from the start (whatever its draws), run
+    # like the closed loop (no stall stop); False: the first iteration is drawn as any other.
+    root_rollout: bool = struct.field(pytree_node=False, default=True)
+    perturb_radius: float = 1.0  # a perturbed robot's spot: uniform in a disc of this radius around it [m]
+    perturb_reach: float = 0.4  # robots within this gap of one not home are candidates too [m]
+    perturb_share: float = 0.5  # each candidate is sent with this probability
+    # A perturbation's robots head for their spots this many steps, then every robot home for the rest of a goal
+    # rollout (L_g, the stall stop from there); 0: a perturbation is an extension of its own (L steps), and the
+    # goal rollout from its end is a later iteration's.
+    perturb_steps: int = struct.field(pytree_node=False, default=40)
+    # A random target, where H_s is picked, moves only the candidates of x_near (toward the target's positions); the
+    # other robots head home. Off (False): every robot toward the random target, the paper's and the extensions' way.
+    perturb_random: bool = struct.field(pytree_node=False, default=False)
     # In a goal extension, each robot's goal input is a waypoint on its own shortest path (ldh_jax.learned.guidance).
     guidance: Optional[GuidanceConfig] = struct.field(pytree_node=False, default=None)
     # Heads evaluated map by map (rrt.head_call): plans independent of batch size and device count, at some
@@ -63,6 +80,10 @@ class PlannerConfig:
                              f"{self.extend_goal_steps}, {self.policy_dt}")
         if self.extend_goal_steps and not self.extend_steps:
             raise ValueError("extend_goal_steps needs extend_steps > 0")
+        if self.perturb and not self.extend_steps:
+            raise ValueError("perturb replaces goal rollouts the tree holds: it needs extend_steps > 0")
+        if self.perturb and self.num_controls < 2:
+            raise ValueError("perturb draws from ApproxSteer's candidate controls: it needs num_controls >= 2")
         if self.guidance is not None and not self.extend_steps:
             raise ValueError("guidance steers policy extensions: it needs extend_steps > 0")
         if self.capacity < self.nodes_per_step:  # an extension writes its segment as one block of slots
@@ -79,7 +100,7 @@ class PlannerConfig:
 # Driver defaults per backend (jax.default_backend()), for the fields left at None.
 # CPU: measured on 2 cores (bench_throughput). Accelerators: a step costs a few kernel
 # launches, so longer calls and chunks amortize dispatch and the per-chunk host sync;
-# these are first guesses until experiments/gpu_bench.sh has run on a card.
+# these are first guesses until experiments/bench/gpu.sh has run on a card.
 # Nearest search (ldh_jax.planner.search): see the guided table in docs/results/bench/guided.json
 # (docs/benchmarks.md): on this 2-core CPU searching ahead (--nn ahead, 64 steps per pass, so 64
 # steps per call) is the fastest at every tree size it measures; accelerators are unmeasured.

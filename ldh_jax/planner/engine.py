@@ -53,7 +53,6 @@ import functools
 import math
 import sys
 import time
-import zlib
 from typing import Callable, Optional, Sequence
 
 import jax
@@ -66,14 +65,18 @@ from ldh_jax.core.distributed import (
     batch_sharding, gather_batch, local_mesh, num_shards, pad_batch, padded_size, replicate, shard_batch, slot_block,
 )
 from ldh_jax.core.errors import InputError, check_interrupt
-from ldh_jax.learned.guidance import with_fields
+from ldh_jax.core.seeding import map_key
+from ldh_jax.learned.guidance import timed_fields
+from ldh_jax.learned.policy import as_pytree
 from ldh_jax.planner.config import EngineConfig, PlannerConfig, PlanOptions, plan_options
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
 from ldh_jax.exact.moving import MovingObstacles
 from ldh_jax.planner.rrt import cacheable, planning_problem, run_chunk, with_caches
 from ldh_jax.planner.search import NearestSearch, search_for
-from ldh_jax.planner.timing import Clock, compile_seconds
-from ldh_jax.planner.tree import Tree, cache_nbytes, init_tree, path_to, prefix_for, tree_nbytes, without_caches
+from ldh_jax.core.timing import Clock, compile_seconds
+from ldh_jax.planner.tree import (
+    FIRST_ROLLOUT, Tree, cache_nbytes, init_tree, path_to, prefix_for, tree_nbytes, without_caches,
+)
 from ldh_jax.instances.problem import Instance, Problem, stack_problems
 from ldh_jax.instances.solution import Solution
 
@@ -113,11 +116,8 @@ class MapResult:
     solution: Optional[Solution]
     tree: Optional[Tree]
     partial: Optional[Solution] = None  # what an unsolved run did plan (success: false), if any
-
-
-def map_key(seed: int, name: str) -> jax.Array:
-    """The RNG stream of one map: fold_in(key(seed), crc32(name))."""
-    return jax.random.fold_in(jax.random.key(seed), np.uint32(zlib.crc32(name.encode())))
+    solution_iteration: int = 0  # the iteration (1, 2, ...) that reached the goal set; 0 when unsolved
+    first_rollout: str = ""  # how the root's goal rollout ended (policy extensions): tree.FIRST_ROLLOUT's names
 
 
 def bucket_sizes(batch: int, ratio: int, multiple: int = 1) -> list[int]:
@@ -283,13 +283,15 @@ def _finish(inst: Instance, host: Tree, wall: float, budget: int, capacity: int,
         name=inst.name, n_robots=inst.num_robots, success=sol is not None, reason=reason, iterations=iters,
         nodes=nodes, wall_time=wall, map_seconds=map_seconds, compile_seconds=compiled,
         cost=sol.computed_cost if sol else math.nan, makespan=sol.makespan if sol else math.nan, solution=sol,
-        tree=host if options.keep_trees else None,
+        tree=host if options.keep_trees else None, solution_iteration=int(host.solved_at) if sol else 0,
+        first_rollout=FIRST_ROLLOUT[int(host.first_rollout)],
     )
 
 
 def _partial(fn):
-    """Heuristics as pytrees: Partials and split heads (pytrees already) pass, plain functions get wrapped."""
-    return fn if fn is None or isinstance(fn, jax.tree_util.Partial) or cacheable(fn) else jax.tree_util.Partial(fn)
+    """Heuristics as pytrees: pytrees (Partials, heads, a head behind the safety layer) pass, plain functions
+    get wrapped."""
+    return None if fn is None else as_pytree(fn)
 
 
 def cache_plan(batch: int, num_robots: int, num_obstacles: int, config: PlannerConfig, engine: EngineConfig,
@@ -342,7 +344,9 @@ def _open(instances, config: PlannerConfig, ledger: Ledger, options: PlanOptions
     # same kernel again.
     problems = planning_problem(stack_problems([instances[m] for m in slots], n_obs, host=True))
     if config.guidance is not None:
-        problems = with_fields(problems, config.guidance)
+        # Each map's fields are host work for that map: its time pays for them (a padding slot repeats map 0).
+        problems, seconds = timed_fields(problems, config.guidance)
+        ledger.spent[slots[live]] += seconds[live]
     keys = jnp.stack([map_key(options.seed, instances[m].name) for m in slots])
     budgets = np.where(live, ledger.iterations[slots], 0).astype(np.int32)
     sharding = SingleDeviceSharding(jax.local_devices()[0]) if mesh is None else batch_sharding(mesh)
@@ -371,10 +375,13 @@ def _collect(batch: Batch, instances, ledger: Ledger, config: PlannerConfig, opt
     size = size_class(int(count.max()), config.capacity)
     finished = []
     for s in np.flatnonzero(done):
+        t0, w0 = time.perf_counter(), time.time()
         trees = without_caches(batch.trees)  # the caches are the planner's, not part of a result
         block, local = (trees, np.int32(s)) if mesh is None else slot_block(trees, int(s))
         host = jax.device_get(_take_slot(block, local, size))
         m = int(maps[s])
+        # Reading its tree back is this map's host work (a first read of a shape compiles: that is apart).
+        ledger.spent[m] += max(0.0, time.perf_counter() - t0 - compile_seconds(w0, time.time()))
         finished.append((m, _finish(instances[m], host, elapsed, int(ledger.iterations[m]), config.capacity, options,
                                     float(ledger.spent[m]), clock.compiled())))
     return dataclasses.replace(batch, live=batch.live & ~done, count=count, iters=iters), finished
@@ -460,7 +467,7 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
     ``moving``: batched moving obstacles ``[B, ...]``. ``on_result(index, result)``: as each map finishes.
     """
     options = plan_options(options, **overrides)
-    engine = options.engine.resolved()
+    engine = call_length(options.engine, config, instances[0].num_robots)
     mesh, fns = local_mesh(engine.devices), (_partial(steer_fn), _partial(distance_fn))
     check_heuristics(config.check(), *fns)
     n_obs, shards = padded_obstacles(instances, engine), num_shards(mesh)
@@ -493,6 +500,30 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
         bar.set_postfix(nodes=int(batch.count[batch.live].sum()), B=len(batch.slots), size=size, refresh=False)
     bar.close()
     return [results[m] for m in range(len(instances))]
+
+
+CALL_ROBOT_STEPS = 1024  # with policy extensions: steps per call at most this over the robot count
+
+
+def call_length(engine: EngineConfig, config: PlannerConfig, num_robots: int) -> EngineConfig:
+    """``engine`` resolved for the backend, its steps per call (and the search ahead's) shortened for crowds.
+
+    A map's budget is checked between calls, and an iteration with a policy extension costs up to L_g
+    policy steps of every robot: at the backend's 64 iterations per call, a 64- or 128-robot call can take
+    a second, past a map's time share. Where the steps per call are the backend's (not set by hand), they
+    are at most ``CALL_ROBOT_STEPS / N`` (64 robots: 16; 128: 8; 16 or fewer: the backend's), a power of two,
+    and a pass of the search ahead covers one call. The plans are the same (a map's draws depend only on its
+    iteration numbers), and a kernel is compiled per steps per call as before.
+    """
+    resolved = engine.resolved()
+    if engine.steps_per_call is not None or config.nodes_per_step <= 1:
+        return resolved
+    steps = resolved.steps_per_call
+    while steps > 1 and steps * num_robots > CALL_ROBOT_STEPS:
+        steps //= 2
+    if steps == resolved.steps_per_call:
+        return resolved
+    return dataclasses.replace(resolved, steps_per_call=steps, ahead_steps=min(resolved.ahead_steps, steps))
 
 
 def check_heuristics(config: PlannerConfig, steer_fn, distance_fn) -> None:

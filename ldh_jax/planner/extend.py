@@ -102,49 +102,97 @@ def _policy(steer_fn: SteerFn, x, x_rand, problem: Problem, config: PlannerConfi
 
 
 def policy_extension(steer_fn: SteerFn, x0, t0, x_rand, is_goal, run, problem: Problem, config: PlannerConfig,
-                     check: EdgeCheck, stall=True) -> Segment:
+                     check: EdgeCheck, stall=True, homing=None) -> Segment:
     """Roll the policy from x0 [N, 4] (time t0) toward x_rand [N, 4] for up to L steps (see the module doc).
 
     ``run`` []: whether to extend at all (False: an empty segment, and no work unbatched).
     ``stall`` []: whether the stall stop applies (the root's goal rollout runs as the closed loop does).
+    ``homing`` [N] bool: the robots whose target is their goal (guided toward it with guidance); None: every
+    robot where ``is_goal``, none otherwise. A goal target with some robots not homing (a perturbation,
+    :func:`perturbation_target`) runs ``extend_steps``, not ``extend_goal_steps``.
     """
     size, dt = config.nodes_per_step, jnp.asarray(config.policy_dt, x0.dtype)
-    limit = jnp.where(is_goal, config.extend_goal_steps or config.extend_steps, config.extend_steps)
     n = x0.shape[0]
+    homing = jnp.broadcast_to(is_goal, (n,)) if homing is None else homing
+    # With perturb_steps, a perturbation is the first part of a goal rollout: after it every robot heads home.
+    kick = config.perturb_steps if config.perturb else 0
+    kicking = (kick > 0) & is_goal & ~jnp.all(homing)  # a perturbation that goes on home
+    whole = jnp.all(homing) | kicking  # every robot toward its goal (after the kick): a goal rollout
+    limit = jnp.where(is_goal & whole, config.extend_goal_steps or config.extend_steps, config.extend_steps)
+    kick_end = jnp.where(kicking, kick, 0)  # steps of the kick ([] int; 0 when there is none)
     radius = problem.goal_threshold / n  # each robot's own goal region, as in the closed loop
 
     guided = config.guidance is not None
 
-    def arrived(x):
-        return goal_distance_sq(x, x_rand) <= radius  # [N]
+    def phase(i):
+        """(each robot's target [N, 4], homing [N]) at step i: after a kick's steps, every robot home."""
+        if not kick:
+            return x_rand, homing
+        after = kicking & (i >= kick_end)
+        return jnp.where(after, problem.goal, x_rand), homing | after
 
-    def distance(x):
-        """How far from the target: summed squared distances; toward the goal with guidance, path lengths."""
-        d = jnp.sum(goal_distance_sq(x, x_rand))
-        return jnp.where(is_goal, jnp.sum(robot_cost_to_go(x, problem) ** 2), d) if guided else d
+    def arrived(x, target):
+        return goal_distance_sq(x, target) <= radius  # [N]
+
+    def distance(x, target, home):
+        """How far from the target: summed squared distances; for homing robots with guidance, path lengths."""
+        d = goal_distance_sq(x, target)
+        if guided:
+            d = jnp.where(home, robot_cost_to_go(x, problem) ** 2, d)
+        return jnp.sum(d)
 
     def body(c: _Rollout) -> _Rollout:
-        target = jnp.where(is_goal, waypoints(c.x, x_rand, problem, config.guidance), x_rand) if guided else x_rand
-        u = _policy(steer_fn, c.x, target, problem, config)
+        target, home = phase(c.i)
+        aim = target
+        if guided:
+            aim = jnp.where(home[:, None], waypoints(c.x, target, problem, config.guidance), target)
+        u = _policy(steer_fn, c.x, aim, problem, config)
         u = safe_control(c.x, u, config.policy_dt, problem)
         if config.park:
             brake = clip_norm(-c.x[:, 2:] / dt, problem.max_acceleration)
-            u = jnp.where((is_goal & arrived(c.x))[:, None], brake, u)  # parked robots hold still
+            u = jnp.where((home & arrived(c.x, target))[:, None], brake, u)  # parked robots hold still
         x1, ok = check(c.x, u, dt, t0 + c.i.astype(x0.dtype) * dt)
-        d = distance(x1)
-        nearer = d < c.best
+        # The stall stop counts toward the final targets (home, after a kick), from the kick's end.
+        final, final_home = phase(jnp.asarray(size, jnp.int32))
+        d = distance(x1, final, final_home)
+        nearer = (d < c.best) | (c.i < kick_end)
         last = jnp.where(nearer, c.i, c.last)
-        done = jnp.all(arrived(x1)) | in_goal(x1, problem) | (stall & (c.i - last >= config.stall_steps))
+        done = (jnp.all(arrived(x1, target)) & (c.i + 1 >= kick_end)) | in_goal(x1, problem) | (
+            stall & (c.i - last >= config.stall_steps))
         going = ok & ~done
         seg = Segment(c.seg.states.at[c.i].set(x1), c.seg.controls.at[c.i].set(u), c.seg.durations.at[c.i].set(dt),
                       c.seg.length + ok.astype(jnp.int32), going & (c.i + 1 >= limit))
-        return _Rollout(c.i + 1, x1, going, seg, jnp.minimum(d, c.best), last)
+        return _Rollout(c.i + 1, x1, going, seg, jnp.where(c.i < kick_end, jnp.inf, jnp.minimum(d, c.best)), last)
 
     empty = Segment(jnp.zeros((size, n, 4), x0.dtype), jnp.zeros((size, n, 2), x0.dtype),
                     jnp.zeros((size,), x0.dtype), jnp.asarray(0, jnp.int32), jnp.asarray(False))
     zero = jnp.asarray(0, jnp.int32)
-    init = _Rollout(zero, x0, jnp.asarray(run), varying(empty), distance(x0), varying(zero))
+    final, final_home = phase(jnp.asarray(size, jnp.int32))
+    best = jnp.where(kicking, jnp.inf, distance(x0, final, final_home)).astype(x0.dtype)
+    init = _Rollout(zero, x0, jnp.asarray(run), varying(empty), best, varying(zero))
     return jax.lax.while_loop(lambda c: c.going & (c.i < limit), body, init).seg
+
+
+def perturbation_target(x, problem: Problem, config: PlannerConfig, controls, spots=None):
+    """A goal target with some robots sent elsewhere: (target [N, 4], homing [N] bool).
+
+    The robots not inside their own goal region at x [N, 4], and those within ``perturb_reach``
+    of one (beyond both radii), are the candidates; each candidate is sent, with probability
+    one half, to a point uniform in a disc of ``perturb_radius`` around it, at rest; every other
+    robot keeps its goal. The numbers come from ``controls`` [M >= 2, N, 2], ApproxSteer's
+    candidate controls of this iteration (uniform in each robot's acceleration disc), which an
+    iteration that perturbs does not use: the draws of the paper's step stay as they are.
+    """
+    n = x.shape[0]
+    away = goal_distance_sq(x, problem.goal) > problem.goal_threshold / n  # [N]
+    gap = jnp.linalg.norm(x[:, None, :2] - x[None, :, :2], axis=-1) - problem.radius[:, None] - problem.radius[None]
+    near = jnp.any(away[None, :] & (gap < config.perturb_reach), axis=1)
+    a_max = problem.max_acceleration[:, None]
+    coin = jnp.sum(controls[1] ** 2, -1) / a_max[:, 0] ** 2  # |u|^2 / a_max^2 of a uniform disc sample: U[0, 1]
+    sent = (away | near) & (coin < config.perturb_share)
+    spot = x[:, :2] + config.perturb_radius * controls[0] / a_max if spots is None else spots
+    target = jnp.where(sent[:, None], jnp.concatenate([spot, jnp.zeros_like(spot)], -1), problem.goal)
+    return target, ~sent
 
 
 class _Rollout(NamedTuple):

@@ -28,7 +28,9 @@ import jax
 import jax.numpy as jnp
 from jax.tree_util import Partial
 
+from ldh_jax.learned.guidance import GuidanceConfig
 from ldh_jax.learned.observation import Observation
+from ldh_jax.learned.safety import behind_layer, with_safety
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.learned.types import DistanceFn, SteerFn
 
@@ -65,26 +67,49 @@ class Binding:
     distance_fn: Optional[DistanceFn]
 
 
+# What a "+" variant binds unless told otherwise (bind_variant's keywords); the paper's variants bind none of it.
+EXTENDED_DEFAULTS = {"safety": True, "guidance": True, "perturb": True}
+
+
 def bind_variant(
     variant: str,
     config: PlannerConfig,
     steer_fn: Optional[SteerFn] = None,
     distance_fn: Optional[DistanceFn] = None,
+    *,
+    safety: Optional[bool] = None,
+    guidance: Optional[bool] = None,
+    perturb: Optional[bool] = None,
 ) -> Binding:
     """Set the betas of ``variant`` and keep only the heuristics it uses.
 
     BOTH keeps ``config``'s betas (paper: beta_s = 0.5, beta_d = 1.0); STEER zeroes
     beta_d, DISTANCE zeroes beta_s, NONE zeroes both. A function whose beta is zero is
-    dropped, so its code path is not even compiled. ``STEER+`` and ``BOTH+`` bind STEER and
-    BOTH with policy extensions: ``config.extend_steps`` and ``extend_goal_steps``, or
-    :data:`EXTEND_STEPS` and :data:`EXTEND_GOAL_STEPS` where they are 0. The paper's four
-    leave ``config`` as it is otherwise.
+    dropped, so its code path is not even compiled. The paper's four leave ``config`` as it
+    is otherwise.
+
+    ``STEER+`` and ``BOTH+`` bind STEER and BOTH with policy extensions
+    (``config.extend_steps`` and ``extend_goal_steps``, or :data:`EXTEND_STEPS` and
+    :data:`EXTEND_GOAL_STEPS` where they are 0) and, unless the keywords say otherwise
+    (:data:`EXTENDED_DEFAULTS`): H_s behind the safety layer (``safety``), guided goal
+    extensions (``guidance``: ``config.guidance`` or :class:`GuidanceConfig`'s defaults) and
+    perturbations where the tree holds a node's goal rollout (``perturb``). ``python -m
+    ldh_jax.plan --variant BOTH+`` is this binding. ``safety`` applies to the paper's variants
+    too (default off); ``guidance`` and ``perturb`` need the extensions.
     """
     if variant not in VARIANTS + EXTENDED_VARIANTS:
         raise ValueError(f"unknown variant {variant!r} (known: {', '.join(VARIANTS + EXTENDED_VARIANTS)})")
-    if variant in EXTENDED_VARIANTS:
+    extended = variant in EXTENDED_VARIANTS
+    chosen = {"safety": safety, "guidance": guidance, "perturb": perturb}
+    on = {k: (EXTENDED_DEFAULTS[k] if extended else False) if v is None else v for k, v in chosen.items()}
+    for key in ("guidance", "perturb"):
+        if on[key] and not extended:
+            raise ValueError(f"{key} works on policy extensions: it needs STEER+ or BOTH+, not {variant}")
+    if extended:
         config = config.replace(extend_steps=config.extend_steps or EXTEND_STEPS,
-                                extend_goal_steps=config.extend_goal_steps or EXTEND_GOAL_STEPS)
+                                extend_goal_steps=config.extend_goal_steps or EXTEND_GOAL_STEPS,
+                                guidance=(config.guidance or GuidanceConfig()) if on["guidance"] else None,
+                                perturb=on["perturb"])
         variant = variant[:-1]
     use_s = variant in ("STEER", "BOTH")
     use_d = variant in ("DISTANCE", "BOTH")
@@ -92,8 +117,10 @@ def bind_variant(
     for used, fn, role in ((use_s, steer_fn, "steer_fn"), (use_d, distance_fn, "distance_fn")):
         if used and fn is None:
             raise ValueError(f"variant {variant} needs a {role}")
-    return Binding(cfg, steer_fn if use_s and cfg.beta_s > 0 else None,
-                   distance_fn if use_d and cfg.beta_d > 0 else None)
+    steer = steer_fn if use_s and cfg.beta_s > 0 else None
+    if steer is not None and on["safety"] and not behind_layer(steer):
+        steer = with_safety(steer)
+    return Binding(cfg, steer, distance_fn if use_d and cfg.beta_d > 0 else None)
 
 
 def head_call(config: PlannerConfig, call, *args):

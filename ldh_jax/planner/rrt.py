@@ -61,7 +61,9 @@ from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner.ahead import (
     Ahead, add_norm, add_to_goal_list, ahead_steps, look_ahead, nearest_since, window_exact,
 )
-from ldh_jax.planner.extend import choose, insert_segment, policy_extension, single_segment, truncate_edge
+from ldh_jax.planner.extend import (
+    choose, insert_segment, perturbation_target, policy_extension, single_segment, truncate_edge,
+)
 from ldh_jax.planner.lazy import only_if
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn, head_call
 from ldh_jax.planner.nearest import live_scan, state_distance
@@ -313,11 +315,13 @@ def expand(
         parked = clearance(x_new[:, :2], jnp.zeros_like(x_new[:, 2:]), t_near + dt, PARKED_UNTIL, problem.radius,
                            moving)
         reached = reached & (jnp.min(parked) >= config.edge_margin)
+    iterations = tree.iterations + active.astype(jnp.int32)
     return tree.replace(
         count=tree.count + ok.astype(jnp.int32),
-        iterations=tree.iterations + active.astype(jnp.int32),
+        iterations=iterations,
         solved=tree.solved | reached,
         goal_node=jnp.where(reached, slot, tree.goal_node).astype(jnp.int32),
+        solved_at=jnp.where(reached, iterations, tree.solved_at),
     )
 
 
@@ -339,17 +343,32 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
     length = config.nodes_per_step
     use_h = jnp.asarray(False)
     first = jnp.asarray(False)
+    homing, perturbing = None, jnp.asarray(False)
     if steer_fn is not None:
         use_h = draws["mix"] < config.beta_s
         if config.extend_steps > 0:
             # Iteration 0 (the root is the only node) is the policy's goal rollout: the tree then
             # holds the closed loop's own rollout over L_g steps, whatever the draws.
-            first = tree.iterations == 0
+            first = (tree.iterations == 0) & config.root_rollout
             x_rand, is_goal, use_h = jnp.where(first, problem.goal, x_rand), is_goal | first, use_h | first
         if tree.goal_rolled is not None:
             # The policy is deterministic: from a node whose goal rollout the tree holds, it would
-            # only repeat it. ApproxSteer's random edge toward the goal starts a new one instead.
-            use_h = use_h & ~(is_goal & tree.goal_rolled[nearest])
+            # only repeat it. ApproxSteer's random edge toward the goal starts a new one instead, or,
+            # with perturb, a short rollout that sends some robots near the stuck ones elsewhere.
+            held = is_goal & tree.goal_rolled[nearest]
+            if config.perturb:
+                perturbing = use_h & held & ~first
+                spots, sent = perturbation_target(x_near, problem, config, draws["controls"])
+                if config.perturb_random:
+                    wide, wide_sent = perturbation_target(x_near, problem, config, draws["controls"], x_rand[:, :2])
+                    partial = use_h & ~is_goal
+                    spots, sent = jnp.where(partial, wide, spots), jnp.where(partial, wide_sent, sent)
+                    perturbing = perturbing | partial
+                    is_goal = is_goal | partial
+                x_rand = jnp.where(perturbing, spots, x_rand)
+                homing = jnp.where(perturbing, sent, jnp.broadcast_to(is_goal, sent.shape))
+            else:
+                use_h = use_h & ~held
         if config.extend_steps == 0:  # truncation alone: H_s's single edge, as in the paper's step
             u_h = learned_steer(tree, problem, nearest, x_rand, config, steer_fn)
             u = jnp.where(use_h, u_h, u)
@@ -362,7 +381,7 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
     seg = single_segment(x1, u, dt, ok & active, length)
     if config.extend_steps > 0 and steer_fn is not None:
         ext = policy_extension(steer_fn, x_near, t_near, x_rand, is_goal, active & use_h, problem, config, check,
-                               stall=~first)
+                               stall=~first, homing=homing)
         seg = choose(use_h, ext, seg)
     seg = seg._replace(length=jnp.where(active, seg.length, 0))
     cached = tree.steer_cache is not None or tree.distance_cache is not None
@@ -372,9 +391,12 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
     if tree.goal_rolled is not None:
         # The start and the nodes of a goal extension: their rollouts are these nodes; but not the
         # last one where the rollout only ran out of steps (the next goal extension goes on from it).
-        rolled = use_h & is_goal & active
-        last = jnp.arange(length) == seg.length - 1
-        keep = jnp.where(rolled & ~(seg.open_end & last), slots, tree.capacity)
+        rolled = use_h & is_goal & active & ~(perturbing & (config.perturb_steps == 0))
+        steps = jnp.arange(length)
+        last = steps == seg.length - 1
+        # A kicked rollout's goal part (after perturb_steps) holds the goal rollouts of its nodes.
+        kicked = perturbing & (steps < config.perturb_steps)
+        keep = jnp.where(rolled & ~(seg.open_end & last) & ~kicked, slots, tree.capacity)
         marks = jnp.concatenate([jnp.where(rolled, nearest, tree.capacity)[None], keep])
         tree = tree.replace(goal_rolled=tree.goal_rolled.at[marks].set(True, mode="drop"))
     reached = valid & jax.vmap(in_goal, in_axes=(0, None))(states, problem)  # [L]
@@ -384,10 +406,15 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
             x[:, :2], jnp.zeros_like(x[:, 2:]), t, PARKED_UNTIL, problem.radius, moving)))(states, times)
         reached = reached & (parked >= config.edge_margin)
     hit = jnp.any(reached)
+    iterations = tree.iterations + active.astype(jnp.int32)
+    # How the root's goal rollout ended: the goal set, a rejected step, or its length run out.
+    outcome = jnp.where(hit, Tree.FIRST_SOLVED, jnp.where(seg.open_end, Tree.FIRST_TIMEOUT, Tree.FIRST_COLLISION))
     return tree.replace(
-        iterations=tree.iterations + active.astype(jnp.int32),
+        iterations=iterations,
         solved=tree.solved | hit,
         goal_node=jnp.where(hit, slots[jnp.argmax(reached)], tree.goal_node).astype(jnp.int32),
+        solved_at=jnp.where(hit, iterations, tree.solved_at),
+        first_rollout=jnp.where(first & active, outcome, tree.first_rollout).astype(jnp.int32),
     )
 
 

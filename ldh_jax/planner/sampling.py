@@ -1,6 +1,7 @@
 """An RRT iteration's random numbers, from its key alone.
 
-The key of iteration k of a map is ``fold_in(map_key, k)`` (:func:`iteration_keys`), so
+The key of iteration k of a map is ``fold_in(map_key, k)``, split into five (target, pick, dt,
+steer, mix: the definition is ``tests/sampling_oracle.py``'s ``iteration_keys``), so
 a map's samples depend only on its own key and iteration count, never on the batch it is
 in or the chunk lengths; and the next T iterations' draws can be made
 before their steps run (:func:`ldh_jax.planner.ahead.look_ahead`).
@@ -142,8 +143,9 @@ def _key(b: tuple[jax.Array, jax.Array], j: int) -> tuple[jax.Array, jax.Array]:
 
 def iteration_draws(key: jax.Array, iteration, problem: Problem, config: PlannerConfig,
                     learned: tuple[bool, bool]) -> tuple[jax.Array, jax.Array, jax.Array, dict]:
-    """An iteration's target and other random numbers: :func:`sample_target` of its first
-    :func:`iteration_keys` and :func:`step_draws` of them, bit for bit, in five hash chains.
+    """An iteration's target and other random numbers: :func:`sample_target` of its first key and the
+    one-draw-per-chain definitions of the others (``tests/sampling_oracle.py``'s ``iteration_keys`` and
+    ``step_draws``), bit for bit, in five hash chains.
 
     Each chain hashes one depth of the iteration's key tree (fold-in; the five keys; their
     splits and single draws; the target's and the controls' draws; the velocity disc's).
@@ -172,25 +174,3 @@ def iteration_draws(key: jax.Array, iteration, problem: Problem, config: Planner
     if learned[1]:
         draws["pick"] = _floats(coins[-1], ())
     return x_rand, t_rand, is_goal, draws
-
-
-def iteration_keys(key: jax.Array, iteration) -> jax.Array:
-    """The five keys of one iteration: target, pick, dt, steer, mix ([5] keys)."""
-    return split(fold_in(key, iteration), 5)
-
-
-def step_draws(keys: jax.Array, problem: Problem, config: PlannerConfig, learned: tuple[bool, bool]) -> dict:
-    """An iteration's random numbers besides its target, from its :func:`iteration_keys`, one chain per draw.
-
-    ``learned``: (steer, distance) heads present; a mixing coin is drawn only for a head that
-    is there. The definition that :func:`iteration_draws` (the planner's) gives bit for bit in
-    fewer chains; tests/test_sampling.py holds the two together.
-    """
-    _, k_pick, k_dt, k_steer, k_mix = keys
-    draws = {"dt": uniform(k_dt, minval=config.dt_min, maxval=config.dt_max),
-             "controls": uniform_disc(k_steer, problem.max_acceleration, (config.num_controls,))}
-    if learned[0]:
-        draws["mix"] = uniform(k_mix)
-    if learned[1]:
-        draws["pick"] = uniform(k_pick)
-    return draws

@@ -54,6 +54,8 @@ class Tree:
     iterations: jax.Array  # [] int32 expansions attempted
     solved: jax.Array  # [] bool, a node reached the goal set
     goal_node: jax.Array  # [] int32 slot of the first goal node, NO_NODE until solved
+    solved_at: jax.Array  # [] int32 the iteration (1, 2, ...) that reached the goal set, 0 until solved
+    first_rollout: jax.Array  # [] int32 how the root's goal rollout (policy extensions) ended: FIRST_ROLLOUT's index
     table: Optional[jax.Array] = None  # [6N + 3, C] coordinate-major node table (table_rows); None in host copies
     steer_cache: Optional[jax.Array] = None  # [C, N, W_s] H_s's set encodings per node; None: not cached
     distance_cache: Optional[jax.Array] = None  # [C, N, W_d] H_d's set encodings per node; None: not cached
@@ -65,6 +67,11 @@ class Tree:
     ROOT_INDEX: ClassVar[int] = 0
     NO_PARENT: ClassVar[int] = -1
     NO_NODE: ClassVar[int] = -1
+    # first_rollout: none (no policy extensions, or not run yet), the goal set reached, a rejected step, its length run out.
+    FIRST_NONE: ClassVar[int] = 0
+    FIRST_SOLVED: ClassVar[int] = 1
+    FIRST_COLLISION: ClassVar[int] = 2
+    FIRST_TIMEOUT: ClassVar[int] = 3
 
     @property
     def capacity(self) -> int:
@@ -91,7 +98,12 @@ def init_tree(start: jax.Array, capacity: int) -> Tree:
         iterations=jnp.asarray(0, jnp.int32),
         solved=jnp.asarray(False),
         goal_node=jnp.asarray(Tree.NO_NODE, jnp.int32),
+        solved_at=jnp.asarray(0, jnp.int32),
+        first_rollout=jnp.asarray(Tree.FIRST_NONE, jnp.int32),
     )
+
+
+FIRST_ROLLOUT = ("", "solved", "collision", "timeout")  # Tree.first_rollout's names, as results.csv writes them
 
 
 def tree_nbytes(num_robots: int, capacity: int) -> int:

@@ -1,6 +1,6 @@
 """What compilation costs per robot count: kernels, compile seconds and step time, before and after.
 
-``python -m experiments.bench_compile [--robots 4 8 16] --out DIR [--before FILE]``
+``python -m experiments.bench.compile [--robots 4 8 16] --out DIR [--before FILE]``
 
 Each configuration (robot count, variant) runs in a fresh process with the persistent
 compilation cache off, so every kernel is compiled by XLA. It plans the same held-out maps
@@ -30,7 +30,9 @@ from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.core.fileio import atomic_write_json
 
 VARIANTS = ("NONE", "BOTH")
-ITERATIONS = {4: 16_000, 8: 12_000, 16: 8_000}  # trees of several thousand nodes (past 1k, 4k: the old tiers)
+ITERATIONS = {4: 16_000, 8: 12_000, 16: 8_000,  # trees of several thousand nodes (past 1k, 4k: the old tiers)
+              32: 1_000, 64: 200, 128: 100}  # crowds, with policy extensions: an iteration adds up to 800 nodes
+SIZE = {128: 16}  # workspace side [m] of a robot count's maps where it is not the paper's 8 m
 
 
 def measure(n: int, variant: str, maps: int, iterations: int) -> dict:
@@ -53,37 +55,46 @@ def measure(n: int, variant: str, maps: int, iterations: int) -> dict:
     logger = logging.getLogger("jax._src.interpreters.pxla")
     logger.addHandler(Count())
     logger.propagate = False  # counted, not printed
-    insts = generate_maps(n, 0.1, maps, EVAL_SEED)
+    insts = generate_maps(n, 0.1, maps, EVAL_SEED, size=SIZE.get(n))
     b = variant_binding(variant, PlannerConfig.capacity, load_default_heads)
     config = b.config
+    from ldh_jax.planner import EngineConfig
+    from ldh_jax.planner.engine import padded_obstacles, estimate_memory
+
+    engine = EngineConfig().resolved()
+    estimate = estimate_memory(maps, n, padded_obstacles(insts, engine), config, engine)
     t0 = time.perf_counter()
     res = plan_instances(insts, config, PlanOptions(seed=0, max_iterations=iterations, batch=maps, progress=False,
                                                     keep_trees=False), steer_fn=b.steer_fn, distance_fn=b.distance_fn)
     wall = time.perf_counter() - t0
     its = sum(r.iterations for r in res)
     compiled = max(r.compile_seconds for r in res)  # one batch: every map counts the same compilations
+    import resource
+
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # bytes (Linux reports KiB)
     return dict(N=n, variant=variant, maps=maps, iterations=its, solved=sum(r.success for r in res),
                 max_nodes=max(r.nodes for r in res), kernels=len(kernels), compile_s=compiled, wall_s=wall,
-                ms_per_iteration=1e3 * sum(r.map_seconds for r in res) / max(its, 1))
+                ms_per_iteration=1e3 * sum(r.map_seconds for r in res) / max(its, 1),
+                memory_estimate_gb=estimate / 1e9, peak_rss_gb=peak / 1e9)
 
 
 def run(robots, variants=VARIANTS, maps: int = 3, progress: bool = True) -> list[dict]:
     rows = []
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     env["LDH_JAX_COMPILE_CACHE"] = "off"  # every kernel compiled by XLA
-    print(f"{'N':>3} {'variant':>8} {'kernels':>7} {'compile s':>9} {'ms/iteration':>12} {'max nodes':>9} {'solved':>6}",
-          flush=True)
+    print(f"{'N':>3} {'variant':>8} {'kernels':>7} {'compile s':>9} {'ms/iteration':>12} {'max nodes':>9} {'solved':>6} "
+          f"{'peak GB':>7}", flush=True)
     for n in robots:
         for variant in variants:
             arg = json.dumps(dict(n=n, variant=variant, maps=maps, iterations=ITERATIONS.get(n, 8000)))
-            done = subprocess.run([sys.executable, "-m", "experiments.bench_compile", "--worker", arg], env=env,
+            done = subprocess.run([sys.executable, "-m", "experiments.bench.compile", "--worker", arg], env=env,
                                   capture_output=True, text=True)
             if done.returncode != 0:
                 raise RuntimeError(f"worker {arg} failed: {done.stderr.strip().splitlines()[-1:]}")
             row = json.loads(done.stdout.strip().splitlines()[-1])
             rows.append(row)
             print(f"{n:>3} {variant:>8} {row['kernels']:>7} {row['compile_s']:>9.1f} {row['ms_per_iteration']:>12.3f} "
-                  f"{row['max_nodes']:>9} {row['solved']:>3}/{row['maps']}", flush=True)
+                  f"{row['max_nodes']:>9} {row['solved']:>3}/{row['maps']} {row.get('peak_rss_gb', 0):>7.2f}", flush=True)
     return rows
 
 
@@ -99,13 +110,16 @@ def _before_rows(before: dict) -> dict:
 def compile_markdown(result: dict) -> str:
     """The README table of the benchmark JSON ``result`` (with its ``before`` rows beside, where recorded)."""
     rows, before = result["rows"], _before_rows(result["before"]) if result.get("before") else {}
-    head = (f"{rows[0]['maps']} held-out maps per row (10% obstacles), one batch, the iteration budget of each "
-            f"robot count, the persistent cache off; {result['machine']}.")
+    head = (f"{rows[0]['maps']} held-out maps per row (10% obstacles; 16 m maps at 128 robots), one batch, the "
+            f"iteration budget of each robot count, the persistent cache off; {result['machine']}.")
     if not before:
-        lines = [head, "", "| robots | variant | kernels compiled | compile [s] | ms per iteration | largest tree |",
-                 "|---|---|---|---|---|---|"]
+        mem = all("peak_rss_gb" in r for r in rows)
+        lines = [head, "", "| robots | variant | kernels compiled | compile [s] | ms per iteration | largest tree |"
+                 + (" memory estimate [GB] | peak RSS [GB] |" if mem else ""),
+                 "|---|---|---|---|---|---|" + ("---|---|" if mem else "")]
         lines += [f"| {r['N']} | {r['variant']} | {r['kernels']} | {r['compile_s']:.1f} | {r['ms_per_iteration']:.3f} | "
-                  f"{r['max_nodes']} |" for r in rows]
+                  f"{r['max_nodes']} |" + (f" {r['memory_estimate_gb']:.2f} | {r['peak_rss_gb']:.2f} |" if mem else "")
+                  for r in rows]
         return "\n".join(lines) + "\n"
     lines = [head + f" Before: {result['before']['code']}, the same machine and maps.", "",
              "| robots | variant | kernels before | kernels | compile before [s] | compile [s] | "
@@ -122,7 +136,7 @@ def compile_markdown(result: dict) -> str:
 
 @cli_main()
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m experiments.bench_compile", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m experiments.bench.compile", description=__doc__.split("\n")[0])
     ap.add_argument("--robots", type=int, nargs="+", default=[4, 8, 16], help="robot counts")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), help="planner variants (learned heads)")
     ap.add_argument("--maps", type=int, default=3, help="maps per configuration (one batch)")

@@ -1,6 +1,6 @@
 """Planner throughput with the map axis sharded over 1 vs several devices.
 
-``python -m experiments.bench_sharding [--batches 16 64] [--devices 1 2] [--out DIR]``
+``python -m experiments.bench.sharding [--batches 16 64] [--devices 1 2] [--out DIR]``
 
 Measures expansions/s of the engine's chunk (plain RRT, N=4 paper maps, trees below 1k
 nodes, compile excluded; the same measurement as ``bench_throughput``) for each batch
@@ -29,7 +29,7 @@ def child(batches: list[int], devices: list[int], robots: int) -> list[dict]:
     """Runs in the measuring process (XLA_FLAGS already set by the parent)."""
     import jax
 
-    from experiments.bench_throughput import throughput
+    from experiments.bench.throughput import throughput
     from ldh_jax.core.distributed import local_mesh
     from ldh_jax.generate import generate_maps
     from ldh_jax.planner import PlannerConfig, bind_variant
@@ -52,7 +52,7 @@ def _run(batches, devices, robots, force: int | None) -> list[dict]:
     env = dict(os.environ)
     if force:
         env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + f" --xla_force_host_platform_device_count={force}").strip()
-    cmd = [sys.executable, "-m", "experiments.bench_sharding", "--child", "--robots", str(robots),
+    cmd = [sys.executable, "-m", "experiments.bench.sharding", "--child", "--robots", str(robots),
            "--batches", *map(str, batches), "--devices", *map(str, devices)]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if proc.returncode:
@@ -65,7 +65,7 @@ def _run(batches, devices, robots, force: int | None) -> list[dict]:
 
 @cli_main()
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m experiments.bench_sharding", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m experiments.bench.sharding", description=__doc__.split("\n")[0])
     ap.add_argument("--batches", type=int, nargs="+", default=[16, 64], help="batch sizes")
     ap.add_argument("--devices", type=int, nargs="+", default=[1, 2], help="device counts")
     ap.add_argument("--robots", type=int, default=4, help="robot count")
@@ -100,7 +100,7 @@ def main(argv=None) -> int:
           f"{max(args.devices)} {'forced host' if kind.startswith('cpu') else 'local'} devices)")
     result = {"machine": kind, "cpu_cores": os.cpu_count(), "load_average": [load0, os.getloadavg()[0]],
               "table": table, "raw": plain + sharded}
-    from experiments.bench_throughput import write_json  # imports JAX but starts no backend
+    from experiments.bench.throughput import write_json  # imports JAX but starts no backend
 
     write_json(os.path.join(args.out, "sharding.json"), result)
     return 0

@@ -1,6 +1,6 @@
 """A command timed twice in fresh processes: with an empty compilation cache, then with the one it filled.
 
-What ``experiments.bench_first_plan`` and ``experiments.bench_main_job`` share: each run goes
+What ``experiments.bench.first_plan`` and ``experiments.bench.main_job`` share: each run goes
 into a new folder (a rerun into a folder would resume), with ``LDH_JAX_COMPILE_CACHE``
 pointing at one new cache folder, so the first run compiles every kernel, as a newcomer's
 does, and the second loads them. The temporary folders are removed afterwards.

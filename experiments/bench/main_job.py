@@ -1,6 +1,6 @@
 """The README's main job, timed twice: with an empty compilation cache, then with the one the first run filled.
 
-``python -m experiments.bench_main_job --out docs/results/main_job``
+``python -m experiments.bench.main_job --out docs/results/main_job``
 
 Runs ``python -m experiments.evaluate`` (the main job's command, its defaults) into two
 fresh folders, one after the other, with ``LDH_JAX_COMPILE_CACHE`` pointing at a new
@@ -23,8 +23,8 @@ import sys
 from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.core.fileio import atomic_write_json
 
-from experiments.bench_first_plan import cpu_model
-from experiments.cold_warm import cold_and_warm
+from experiments.bench.first_plan import cpu_model
+from experiments.bench.cold_warm import cold_and_warm
 
 COMMAND = [sys.executable, "-m", "experiments.evaluate", "--no-progress"]
 
@@ -63,7 +63,7 @@ def run(out: str, extra: list[str]) -> dict:
 def main_job_markdown(timing: dict) -> str:
     """The README lines of a ``timing.json``: both runs' wall clocks and their compilation per cell."""
     first, second = timing["runs"]["first"], timing["runs"]["second"]
-    lines = [f"Measured on {timing['machine']} (`python -m experiments.bench_main_job`):", "",
+    lines = [f"Measured on {timing['machine']} (`python -m experiments.bench.main_job`):", "",
              "| run | wall clock [s] | compiling [s] |", "|---|---|---|",
              f"| first (empty compilation cache) | {first['wall_s']:.0f} | {first['compile_s']:.0f} |",
              f"| second (the cache the first filled) | {second['wall_s']:.0f} | {second['compile_s']:.0f} |", "",
@@ -80,7 +80,7 @@ def main_job_markdown(timing: dict) -> str:
 
 @cli_main()
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m experiments.bench_main_job", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m experiments.bench.main_job", description=__doc__.split("\n")[0])
     ap.add_argument("--out", metavar="DIR", required=True, help="folder for first/, second/ and timing.json")
     ap.add_argument("extra", nargs="*", help="flags passed on to experiments.evaluate (after --)")
     a = ap.parse_args(argv)

@@ -1,6 +1,6 @@
 """The README's test command, timed as a newcomer runs it: a clean clone, a fresh venv, a cold cache.
 
-``python -m experiments.bench_suite --out docs/results/bench``
+``python -m experiments.bench.suite --out docs/results/bench``
 
 Clones the repository's committed ``HEAD`` into a new folder (uncommitted changes are not
 in it), makes a virtual environment there with the Python running this script, and runs the
@@ -30,9 +30,9 @@ from collections import defaultdict
 from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.core.fileio import atomic_write_json
 
-from experiments.bench_first_plan import machine
+from experiments.bench.first_plan import machine
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 # The README's test command (timed from the venv's creation; the venv is this Python's).
 COMMAND = 'python3 -m venv .venv && . .venv/bin/activate && pip install -e ".[test]" && python -m pytest'
 SLOWEST = 12
@@ -104,7 +104,7 @@ def suite_markdown(timing: dict) -> str:
     skipped = f", {timing['skipped']} skipped" if timing["skipped"] else ""
     lines = [f"Measured from a clean clone of commit {timing['commit'][:7]} with a cold cache on {m['machine']},"
              f" {m['cpu_count']} cores ({m['cpu_model']}), load average {m['load_average']:.1f} at the start"
-             f" (`python -m experiments.bench_suite --out docs/results/bench`): {timing['passed']} passed,"
+             f" (`python -m experiments.bench.suite --out docs/results/bench`): {timing['passed']} passed,"
              f" {timing['failed']} failed{skipped}.", "",
              "| step | wall clock [s] |", "|---|---|",
              f"| the venv and `pip install -e \".[test]\"` | {timing['install_s']:.0f} |",
@@ -123,7 +123,7 @@ def suite_modules_markdown(timing: dict) -> str:
 
 @cli_main()
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m experiments.bench_suite", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m experiments.bench.suite", description=__doc__.split("\n")[0])
     ap.add_argument("--out", metavar="DIR", required=True, help="folder for suite.json")
     a = ap.parse_args(argv)
     if os.path.exists(a.out) and not os.path.isdir(a.out):

@@ -1,6 +1,6 @@
 """What a policy extension costs against the paper's one-edge step, and what it buys.
 
-``python -m experiments.bench_throughput --sections extend [--robots 4 8 16] --out DIR``
+``python -m experiments.bench.throughput --sections extend [--robots 4 8 16] --out DIR``
 
 For each robot count, the same held-out maps (evaluation seed, 10% obstacles) are planned
 one at a time (B = 1) by each variant under the same per-map time budget. Per variant the

@@ -1,6 +1,6 @@
 """Throughput of the batched planner kernel: plain RRT, and all four variants at real tree sizes.
 
-``python -m experiments.bench_throughput [--quick] [--sections plain guided extend] [--out DIR] [--name NAME]``
+``python -m experiments.bench.throughput [--quick] [--sections plain guided extend] [--out DIR] [--name NAME]``
 
 Prints and writes:
 
@@ -12,7 +12,7 @@ Prints and writes:
 * peak memory (process RSS; device peak where the backend reports it), after allocating
   the issue's target batch B=100 x N=16 x C=50k (full run only) next to its estimate;
 * guided expansions (``--sections guided``): all four variants with the shipped heads at
-  real tree sizes, :mod:`experiments.bench_guided`.
+  real tree sizes, :mod:`experiments.bench.guided`.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from ldh_jax.core.distributed import shard_batch
 from ldh_jax.core.fileio import atomic_write_json
 from ldh_jax.generate import generate_maps
 from ldh_jax.planner import PlannerConfig, VARIANTS, bind_variant, init_tree, map_key, plan_instances, planning_problem, run_chunk
-from experiments.bench_report import guided_ratios
+from experiments.bench.report import guided_ratios
 from ldh_jax.planner.engine import estimate_memory, padded_obstacles
 from ldh_jax.planner.config import EngineConfig
 from ldh_jax.planner.tree import tree_nbytes
@@ -169,7 +169,7 @@ def plain_table(args) -> tuple[list[dict], dict]:
 @cli_main()
 def main(argv=None) -> int:
     global STEPS
-    ap = argparse.ArgumentParser(prog="python -m experiments.bench_throughput", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m experiments.bench.throughput", description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true",
                     help="plain: B in {1, 16}, N = 4; guided: N = 4, 8, 1k and 30k nodes, NONE and BOTH, B = 1")
     ap.add_argument("--out", default="runs/bench", metavar="DIR", help="folder for NAME.json (a rerun of guided resumes)")
@@ -179,7 +179,7 @@ def main(argv=None) -> int:
                     help=f"static steps per jitted call (default: the engine's for this backend, {steps_per_call()})")
     ap.add_argument("--sections", nargs="+", default=["plain", "guided"], choices=("plain", "guided", "extend"),
                     help="any of: plain (NONE, small trees), guided, extend (policy extensions against the "
-                         "one-edge step, experiments.bench_extend)")
+                         "one-edge step, experiments.bench.extend)")
     ap.add_argument("--extend-maps", type=int, default=4, help="extend: maps per robot count")
     ap.add_argument("--extend-seconds", type=float, default=4.0, help="extend: seconds of each map's own share")
     ap.add_argument("--robots", type=int, nargs="+", default=None, help="guided: robot counts (default 4 8 16; quick 4 8)")
@@ -219,7 +219,7 @@ def main(argv=None) -> int:
         rows, plain = plain_table(args)
         result.update(plain)
     if "guided" in sections:
-        from experiments.bench_guided import guided_table, ompl_rates
+        from experiments.bench.guided import guided_table, ompl_rates
 
         result["guided"], extra = guided_table(args, rows, steps_per_call())  # passed: run as __main__, this module is not the one bench_guided could import
         result.update(extra)
@@ -228,7 +228,7 @@ def main(argv=None) -> int:
         for k, v in result["guided_ratios"].items():
             print(f"{k}: {v:.2f}")
     if "extend" in sections:
-        from experiments.bench_extend import extend_rows
+        from experiments.bench.extend import extend_rows
 
         result["extend"] = extend_rows(args.robots, args.extend_maps, args.extend_seconds)
     write_json(args.file, result)

@@ -2,7 +2,7 @@
 
 :func:`markdown_guided` fills a ``<!-- bench:begin FILE -->`` section (``experiments.claims
 --readme``), :func:`markdown_ratios` a ``<!-- ratios:begin FOLDER -->`` one (repeated runs side by
-side); :func:`guided_ratios` is what ``experiments.bench_throughput`` stores under
+side); :func:`guided_ratios` is what ``experiments.bench.throughput`` stores under
 ``guided_ratios``. Both read the rows only.
 """
 

@@ -1,4 +1,4 @@
-"""Guided expansions at real tree sizes: ``python -m experiments.bench_throughput --sections guided``.
+"""Guided expansions at real tree sizes: ``python -m experiments.bench.throughput --sections guided``.
 
 NONE, STEER, DISTANCE and BOTH with the shipped heads, N = 4, 8, 16, live trees of 1k, 10k
 and 30k nodes, at B = 1 and at the best B of the plain table (at most ``--max-batch``). With
@@ -18,7 +18,7 @@ the tree sizes of one (variant, N, B) are visited in turn (:func:`guided`), so t
 ratios and the 1k/30k ratios are timed side by side: ``scan`` runs the heads from the per-node
 encoding caches with the brute-force nearest scan (``EngineConfig(nn="brute")``), ``ahead`` the
 same searching a call's steps ahead in one pass (``run_chunk(..., ahead=steps)``,
-:func:`ldh_jax.planner.ahead.look_ahead`). Ratios use :func:`experiments.bench_report.rate`
+:func:`ldh_jax.planner.ahead.look_ahead`). Ratios use :func:`experiments.bench.report.rate`
 (the median call). The guided problems have no goal
 set: a solved tree would stop iterating, and the shipped heads solve some of these maps
 within the timed calls.

@@ -1,6 +1,6 @@
 """The README's first plan, timed twice: with an empty compilation cache, then with the one the first run filled.
 
-``python -m experiments.bench_first_plan --out docs/results/first_plan``
+``python -m experiments.bench.first_plan --out docs/results/first_plan``
 
 Runs the README's first-plan command (:data:`COMMAND`, one example map with the shipped
 heads) in a fresh process, from the repository's root, into a new folder, with
@@ -24,9 +24,9 @@ from importlib import metadata
 from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.core.fileio import atomic_write_json
 
-from experiments.cold_warm import cold_and_warm
+from experiments.bench.cold_warm import cold_and_warm
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # the README's commands run from here
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the README's commands run from here
 # The README's first plan; DIR is the output folder, a new one for each run (a rerun into a folder resumes).
 COMMAND = ("python -m ldh_jax.plan examples/swap2_double_integrator.yaml --variant BOTH --time-limit 10"
            " --out DIR")
@@ -81,7 +81,7 @@ def first_plan_markdown(timing: dict) -> str:
     solved = lambda r: "solved" if r["solved"] else "not solved"  # noqa: E731
     model = f" ({m['cpu_model']})" if "cpu_model" in m else ""
     lines = [f"Measured on {m['machine']}, {m['cpu_count']} cores{model}, jax {m['jax']}, load average"
-             f" {m['load_average']:.1f} at the start (`python -m experiments.bench_first_plan --out"
+             f" {m['load_average']:.1f} at the start (`python -m experiments.bench.first_plan --out"
              " docs/results/first_plan`), from process start to exit:", "",
              "| run | wall clock [s] | compiling [s] | map |", "|---|---|---|---|"]
     labels = {"first": "first (empty compilation cache)", "second": "second (the cache the first filled)"}
@@ -93,7 +93,7 @@ def first_plan_markdown(timing: dict) -> str:
 
 @cli_main()
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m experiments.bench_first_plan", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m experiments.bench.first_plan", description=__doc__.split("\n")[0])
     ap.add_argument("--out", required=True, metavar="DIR", help="folder for timing.json (e.g. docs/results/first_plan)")
     a = ap.parse_args(argv)
     if os.path.exists(a.out) and not os.path.isdir(a.out):
