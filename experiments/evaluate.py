@@ -276,7 +276,7 @@ def run_policy_cell(cfg: EvalConfig, insts: list[Instance], variant: str, out: s
     t0, w0 = time.perf_counter(), time.time()
     # A map's time is its own share, as the planner's cells count it: its guidance fields and its share
     # of the rollouts' run, compilation apart (compile_seconds, as in the planner's rows).
-    results = rollout_instances(steer_fn, insts, rcfg, batch=len(insts), seed=cfg.seed)
+    results = rollout_instances(steer_fn, insts, rcfg, batch=len(insts))
     wall, compiled = time.perf_counter() - t0, compile_seconds(w0, time.time())
     for inst, (res, seconds) in zip(insts, results):
         reason = REASONS[int(res.reason)]

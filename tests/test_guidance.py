@@ -10,7 +10,7 @@ from ldh_jax.exact.validator import validate
 from ldh_jax.instances.problem import stack_problems, to_problem
 from ldh_jax.learned.guidance import GuidanceConfig, map_fields, robot_cost_to_go, waypoints, with_fields
 from ldh_jax.learned.policy import RolloutConfig, make_rollout_fn
-from ldh_jax.learned.safety import SafetyConfig, with_safety
+from ldh_jax.learned.safety import SafetyConfig
 from ldh_jax.planner import PlannerConfig, analytic_heuristics, bind_variant, pd_steer, plan_instances
 from planner_cases import make_instance
 

@@ -37,15 +37,12 @@ from jax.tree_util import Partial
 
 from ldh_jax.core.distributed import local_mesh, over_maps, pad_batch, padded_size, replicate, shard_batch
 from ldh_jax.exact.dynamics import clip_norm, edge_check, goal_distance_sq
-from ldh_jax.core.seeding import map_key
 from ldh_jax.learned.guidance import GuidanceConfig, timed_fields, waypoints, with_fields
 from ldh_jax.core.timing import compile_seconds
 from ldh_jax.learned.observation import ObservationConfig, observe
 from ldh_jax.instances.problem import Problem
 from ldh_jax.learned.safety import SafetyConfig, safe_action
 from ldh_jax.learned.types import SteerFn
-from ldh_jax.learned import yielding as yielding_
-from ldh_jax.learned.yielding import YieldConfig, YieldState
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,7 +52,6 @@ class RolloutConfig:
     obs: ObservationConfig = ObservationConfig()
     safety: Optional[SafetyConfig] = None  # the safety layer after the policy (ldh_jax.learned.safety), or none
     guidance: Optional[GuidanceConfig] = None  # waypoints on each robot's shortest path as its goal input, or none
-    yielding: Optional[YieldConfig] = None  # robots blocking a stalled robot step aside (ldh_jax.learned.yielding), or none
 
 
 @struct.dataclass
@@ -89,8 +85,6 @@ class _Carry(NamedTuple):
     x: jnp.ndarray  # [N, 4]
     status: jnp.ndarray  # [] int
     k: jnp.ndarray  # [] int, valid edges so far
-    step: jnp.ndarray  # [] int, steps simulated (the clock of the yielding state)
-    yielding: Optional[YieldState]  # None without RolloutConfig.yielding
 
 
 def _at_goal(x: jnp.ndarray, problem: Problem) -> jnp.ndarray:
@@ -98,20 +92,10 @@ def _at_goal(x: jnp.ndarray, problem: Problem) -> jnp.ndarray:
     return jnp.all(goal_distance_sq(x, problem.goal) <= problem.goal_threshold / problem.num_robots)
 
 
-def _home(x: jnp.ndarray, problem: Problem) -> jnp.ndarray:
-    """[N] bool: each robot inside its own goal region."""
-    return goal_distance_sq(x, problem.goal) <= problem.goal_threshold / problem.num_robots
-
-
-def _init(problem: Problem, cfg: RolloutConfig, key: Optional[jax.Array] = None) -> _Carry:
+def _init(problem: Problem) -> _Carry:
     x0 = problem.start
     status = jnp.where(_at_goal(x0, problem), RolloutResult.SUCCESS, RolloutResult.RUNNING)
-    ys = None
-    if cfg.yielding is not None:
-        key = jax.random.key(0) if key is None else key
-        ys = yielding_.init(key, yielding_.path_lengths(x0, problem, cfg.guidance is not None), cfg.yielding)
-    zero = jnp.asarray(0, jnp.int32)
-    return _Carry(x0, status, zero, zero, ys)
+    return _Carry(x0, status, jnp.asarray(0, jnp.int32))
 
 
 def _simulate(policy: SteerFn, problem: Problem, cfg: RolloutConfig, carry: _Carry, length: int):
@@ -122,12 +106,6 @@ def _simulate(policy: SteerFn, problem: Problem, cfg: RolloutConfig, carry: _Car
 
     def step(c: _Carry, _):
         target = problem.goal if cfg.guidance is None else waypoints(c.x, problem.goal, problem, cfg.guidance)
-        ys = c.yielding
-        if ys is not None:
-            lengths = yielding_.path_lengths(c.x, problem, cfg.guidance is not None)
-            ys, aside, spot = yielding_.step(ys, c.step, c.x, lengths, _home(c.x, problem), problem.radius,
-                                              cfg.yielding)
-            target = jnp.where(aside[:, None], jnp.concatenate([spot, jnp.zeros_like(spot)], -1), target)
         obs = observe(c.x, target, problem, cfg.obs)
         u = policy(obs)
         if cfg.safety is not None:
@@ -139,8 +117,7 @@ def _simulate(policy: SteerFn, problem: Problem, cfg: RolloutConfig, carry: _Car
         reached = jnp.where(_at_goal(x1, problem), RolloutResult.SUCCESS, RolloutResult.RUNNING)
         status = jnp.where(running, jnp.where(ok, reached, RolloutResult.COLLISION), c.status)
         x_next = jnp.where(advance, x1, c.x)
-        carry = _Carry(x_next, status, c.k + advance.astype(jnp.int32), c.step + 1, ys)
-        return carry, (x_next, jnp.where(advance, u, 0.0))
+        return _Carry(x_next, status, c.k + advance.astype(jnp.int32)), (x_next, jnp.where(advance, u, 0.0))
 
     carry, (xs, us) = jax.lax.scan(step, carry, None, length=length)
     return carry, xs, us
@@ -152,12 +129,9 @@ def _finish(problem: Problem, carry: _Carry, xs, us) -> RolloutResult:
     return RolloutResult(states, us, carry.k, status == RolloutResult.SUCCESS, status)
 
 
-def rollout(policy: SteerFn, problem: Problem, cfg: RolloutConfig = RolloutConfig(),
-            key: Optional[jax.Array] = None) -> RolloutResult:
-    """Simulate one map (unbatched ``problem``) for the whole horizon; jit- and vmap-able.
-
-    ``key``: the yielding's random numbers (``cfg.yielding``; default ``key(0)``)."""
-    carry, xs, us = _simulate(policy, problem, cfg, _init(problem, cfg, key), cfg.max_steps)
+def rollout(policy: SteerFn, problem: Problem, cfg: RolloutConfig = RolloutConfig()) -> RolloutResult:
+    """Simulate one map (unbatched ``problem``) for the whole horizon; jit- and vmap-able."""
+    carry, xs, us = _simulate(policy, problem, cfg, _init(problem), cfg.max_steps)
     return _finish(problem, carry, xs, us)
 
 
@@ -185,9 +159,9 @@ def _per_map(fn: Callable, mesh, replicated: tuple[int, ...] = ()) -> Callable:
 
 # Module-level kernels, the policy an argument: every call with the same shapes, head
 # architecture and settings reuses one compiled kernel (a new closure per call would compile anew).
-@functools.partial(jax.jit, static_argnames=("cfg", "mesh"))
-def _init_maps(problems: Problem, keys: jax.Array, cfg: RolloutConfig, mesh=None) -> _Carry:
-    return _per_map(lambda p, k: _init(p, cfg, k), mesh)(problems, keys)
+@functools.partial(jax.jit, static_argnames=("mesh",))
+def _init_maps(problems: Problem, mesh=None) -> _Carry:
+    return _per_map(_init, mesh)(problems)
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "length", "mesh"))
@@ -215,22 +189,19 @@ def make_rollout_fn(policy: SteerFn, cfg: RolloutConfig = RolloutConfig(), chunk
     mesh = local_mesh(devices)
     policy = replicate(as_pytree(policy), mesh)  # e.g. a head restored onto device 0
     lengths = [chunk] * (cfg.max_steps // chunk) + ([cfg.max_steps % chunk] if cfg.max_steps % chunk else [])
-    init = functools.partial(_init_maps, cfg=cfg, mesh=mesh)
+    init = functools.partial(_init_maps, mesh=mesh)
     sims = {n: functools.partial(_sim_maps, policy, cfg=cfg, length=n, mesh=mesh) for n in set(lengths)}
     finish = functools.partial(_finish_maps, mesh=mesh)
 
-    def run(problems: Problem, keys: Optional[jax.Array] = None) -> RolloutResult:
-        """``keys`` [B]: each map's key for the yielding's random numbers (default: ``key(0)`` for every map)."""
+    def run(problems: Problem) -> RolloutResult:
         b = problems.start.shape[0]
-        if keys is None:
-            keys = jnp.stack([jax.random.key(0)] * b)
         if cfg.guidance is not None and problems.guide is None:
             problems = with_fields(problems, cfg.guidance)
         if mesh is not None:
-            problems, keys = shard_batch(pad_batch((problems, keys), padded_size(b, mesh)), mesh)
+            problems = shard_batch(pad_batch(problems, padded_size(b, mesh)), mesh)
         else:  # committed like the head's parameters, so every chunk's call sees the same argument placement
-            problems, keys = jax.device_put((problems, keys), jax.local_devices()[0])
-        carry = init(problems, keys)
+            problems = jax.device_put(problems, jax.local_devices()[0])
+        carry = init(problems)
         xs, us, done = [], [], 0
         for n in lengths:
             carry, x, u = sims[n](problems, carry)
@@ -270,12 +241,10 @@ class RolloutBatch:
 
 
 def rollout_in_batches(policy: SteerFn, maps: Sequence, cfg: RolloutConfig = RolloutConfig(), batch: int = 128,
-                       seed: int = 0, rollout_fn: Optional[Callable] = None) -> Iterator[RolloutBatch]:
+                       rollout_fn: Optional[Callable] = None) -> Iterator[RolloutBatch]:
     """Roll ``policy`` out on ``maps`` (one robot count) ``batch`` at a time, one compiled shape.
 
-    The last batch is padded with copies of its last map. Each map's random numbers (the
-    yielding's) come from ``seed`` and its name (:func:`ldh_jax.core.seeding.map_key`), so a
-    map's rollout does not depend on its batch. A map's ``seconds`` are its own share of the
+    The last batch is padded with copies of its last map. A map's ``seconds`` are its own share of the
     machine, as the planner counts them: its guidance fields, and its batch's run less any
     compilation in it, over the batch's maps. ``rollout_fn``: a :func:`make_rollout_fn` of
     ``policy`` and ``cfg`` to reuse.
@@ -296,15 +265,14 @@ def rollout_in_batches(policy: SteerFn, maps: Sequence, cfg: RolloutConfig = Rol
         fields = np.zeros(size)
         if cfg.guidance is not None:
             probs, fields = timed_fields(probs, cfg.guidance)
-        keys = jnp.stack([map_key(seed, m.name) for m in padded])
         t0, w0 = time.perf_counter(), time.time()
-        res = jax.block_until_ready(fn(probs, keys))
+        res = jax.block_until_ready(fn(probs))
         run = max(0.0, time.perf_counter() - t0 - compile_seconds(w0, time.time()))
         yield RolloutBatch(first, chunk, probs, res, fields[:len(chunk)] + run / len(chunk))
 
 
-def rollout_instances(policy: SteerFn, instances: Sequence, cfg: RolloutConfig = RolloutConfig(), batch: int = 64,
-                      seed: int = 0) -> list[tuple[RolloutResult, float]]:
+def rollout_instances(policy: SteerFn, instances: Sequence, cfg: RolloutConfig = RolloutConfig(),
+                      batch: int = 64) -> list[tuple[RolloutResult, float]]:
     """Roll out instances of any robot counts, batched per count (:func:`rollout_in_batches`).
 
     Returns one (RolloutResult as numpy, the map's seconds) per instance, in input order.
@@ -315,7 +283,7 @@ def rollout_instances(policy: SteerFn, instances: Sequence, cfg: RolloutConfig =
     fn = make_rollout_fn(policy, cfg)
     out: list = [None] * len(instances)
     for _, idx in sorted(by_n.items()):
-        for part in rollout_in_batches(policy, [instances[k] for k in idx], cfg, batch, seed, fn):
+        for part in rollout_in_batches(policy, [instances[k] for k in idx], cfg, batch, fn):
             res = jax.device_get(part.result)
             for j in range(len(part.maps)):
                 out[idx[part.first + j]] = (jax.tree.map(lambda a: a[j], res), float(part.seconds[j]))
