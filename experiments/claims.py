@@ -20,12 +20,14 @@ file, and the links the text holds are relative to the file it lives in. The kin
 * ``policy`` (a run folder with POLICY cells, or several joined by ``+``): the planner beside the policy alone;
 * ``attribution`` (the same): per configuration and cell, learned heads beside the PD controller in their
   slot: solved maps, those the first rollout solved, ``rescued / failed-first``, control effort and time;
+* ``plus`` (the same): one row per configuration, BOTH+ and the policy alone with the learned heads beside
+  the PD controller, with effort, and what gave BOTH+'s solutions;
 * ``expert`` (``train.expert``'s results.csv): the keep rate per configuration and the drop reasons;
 * ``table`` (a markdown file a command wrote, such as ``experiments.closed_loop``'s): the file as it is;
 * ``sweep`` (a committed β sweep): :func:`experiments.sweep.markdown_grid`;
 * ``bench``, ``plain``, ``ratios`` (a guided or plain benchmark JSON, a folder of guided
   ones): :mod:`experiments.bench.report`;
-* ``extend``, ``compile``, ``mainjob``, ``firstplan`` (a benchmark JSON): the function of the
+* ``extend``, ``compile``, ``crowds``, ``mainjob``, ``firstplan`` (a benchmark JSON): the function of the
   benchmark that wrote it (:data:`JSON_SECTIONS`);
 * ``heads`` (no SOURCE; ``docs/results/heads`` and ``docs/results/closed_loop``):
   :func:`experiments.heads_report.report`.
@@ -83,7 +85,8 @@ PAPER = {
     ("sequential BOTH vs NONE", "nodes"): 88.0, ("sequential BOTH vs NONE", "failure rate"): 93.0,
 }
 
-KINDS = ("results", "claims", "paper", "policy", "attribution", "sweep", "bench", "plain", "ratios", "extend", "compile", "mainjob",
+KINDS = ("results", "claims", "paper", "policy", "attribution", "plus", "sweep", "bench", "plain", "ratios", "extend", "compile",
+         "crowds", "mainjob",
          "firstplan", "suite", "suitemodules", "heads", "table", "expert")
 # Groups: 1 the begin line, 2 the kind, 3 its source (none for heads), 4 the old text, 5 the end line.
 SECTION = re.compile(r"(<!-- (" + "|".join(KINDS) + r"):begin(?: (\S+))? -->\n)(.*?)(<!-- \2:end -->)", re.S)
@@ -274,6 +277,7 @@ def claims_markdown(paths: Sequence[str], root: str = ROOT) -> str:
 JSON_SECTIONS = {
     "extend": ("experiments.bench.extend", "extend_markdown"),  # bench_throughput --sections extend
     "compile": ("experiments.bench.compile", "compile_markdown"),
+    "crowds": ("experiments.bench.crowds", "crowds_markdown"),  # OUT/crowds.json
     "mainjob": ("experiments.bench.main_job", "main_job_markdown"),  # OUT/timing.json
     "firstplan": ("experiments.bench.first_plan", "first_plan_markdown"),  # OUT/timing.json
     "suite": ("experiments.bench.suite", "suite_markdown"),  # OUT/suite.json
@@ -326,11 +330,11 @@ def render_readme(text: str, root: str, link_from: Optional[str] = None) -> str:
         if kind == "table":  # a markdown table a command wrote (e.g. experiments.closed_loop's), as it is
             with open(path) as fh:
                 return fh.read()
-        if kind == "attribution":  # run folders (joined by +): what gave each solution, learned beside analytic
-            from experiments.report import attribution_table
+        if kind in ("attribution", "plus"):  # run folders (joined by +): what gave each solution, learned beside PD
+            from experiments.report import attribution_table, plus_table
 
-            return attribution_table([row for folder in source.split("+")
-                                      for row in read_results(os.path.join(root, folder, "results.csv"))])
+            rows = [row for folder in source.split("+") for row in read_results(os.path.join(root, folder, "results.csv"))]
+            return attribution_table(rows) if kind == "attribution" else plus_table(rows)
         if kind == "policy":  # run folders (joined by +) with POLICY cells: the planner beside the policy alone
             from experiments.report import policy_table
 

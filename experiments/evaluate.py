@@ -20,13 +20,18 @@ paper's claims.
 Protocols (explicit flags override them): ``paper`` is the paper's evaluation, 4, 8 and 16
 robots x 10% and 20% obstacles, 100 maps per configuration, 600 s per map, all four
 variants, and the sequential planner (NONE, BOTH) and the OMPL peers on the same maps with
-the same budget at 4 robots. ``cpu`` is the same design sized for a 2-core CPU, with 32 robots added:
-25 maps per configuration and 8 s per map: at most about 3 hours on 2 cores (48 joint cells of 25
-maps x 8 s, the sequential and OMPL cells at 4 robots, and compilation), less as maps are solved
-early. Both protocols add BOTH-analytic, the trivial control (BOTH's mixing with the analytic
-heads), and the project's own cells: BOTH+-safe (policy extensions, H_s behind the safety layer),
-BOTH+-safe-guided (the same with geodesic guidance, ldh_jax.learned.guidance) and POLICY-safe and
-POLICY-safe-guided (the steer head alone in closed loop on the same maps, without and with guidance).
+the same budget at 4 robots. ``cpu`` is the same design sized for a 2-core CPU, with 32 robots
+added, 25 maps per configuration and 8 s per map, and beside it the crowds (64 robots on the
+paper's 8 m maps, and 128 robots on 16 m maps with 10 maps each; both placements, one map per batch) and
+db-CBS-style random-box maps with db-CBS's robot (2, 4 and 8 robots on 5 m, 16 on 10 m, free
+placement). Both protocols add BOTH-analytic, the trivial control (BOTH's mixing with the analytic
+heads), and the project's own cells, each beside the PD controller in the learned heads' slot
+(``-analytic``: PD toward the same waypoints behind the same layer, the metric as H_d):
+BOTH+-safe-guided-perturb (what ``ldh_jax.plan --variant BOTH+`` binds) and POLICY-safe-guided
+(the steer head alone in closed loop on the same maps). The project's cells of every
+configuration run first, the paper's after them. A time column is each map's own share
+(``map_seconds``) in every cell: its chunks' time less compilation, and its host work (guidance
+fields, reading its tree back) included; a POLICY cell counts the same way.
 
 Maps come from ``--seed`` (default :data:`ldh_jax.generate.EVAL_SEED`, a stream no training set
 draws from); the planner's RNG uses the same seed. ``--placement cells free`` adds, beside each
@@ -148,8 +153,11 @@ PLUS_CELLS = ("BOTH+-safe-guided-perturb", "BOTH+-analytic-safe-guided-perturb",
 # run the project's cells and their controls; the paper's variants stop at 32 robots.
 CROWDS = tuple(MapSet(64, d, p, variants=PLUS_CELLS, batch=1) for d in (0.1, 0.2) for p in PLACEMENTS) + tuple(
     MapSet(128, d, p, size=16, maps=10, variants=PLUS_CELLS, batch=1) for d in (0.1, 0.2) for p in PLACEMENTS)
+# The centralized expert (train.expert's, its own search limits, no per-map budget) on the same maps: the control
+# effort the learned heads imitate.
+EXPERT = "EXPERT"
 BOXES = tuple(MapSet(n, 0.1, "free", "boxes", size, robot_type="double_integrator_0",
-                     variants=("BOTH",) + PLUS_CELLS) for n, size in ((2, 5.0), (4, 5.0), (8, 5.0), (16, 10.0)))
+                     variants=("BOTH",) + PLUS_CELLS + (EXPERT,)) for n, size in ((2, 5.0), (4, 5.0), (8, 5.0), (16, 10.0)))
 PROTOCOLS: dict[str, dict] = {
     "paper": dict(robots=(4, 8, 16), densities=(0.1, 0.2), maps=100, time_limit=600.0, **SIDE_CELLS),
     "cpu": dict(robots=(4, 8, 16, 32), densities=(0.1, 0.2), maps=25, time_limit=8.0, extra=CROWDS + BOXES,
@@ -374,11 +382,28 @@ def run_baseline_cell(cfg: EvalConfig, paths: list[str], name: str, out: str, cf
     return rows
 
 
+def run_expert_cell(insts: list[Instance], out: str, cfgname: str, progress: bool) -> list[dict]:
+    """The centralized expert on the cell's maps (``train.expert``: roadmap, CBS, QP refinement, validated),
+    resumable map by map in ``OUT/expert/<config>/``; a map's time is its wall clock (one map at a time)."""
+    from ldh_jax.expert import ExpertConfig
+    from train.expert import run_expert
+
+    directory = os.path.join(out, "expert", cfgname)
+    os.makedirs(directory, exist_ok=True)
+    rows = run_expert(insts, directory, ExpertConfig(), progress=progress)
+    for r in rows:
+        r.update(config=cfgname, map_seconds=r["wall_time"], first_rollout="", solution_iteration="")
+        if r.get("solution"):
+            r["solution"] = os.path.relpath(os.path.join(directory, r["solution"]), out)
+    return rows
+
+
 def cells_of(cfg: EvalConfig, spec: MapSet) -> list[tuple[str, str]]:
     """The (planner, variant) cells of a configuration, in run order."""
     n = spec.robots
     variants = cfg.variants if spec.variants is None else spec.variants
-    cells = [("rollout" if v.split("-")[0] == POLICY else cfg.planner, v) for v in variants]
+    cells = [("expert" if v == EXPERT else "rollout" if v.split("-")[0] == POLICY else cfg.planner, v)
+             for v in variants]
     if spec.variants is None and (cfg.side_robots is None or n in cfg.side_robots):
         cells += [("sequential", v) for v in cfg.sequential if ("sequential", v) not in cells]
         cells += [("ompl", b) for b in cfg.baselines]
@@ -403,7 +428,8 @@ def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=
     if cfg.baselines and not cfg.time_limit:
         raise InputError(None, "--baselines", "the OMPL peers need a --time-limit (they have no iteration budget)")
     for v in cfg.variants + cfg.sequential + tuple(v for spec in cfg.extra for v in spec.variants or ()):
-        parse_variant(v)
+        if v != EXPERT:
+            parse_variant(v)
     for b in cfg.baselines:
         if b not in BASELINES:
             raise InputError(None, "--baselines", f"unknown baseline {b!r} (known: {', '.join(BASELINES)})")
@@ -454,6 +480,8 @@ def evaluate(cfg: EvalConfig, out: str, progress: bool = True, log=print, heads=
         t0 = time.perf_counter()
         if planner == "ompl":
             rows = run_baseline_cell(cfg, paths, variant, out, cfgname)
+        elif planner == "expert":
+            rows = run_expert_cell(insts, out, cfgname, progress)
         elif planner == "rollout":
             rows = run_policy_cell(cfg, insts, variant, out, cfgname, cache)
         else:

@@ -201,6 +201,38 @@ def attribution_table(rows, variants=None) -> str:
     return "\n".join(lines) + "\n"
 
 
+PLUS = "BOTH+-safe-guided-perturb"  # what ``ldh_jax.plan --variant BOTH+`` binds
+POLICY_GUIDED = "POLICY-safe-guided"
+
+
+def plus_table(rows, plus: str = PLUS, policy: str = POLICY_GUIDED) -> str:
+    """One row per configuration: BOTH+ with the learned heads beside the PD controller in their slot, and the
+    policy alone beside the PD law alone; solved maps (control effort over the solved maps), then what gave
+    BOTH+'s solutions (the first rollout, and ``rescued / failed-first``) and its mean time per map."""
+    stats = attribution(rows)
+    cfgs = sorted({k[0] for k in stats if k[2] in (plus, policy)}, key=config_order)
+    analytic = lambda v: v.replace("-safe", "-analytic-safe", 1)  # noqa: E731
+
+    def cell(cfg, planner, variant):
+        s = stats.get((cfg, planner, variant))
+        if s is None:
+            return "–"
+        effort = "" if math.isnan(s["effort"]) else f" ({s['effort']:.3g})"
+        return f"{s['solved']}/{s['maps']}{effort}"
+
+    lines = ["| config | BOTH+, learned | BOTH+, PD | policy, learned | policy, PD | BOTH+ learned: first rollout | "
+             "rescued / failed-first | time [s] |", "|---|---|---|---|---|---|---|---|"]
+    for cfg in cfgs:
+        s = stats.get((cfg, "joint", plus))
+        first = "–" if s is None or s["first"] is None else str(s["first"])
+        rescued = "–" if s is None or s["failed_first"] is None else f"{s['rescued']}/{s['failed_first']}"
+        time_ = "–" if s is None else f"{s['time']:.2g}"
+        lines.append(f"| {cfg} | {cell(cfg, 'joint', plus)} | {cell(cfg, 'joint', analytic(plus))} | "
+                     f"{cell(cfg, 'rollout', policy)} | {cell(cfg, 'rollout', analytic(policy))} | {first} | "
+                     f"{rescued} | {time_} |")
+    return "\n".join(lines) + "\n"
+
+
 def expert_table(rows) -> str:
     """The expert's keep rate per configuration of ``train.expert``'s rows, with the reasons of what it dropped."""
     by: dict[str, list[dict]] = {}

@@ -58,7 +58,8 @@ def parser_of(module: str, monkeypatch) -> argparse.ArgumentParser:
 # Commands that never show a progress bar (fast ones, one batched call, or tables printed row by row).
 NO_BAR = {"ldh_jax.validate", "ldh_jax.merge", "ldh_jax.generate", "experiments.claims", "experiments.heads_report",
           "experiments.bench.sharding", "experiments.bench.throughput", "experiments.bench.first_plan",
-          "experiments.bench.main_job", "experiments.bench.suite", "experiments.baselines.ompl", "train.rollout"}
+          "experiments.bench.main_job", "experiments.bench.suite", "experiments.bench.crowds", "experiments.baselines.ompl",
+          "train.rollout"}
 
 
 def test_the_walk_finds_the_documented_commands():

@@ -19,7 +19,7 @@ def test_a_three_type_team_is_planned_validated_and_drawn(tmp_path):
     assert len(set(inst.robot_types)) == 3
     assert len(set(inst.radius.tolist())) == 3 and len(set(inst.max_acceleration.tolist())) == 3
     steer, dist = load_default_heads()
-    b = bind_variant("BOTH+", PlannerConfig(capacity=8192), steer, dist)
+    b = bind_variant("BOTH+", PlannerConfig(), steer, dist)  # the default capacity, as tests/test_examples.py plans it
     (res,) = plan_instances([inst], b.config, PlanOptions(seed=0, max_iterations=400, progress=False),
                             steer_fn=b.steer_fn, distance_fn=b.distance_fn)
     assert res.success, (res.reason, res.iterations)

@@ -278,3 +278,16 @@ def test_a_capacity_below_the_longest_extension_is_refused():
     with pytest.raises(ValueError, match="capacity 320 must be >= the longest policy extension"):
         plan_instances(generate_maps(2, 0.1, 1, 0), b.config, steer_fn=b.steer_fn, distance_fn=b.distance_fn,
                        max_iterations=10, progress=False)
+
+
+def test_crowds_get_shorter_calls_and_their_search_ahead_covers_one_call():
+    from ldh_jax.planner.engine import call_length
+
+    plus = bind_variant("BOTH+", PlannerConfig(), *analytic_heuristics()).config
+    default = EngineConfig().resolved()
+    for n, steps in ((4, 64), (16, 16), (64, 4), (128, 2)):
+        e = call_length(EngineConfig(), plus, n)
+        assert (e.steps_per_call, e.ahead_steps) == (min(steps, default.steps_per_call),
+                                                     min(default.ahead_steps, steps)), n
+    assert call_length(EngineConfig(), PlannerConfig(), 128).steps_per_call == default.steps_per_call  # one edge a step
+    assert call_length(EngineConfig(steps_per_call=32), plus, 128).steps_per_call == 32  # set by hand: kept

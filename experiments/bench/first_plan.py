@@ -28,7 +28,7 @@ from experiments.bench.cold_warm import cold_and_warm
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the README's commands run from here
 # The README's first plan; DIR is the output folder, a new one for each run (a rerun into a folder resumes).
-COMMAND = ("python -m ldh_jax.plan examples/swap2_double_integrator.yaml --variant BOTH --time-limit 10"
+COMMAND = ("python -m ldh_jax.plan examples/swap2_double_integrator.yaml --variant BOTH+ --time-limit 10"
            " --out DIR")
 
 

@@ -55,9 +55,6 @@ class PlannerConfig:
     # rollout (L_g, the stall stop from there); 0: a perturbation is an extension of its own (L steps), and the
     # goal rollout from its end is a later iteration's.
     perturb_steps: int = struct.field(pytree_node=False, default=40)
-    # A random target, where H_s is picked, moves only the candidates of x_near (toward the target's positions); the
-    # other robots head home. Off (False): every robot toward the random target, the paper's and the extensions' way.
-    perturb_random: bool = struct.field(pytree_node=False, default=False)
     # In a goal extension, each robot's goal input is a waypoint on its own shortest path (ldh_jax.learned.guidance).
     guidance: Optional[GuidanceConfig] = struct.field(pytree_node=False, default=None)
     # Heads evaluated map by map (rrt.head_call): plans independent of batch size and device count, at some

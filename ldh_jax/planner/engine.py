@@ -502,7 +502,7 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
     return [results[m] for m in range(len(instances))]
 
 
-CALL_ROBOT_STEPS = 1024  # with policy extensions: steps per call at most this over the robot count
+CALL_ROBOT_STEPS = 256  # with policy extensions: steps per call at most this over the robot count
 
 
 def call_length(engine: EngineConfig, config: PlannerConfig, num_robots: int) -> EngineConfig:
@@ -511,7 +511,7 @@ def call_length(engine: EngineConfig, config: PlannerConfig, num_robots: int) ->
     A map's budget is checked between calls, and an iteration with a policy extension costs up to L_g
     policy steps of every robot: at the backend's 64 iterations per call, a 64- or 128-robot call can take
     a second, past a map's time share. Where the steps per call are the backend's (not set by hand), they
-    are at most ``CALL_ROBOT_STEPS / N`` (64 robots: 16; 128: 8; 16 or fewer: the backend's), a power of two,
+    are at most ``CALL_ROBOT_STEPS / N`` (4 robots: the backend's 64; 16: 16; 64: 4; 128: 2), a power of two,
     and a pass of the search ahead covers one call. The plans are the same (a map's draws depend only on its
     iteration numbers), and a kernel is compiled per steps per call as before.
     """

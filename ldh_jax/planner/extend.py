@@ -21,6 +21,11 @@ paper's variants (``PlannerConfig.extend_steps = 0``, ``truncate = False``):
   rollout from the root, without the stall stop: the tree starts from the closed loop's own
   rollout over that horizon.
   Every step becomes a node, so a path is a chain of ordinary one-control edges.
+* **Perturbation** (``perturb``): a goal target at a node whose goal rollout the tree holds sends
+  the robots that are not home, and their nearest neighbours, to random spots nearby for
+  ``perturb_steps`` steps, then every robot home (:func:`perturbation_target`; see
+  docs/planner.md): the jams of crowded maps, which the deterministic policy would repeat from
+  any node of the jammed rollout, get a new start.
 * **Edge truncation**: a rejected single edge (ApproxSteer, or H_s in a step without
   extensions) keeps its longest valid prefix on a grid of ``TRUNCATE_GRID`` fractions of
   its duration, when that prefix lasts at least ``dt_min``. Positions move linearly with
@@ -108,8 +113,10 @@ def policy_extension(steer_fn: SteerFn, x0, t0, x_rand, is_goal, run, problem: P
     ``run`` []: whether to extend at all (False: an empty segment, and no work unbatched).
     ``stall`` []: whether the stall stop applies (the root's goal rollout runs as the closed loop does).
     ``homing`` [N] bool: the robots whose target is their goal (guided toward it with guidance); None: every
-    robot where ``is_goal``, none otherwise. A goal target with some robots not homing (a perturbation,
-    :func:`perturbation_target`) runs ``extend_steps``, not ``extend_goal_steps``.
+    robot where ``is_goal``, none otherwise. A goal target with some robots not homing is a perturbation
+    (:func:`perturbation_target`): with ``perturb_steps`` > 0 its robots head for their spots that many steps
+    and then every robot home, for up to ``extend_goal_steps`` steps in all, the stall stop counting from the
+    kick's end; with ``perturb_steps`` = 0 it runs ``extend_steps`` toward the spots alone.
     """
     size, dt = config.nodes_per_step, jnp.asarray(config.policy_dt, x0.dtype)
     n = x0.shape[0]
@@ -173,12 +180,12 @@ def policy_extension(steer_fn: SteerFn, x0, t0, x_rand, is_goal, run, problem: P
     return jax.lax.while_loop(lambda c: c.going & (c.i < limit), body, init).seg
 
 
-def perturbation_target(x, problem: Problem, config: PlannerConfig, controls, spots=None):
+def perturbation_target(x, problem: Problem, config: PlannerConfig, controls):
     """A goal target with some robots sent elsewhere: (target [N, 4], homing [N] bool).
 
     The robots not inside their own goal region at x [N, 4], and those within ``perturb_reach``
     of one (beyond both radii), are the candidates; each candidate is sent, with probability
-    one half, to a point uniform in a disc of ``perturb_radius`` around it, at rest; every other
+    ``perturb_share`` (one half), to a point uniform in a disc of ``perturb_radius`` around it, at rest; every other
     robot keeps its goal. The numbers come from ``controls`` [M >= 2, N, 2], ApproxSteer's
     candidate controls of this iteration (uniform in each robot's acceleration disc), which an
     iteration that perturbs does not use: the draws of the paper's step stay as they are.
@@ -190,7 +197,7 @@ def perturbation_target(x, problem: Problem, config: PlannerConfig, controls, sp
     a_max = problem.max_acceleration[:, None]
     coin = jnp.sum(controls[1] ** 2, -1) / a_max[:, 0] ** 2  # |u|^2 / a_max^2 of a uniform disc sample: U[0, 1]
     sent = (away | near) & (coin < config.perturb_share)
-    spot = x[:, :2] + config.perturb_radius * controls[0] / a_max if spots is None else spots
+    spot = x[:, :2] + config.perturb_radius * controls[0] / a_max
     target = jnp.where(sent[:, None], jnp.concatenate([spot, jnp.zeros_like(spot)], -1), problem.goal)
     return target, ~sent
 

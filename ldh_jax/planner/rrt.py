@@ -359,12 +359,6 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
             if config.perturb:
                 perturbing = use_h & held & ~first
                 spots, sent = perturbation_target(x_near, problem, config, draws["controls"])
-                if config.perturb_random:
-                    wide, wide_sent = perturbation_target(x_near, problem, config, draws["controls"], x_rand[:, :2])
-                    partial = use_h & ~is_goal
-                    spots, sent = jnp.where(partial, wide, spots), jnp.where(partial, wide_sent, sent)
-                    perturbing = perturbing | partial
-                    is_goal = is_goal | partial
                 x_rand = jnp.where(perturbing, spots, x_rand)
                 homing = jnp.where(perturbing, sent, jnp.broadcast_to(is_goal, sent.shape))
             else:
