@@ -54,7 +54,7 @@ _own_cache: list[str] = []  # the run's cache folder, when this run made it
 SLOW_FIRST = ("test_sharding_extend.py", "test_sharding.py", "test_paper_frozen.py", "test_sequential.py",
               "test_nearest.py", "test_evaluate_extend.py", "test_training.py", "test_crowds.py",
               "test_compile_cache.py", "test_extend.py", "test_experiments.py", "test_planner_engine.py",
-              "test_examples.py", "test_mixed_team.py", "test_export.py")
+              "test_examples.py")
 
 
 def pytest_collection_modifyitems(session, config, items):
