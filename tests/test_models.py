@@ -134,3 +134,41 @@ def test_a_head_exported_with_modes_1_still_loads_and_other_modes_are_refused():
     assert ModelConfig.from_dict(d) == cfg
     with pytest.raises(ValueError, match="multi-mode"):
         ModelConfig.from_dict({**d, "modes": 3})
+
+
+def _with_robots(obs, rng, lead=(5,), k=K):
+    own = jnp.asarray(np.stack([rng.uniform(0.1, 0.2, lead), rng.uniform(0.5, 1.0, lead), rng.uniform(0.5, 2.0, lead)],
+                               -1), jnp.float32)
+    others = jnp.asarray(np.stack([rng.uniform(0.1, 0.2, (*lead, k)), rng.uniform(0.5, 1.0, (*lead, k)),
+                                   rng.uniform(0.5, 2.0, (*lead, k))], -1), jnp.float32)
+    return obs.replace(robot=own, neighbor_robot=others)
+
+
+@pytest.mark.parametrize("kind", ["steer", "distance"])
+def test_a_head_with_robot_features_reads_each_robots_parameters(kind):
+    """With robot_features the head sees its own and each neighbour's radius and bounds: its steer output is
+    bounded by its own a_max, a neighbour's size changes the output, and the split (encode, then Ψ) is the head."""
+    from ldh_jax.learned.models import encode_params, head_params
+
+    cfg = ModelConfig(kind=kind, robot_features=True)
+    params = init_params(cfg, 1)
+    rng = np.random.default_rng(3)
+    obs = _with_robots(random_obs(rng), rng)
+    obs = obs.replace(neighbor_mask=jnp.ones_like(obs.neighbor_mask))
+    out = apply_params(cfg, params, obs)
+    split = head_params(cfg, params, encode_params(cfg, params, obs), obs.goal, obs.velocity)
+    np.testing.assert_allclose(out, split, rtol=1e-6, atol=1e-6)
+    bigger = obs.replace(neighbor_robot=obs.neighbor_robot.at[..., 0].add(0.1))
+    assert not np.allclose(apply_params(cfg, params, bigger), out)
+    if kind == "steer":
+        far = obs.replace(goal=obs.goal * 100)  # saturated: the norm reaches the robot's own bound
+        norms = np.linalg.norm(np.asarray(apply_params(cfg, params, far)), axis=-1)
+        assert np.all(norms < np.asarray(obs.robot[:, 2]) + 1e-6)  # its own a_max bounds it...
+        assert norms.max() > 0.5  # ...not the paper's 0.5 m/s^2 (these robots brake up to 2 m/s^2)
+    with pytest.raises(ValueError, match="robots' parameters"):
+        apply_params(cfg, params, obs.replace(robot=None, neighbor_robot=None))
+    # A config round trip keeps the field (checkpoints), and the older heads' meta (without it) reads as off.
+    assert ModelConfig.from_dict(dataclasses.asdict(cfg)).robot_features
+    meta = dataclasses.asdict(ModelConfig())
+    del meta["robot_features"], meta["robot_ranges"]
+    assert not ModelConfig.from_dict(meta).robot_features

@@ -61,6 +61,25 @@ def test_one_epoch_smoke_through_the_cli(shards, tmp_path):
     assert summary["points"] == 4 * 40 * 3 and summary["best_epoch"] == 1
 
 
+def test_a_head_with_robot_features_trains_and_records_the_robots_it_saw(shards, tmp_path):
+    """Shards of today's observe() carry the robots' parameters: a head trained with --robot-features reads them,
+    and every head records the ranges it was trained on (the planner warns outside them)."""
+    from ldh_jax.learned.checkpoints import load_head, outside_training
+    from ldh_jax.generate import generate_maps
+
+    data = load_dataset(shards)
+    assert data.obs.robot is not None and data.obs.robot.shape[-1] == 3
+    w = tmp_path / "w"
+    assert steer_cli.main(["--data", shards, "--out", str(w), "--epochs", "1", "--eval-maps", "0",
+                           "--robot-features"]) == 0
+    head = load_head(str(w), "steer")
+    assert head.model_cfg.robot_features
+    assert head.model_cfg.robot_ranges == ((0.125, 0.125), (0.5, 0.5), (0.5, 0.5))  # the data's paper robots
+    db_cbs = generate_maps(2, 0.1, 1, 0, robot_type="double_integrator_0", obstacles="boxes")
+    lines = outside_training(db_cbs, {"steer": head.fn})
+    assert [line.split(" has ")[1].split()[0] for line in lines] == ["radius", "max_acceleration"]
+
+
 def test_interrupted_training_resumes_to_the_same_parameters(shards, tmp_path):
     data = load_dataset(shards)
     cfg = ModelConfig()

@@ -224,7 +224,8 @@ def shard_arrays(instances: list[Instance], samples: list[dict], observer, cfg: 
         c = cfg.obs
         obs = Observation(np.zeros((0, 4), np.float32), np.zeros((0, c.max_neighbors, 4), np.float32),
                           np.zeros((0, c.max_neighbors), bool), np.zeros((0, c.max_obstacles, 4), np.float32),
-                          np.zeros((0, c.max_obstacles), bool), np.zeros((0, 2), np.float32))
+                          np.zeros((0, c.max_obstacles), bool), np.zeros((0, 2), np.float32),
+                          np.zeros((0, 3), np.float32), np.zeros((0, c.max_neighbors, 3), np.float32))
         extra = {"map_index": np.zeros(0, np.int32), "robot": np.zeros(0, np.int32), "time": np.zeros(0, np.float32),
                  "noisy": np.zeros(0, bool), "weight": np.zeros(0, np.float32)}
         return obs, np.zeros((0, 2), np.float32), extra

@@ -35,7 +35,7 @@ from tqdm import tqdm
 from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.core.fileio import atomic_write_json
 from ldh_jax.learned.observation import Observation
-from train.shards import OBS_FIELDS, list_shards, read_shard, write_shard
+from train.shards import OBS_FIELDS, ROBOT_FIELDS, list_shards, read_shard, write_shard
 
 CLIP_SLACK = 1e-3  # a goal part within this of r_sense may have been clipped
 SAME_BOX = 0.5  # [m] a box's relative centre moves less than this between paired samples
@@ -108,7 +108,7 @@ def relabel_shard(path: str, out_path: str, taus, fraction: float, seed: int) ->
     goal = np.concatenate([p[1] for p in parts])
     taus_of = np.concatenate([p[2] for p in parts])
     counts["kept"] = int(len(src))
-    fields = {f: getattr(obs, f)[src] for f in OBS_FIELDS}
+    fields = {f: getattr(obs, f)[src] for f in OBS_FIELDS + tuple(ROBOT_FIELDS) if getattr(obs, f) is not None}
     fields["goal"] = goal
     write_shard(out_path, Observation(**fields), target[src], obs_cfg, map_index=extras["map_index"][src],
                 robot=extras["robot"][src], time=extras["time"][src], noisy=np.zeros(len(src), bool),

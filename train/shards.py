@@ -22,11 +22,16 @@ from ldh_jax.core.fileio import atomic_save_npz
 from ldh_jax.learned.observation import Observation, ObservationConfig
 
 OBS_FIELDS = ("goal", "neighbors", "neighbor_mask", "obstacles", "obstacle_mask", "velocity")
+# The robots' parameters (Observation.robot, .neighbor_robot) under these shard keys ("robot" is the robot's
+# index in train.data's shards): in shards written since they were observed; a set of shards has them only if
+# every shard does.
+ROBOT_FIELDS = {"robot": "robot_params", "neighbor_robot": "neighbor_params"}
 
 
 def write_shard(path: str, obs: Observation, target: np.ndarray, obs_cfg: ObservationConfig, **extra) -> None:
     """Write one shard atomically. ``extra`` arrays (e.g. map ids) are stored alongside."""
     arrays = {f: np.asarray(getattr(obs, f)) for f in OBS_FIELDS}
+    arrays.update({key: np.asarray(getattr(obs, f)) for f, key in ROBOT_FIELDS.items() if getattr(obs, f) is not None})
     arrays["target"] = np.asarray(target, np.float32)
     arrays["obs_config"] = np.asarray(json.dumps(dataclasses.asdict(obs_cfg)))
     arrays.update({k: np.asarray(v) for k, v in extra.items()})
@@ -41,18 +46,20 @@ def read_shard(path: str) -> tuple[Observation, np.ndarray, ObservationConfig]:
             if missing:
                 raise InputError(path, missing[0], "missing array in shard")
             arrays = {f: z[f] for f in OBS_FIELDS + ("target",)}
+            arrays.update({f: z[key] for f, key in ROBOT_FIELDS.items() if key in z.files})
             cfg = ObservationConfig(**json.loads(str(z["obs_config"])))
     except InputError:
         raise
     except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, TypeError) as err:
         raise InputError(path, None, f"corrupt or unreadable shard ({type(err).__name__})") from None
     p = len(arrays["target"])
-    for f in OBS_FIELDS:
+    for f in OBS_FIELDS + tuple(f for f in ROBOT_FIELDS if f in arrays):
         if len(arrays[f]) != p:
             raise InputError(path, f, f"has {len(arrays[f])} rows, target has {p}")
     if not all(np.all(np.isfinite(arrays[f])) for f in ("goal", "neighbors", "obstacles", "velocity", "target")):
         raise InputError(path, "target", "shard contains NaN or inf")
-    return Observation(**{f: arrays[f] for f in OBS_FIELDS}), arrays["target"], cfg
+    robots = {f: arrays[f] for f in ROBOT_FIELDS} if all(f in arrays for f in ROBOT_FIELDS) else {}
+    return Observation(**{f: arrays[f] for f in OBS_FIELDS}, **robots), arrays["target"], cfg
 
 
 def list_shards(directory: str) -> list[str]:
@@ -77,7 +84,8 @@ def load_shards(directory) -> tuple[Observation, np.ndarray, ObservationConfig]:
             raise InputError(path, "obs_config", f"{c} differs from the first shard's {cfg}")
         obs_list.append(obs)
         targets.append(target)
-    cat = {f: np.concatenate([getattr(o, f) for o in obs_list]) for f in OBS_FIELDS}
+    fields = OBS_FIELDS + (tuple(ROBOT_FIELDS) if all(o.robot is not None for o in obs_list) else ())
+    cat = {f: np.concatenate([getattr(o, f) for o in obs_list]) for f in fields}
     return Observation(**cat), np.concatenate(targets), cfg
 
 

@@ -19,6 +19,7 @@ from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.core.fileio import atomic_write_json
 from ldh_jax.learned.checkpoints import load_head
 from ldh_jax.learned.models import config_for
+from train.trainer import robot_ranges
 from ldh_jax.learned.policy import RolloutConfig
 from train.rollout import EVAL_SEED, closed_loop_eval, format_eval
 from train.trainer import CONFIGS, load_dataset, train
@@ -50,7 +51,14 @@ def train_steer(data_dir, workdir: str, config: str = "small", seed: int = 0, *,
         model_cfg, start = head.model_cfg, head.params
         info["init"] = os.path.abspath(init)
     else:
-        model_cfg = config_for("steer", data.obs_cfg, **(model or {}))
+        model = dict(model or {})
+        ranges = robot_ranges(data.obs)  # the robots the head learns on, recorded for the planner's warning
+        if ranges is not None:
+            model.setdefault("robot_ranges", ranges)
+        elif model.get("robot_features"):
+            raise InputError(None, "--robot-features", "the data holds no robot parameters (shards written before "
+                                                       "they were observed); make it again with train.data")
+        model_cfg = config_for("steer", data.obs_cfg, **model)
     res = train(data, model_cfg, train_cfg, workdir, stop_after=stop_after, progress=progress, info=info,
                 start_params=start)
     summary = {
@@ -89,6 +97,9 @@ def main(argv=None) -> int:
     ap.add_argument("--eval-maps", type=int, default=20, help="held-out maps per (robots, density); 0 skips")
     ap.add_argument("--latent", type=int, default=None, help="width of the set encodings (default 16)")
     ap.add_argument("--hidden", type=int, default=None, help="width of every hidden layer (default 64)")
+    ap.add_argument("--robot-features", action="store_true",
+                    help="the head reads each robot's radius, v_max and a_max (own and neighbours'), and bounds its "
+                         "output by the robot's own a_max (the data must hold them: shards of today's train.data)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = ap.parse_args(argv)
     over = {} if args.epochs is None else {"epochs": args.epochs}
@@ -101,6 +112,8 @@ def main(argv=None) -> int:
         model["latent"] = args.latent
     if args.hidden is not None:
         model.update(phi_hidden=(args.hidden,), rho_hidden=(args.hidden,), psi_hidden=(args.hidden,))
+    if args.robot_features:
+        model["robot_features"] = True
     s = train_steer(args.data, args.out, args.config, args.seed, eval_maps=args.eval_maps, model=model,
                     init=args.init, progress=not args.no_progress, **over)
     print(f"steer: {s['points']} points, best val loss {s['best_val_loss']:.4g} at epoch {s['best_epoch']},"

@@ -78,6 +78,15 @@ class TrainResult(NamedTuple):
     n_val: int
 
 
+def robot_ranges(obs: Observation):
+    """The (low, high) of radius, v_max and a_max over the robots a dataset observes
+    (``ModelConfig.robot_ranges``), or None for data without robot parameters (the paper's robot)."""
+    if obs.robot is None or len(obs.robot) == 0:
+        return None
+    r = np.asarray(obs.robot, np.float64)
+    return tuple((float(lo), float(hi)) for lo, hi in zip(r.min(axis=0), r.max(axis=0)))
+
+
 def load_dataset(directory: str) -> Dataset:
     from train.shards import load_extras, load_shards
 

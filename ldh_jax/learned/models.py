@@ -31,10 +31,11 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
-from ldh_jax.learned.observation import ELEMENT_DIM, Observation, ObservationConfig
+from ldh_jax.learned.observation import ELEMENT_DIM, ROBOT_DIM, Observation, ObservationConfig
 
 KINDS = ("steer", "distance")
 ROBOT_PARAMETERS = ("radius", "max_velocity", "max_acceleration")  # ModelConfig.robot_ranges' order
+ROBOT_SCALE = (0.25, 1.0, 2.0)  # fixed physical scales of (radius [m], v_max [m/s], a_max [m/s^2]) at the input
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,6 +54,9 @@ class ModelConfig:
     # The robots the head was trained on: (low, high) of radius [m], v_max [m/s], a_max [m/s^2]. Heads saved before
     # this field were trained on the paper's robot alone, which is the default.
     robot_ranges: tuple = ((0.125, 0.125), (0.5, 0.5), (0.5, 0.5))
+    # Robot parameters as inputs: each neighbour's (radius, v_max, a_max) beside its relative state, the robot's own
+    # in its encoding, and the steer bound its own a_max. Off in heads saved before it (they read none).
+    robot_features: bool = False
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -60,8 +64,13 @@ class ModelConfig:
 
     @property
     def encoding_width(self) -> int:
-        """Width of :meth:`DeepSets.encode`'s output: both sets' ρ outputs."""
-        return 2 * self.latent
+        """Width of :meth:`DeepSets.encode`'s output: both sets' ρ outputs (and the robot's own parameters)."""
+        return 2 * self.latent + (ROBOT_DIM if self.robot_features else 0)
+
+    @property
+    def neighbor_dim(self) -> int:
+        """Width of one neighbour element at φ_V's input."""
+        return ELEMENT_DIM + (ROBOT_DIM if self.robot_features else 0)
 
     @property
     def out_dim(self) -> int:
@@ -127,22 +136,32 @@ class DeepSets(nnx.Module):
         z = cfg.latent
         self.phi_obstacle = MLP((ELEMENT_DIM, *cfg.phi_hidden, z), rngs=rngs)
         self.rho_obstacle = MLP((z, *cfg.rho_hidden, z), rngs=rngs)
-        self.phi_neighbor = MLP((ELEMENT_DIM, *cfg.phi_hidden, z), rngs=rngs)
+        self.phi_neighbor = MLP((cfg.neighbor_dim, *cfg.phi_hidden, z), rngs=rngs)
         self.rho_neighbor = MLP((z, *cfg.rho_hidden, z), rngs=rngs)
-        self.psi = MLP((2 * z + ELEMENT_DIM + 2, *cfg.psi_hidden, cfg.out_dim), rngs=rngs)
+        self.psi = MLP((cfg.encoding_width + ELEMENT_DIM + 2, *cfg.psi_hidden, cfg.out_dim), rngs=rngs)
 
     def _scale(self, e: jnp.ndarray) -> jnp.ndarray:
         s = jnp.asarray([self.cfg.position_scale] * 2 + [self.cfg.velocity_scale] * 2, e.dtype)
         return e / s
 
+    def _robots(self, params: jnp.ndarray) -> jnp.ndarray:
+        return params / jnp.asarray(ROBOT_SCALE, params.dtype)
+
     def encode(self, obs: Observation) -> jnp.ndarray:
-        """The set encodings [ρ_Ω(Σφ_Ω); ρ_V(Σφ_V)]: [..., 2 * latent]. Reads only the sets."""
+        """The set encodings [ρ_Ω(Σφ_Ω); ρ_V(Σφ_V)] (and, with robot features, the robot's own scaled parameters):
+        [..., encoding_width]. Reads only the sets and the robots' parameters, never the goal part or velocity."""
         # φ's last layer is linear, so it is followed by the ReLU that GLAS puts before the sum.
         h_o = nnx.relu(self.phi_obstacle(self._scale(obs.obstacles)))
-        h_v = nnx.relu(self.phi_neighbor(self._scale(obs.neighbors)))
+        neighbors = self._scale(obs.neighbors)
+        if self.cfg.robot_features:
+            if obs.robot is None or obs.neighbor_robot is None:
+                raise ValueError("a head with robot features needs the robots' parameters in the observation")
+            neighbors = jnp.concatenate([neighbors, self._robots(obs.neighbor_robot)], axis=-1)
+        h_v = nnx.relu(self.phi_neighbor(neighbors))
         s_o = nnx.relu(self.rho_obstacle(_masked_sum(h_o, obs.obstacle_mask)))
         s_v = nnx.relu(self.rho_neighbor(_masked_sum(h_v, obs.neighbor_mask)))
-        return jnp.concatenate([s_o, s_v], axis=-1)
+        parts = [s_o, s_v] + ([self._robots(obs.robot)] if self.cfg.robot_features else [])
+        return jnp.concatenate(parts, axis=-1)
 
     def psi_features(self, enc: jnp.ndarray, goal: jnp.ndarray, velocity: jnp.ndarray) -> jnp.ndarray:
         """Raw Ψ output [..., out_dim] from enc [..., 2 * latent], goal [..., 4], velocity [..., 2]."""
@@ -157,7 +176,9 @@ class DeepSets(nnx.Module):
         """Ψ and the bounding head on cached encodings: [..., 2] (steer) or [...] (distance)."""
         z = self.psi_features(enc, goal, velocity)
         if self.cfg.kind == "steer":
-            return bound_norm(z, self.cfg.max_acceleration)
+            # With robot features the bound is the robot's own a_max, the last entry of its encoding.
+            bound = enc[..., -1:] * ROBOT_SCALE[2] if self.cfg.robot_features else self.cfg.max_acceleration
+            return bound_norm(z, bound)
         return self.cfg.distance_scale * jax.nn.softplus(z[..., 0])
 
     def __call__(self, obs: Observation) -> jnp.ndarray:
