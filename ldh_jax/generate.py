@@ -183,15 +183,23 @@ def generate_instance(
     clearance: float = CLEARANCE,
     gap: float = GAP,
     obstacles: str = "cells",
+    robot_ranges=None,
 ) -> Instance:
     """One random map; raises ValueError when the density leaves too little free space.
 
     ``robot_type``: one type for every robot, or a sequence that robot i takes the i-th of, cyclically.
+    ``robot_ranges``: ((r_lo, r_hi), (v_lo, v_hi), (a_lo, a_hi)): every robot a type of its own instead, its
+    radius, v_max and a_max drawn uniformly from them (the heads' training robots, :data:`RANDOM_ROBOTS`).
     """
     types = (robot_type,) if isinstance(robot_type, str) else tuple(robot_type)
     for t in types:
         if t not in ROBOT_TYPES:
             raise ValueError(f"unknown robot type {t!r} (known: {', '.join(ROBOT_TYPES)})")
+    drawn = None
+    if robot_ranges is not None:
+        (r0, r1), (v0, v1), (a0, a1) = robot_ranges
+        drawn = np.round(np.stack([rng.uniform(r0, r1, num_robots), rng.uniform(v0, v1, num_robots),
+                                   rng.uniform(a0, a1, num_robots)], axis=-1), 3)  # [N, 3], as the file writes them
     if placement not in PLACEMENTS:
         raise ValueError(f"unknown placement {placement!r} (known: {', '.join(PLACEMENTS)})")
     if obstacles not in OBSTACLES:
@@ -201,8 +209,13 @@ def generate_instance(
     size = DEFAULT_SIZE[obstacles] if size is None else size
     if obstacles == "cells" and float(size) != int(size):
         raise ValueError(f"cell maps need a whole number of 1 m cells per side, got size {size}")
-    team = tuple(types[i % len(types)] for i in range(num_robots))
-    radii = np.array([ROBOT_TYPES[t].radius for t in team])
+    if drawn is None:
+        team = tuple(types[i % len(types)] for i in range(num_robots))
+        params = np.array([[ROBOT_TYPES[t].radius, ROBOT_TYPES[t].max_velocity, ROBOT_TYPES[t].max_acceleration]
+                           for t in team])
+    else:
+        team, params = tuple(f"robot{i}" for i in range(num_robots)), drawn
+    radii = params[:, 0]
     for _ in range(max_tries):
         if obstacles == "cells":
             lo, region, cell = _cell_obstacles(rng, density, int(size))
@@ -219,8 +232,9 @@ def generate_instance(
             if goals is None:
                 continue
             at_rest = np.zeros((num_robots, 2))
-            return _instance(lo, hi, size, np.hstack([starts, at_rest]), np.hstack([goals, at_rest]), team, name,
-                             {"placement": "free", "clearance": float(clearance), "gap": float(gap), **meta})
+            return _instance(lo, hi, size, np.hstack([starts, at_rest]), np.hstack([goals, at_rest]), team, params,
+                             name, {"placement": "free", "clearance": float(clearance), "gap": float(gap), **meta},
+                             drawn is not None)
         first = 1
         if obstacles == "cells":
             # Sub-cells only where the free cells could never hold the team; otherwise redraw the obstacles
@@ -246,7 +260,8 @@ def generate_instance(
             continue
         at_rest = np.zeros((num_robots, 2))
         starts, goal_states = np.hstack([points[start_idx], at_rest]), np.hstack([points[goals], at_rest])
-        return _instance(lo, hi, size, starts, goal_states, team, name, {"placement": "cells", **meta})
+        return _instance(lo, hi, size, starts, goal_states, team, params, name, {"placement": "cells", **meta},
+                         drawn is not None)
     raise ValueError(f"could not place {num_robots} robots at density {density} in {max_tries} tries")
 
 
@@ -290,9 +305,12 @@ def _cell_places(region, lo, hi, size, cell, obstacles, num_robots, radius, clea
 
 
 def _instance(lo: np.ndarray, hi: np.ndarray, size: float, starts: np.ndarray, goals: np.ndarray,
-              team: tuple[str, ...], name: str, meta: dict) -> Instance:
+              team: tuple[str, ...], params: np.ndarray, name: str, meta: dict, own_types: bool = False) -> Instance:
+    """``params`` [N, 3]: each robot's radius, v_max, a_max; ``own_types``: every robot a type of its own,
+    written under the file's ``parameters``."""
     n = len(starts)
-    types = [ROBOT_TYPES[t] for t in team]
+    parameters = ({t: {"robot_radius": float(p[0]), "max_velocity": float(p[1]), "max_acceleration": float(p[2])}
+                   for t, p in zip(team, params)} if own_types else {})
     return Instance(
         workspace_min=np.zeros(2),
         workspace_max=np.full(2, float(size)),
@@ -301,12 +319,13 @@ def _instance(lo: np.ndarray, hi: np.ndarray, size: float, starts: np.ndarray, g
         starts=starts,
         goals=goals,
         robot_types=team,
-        radius=np.array([t.radius for t in types]).reshape(n),
-        max_velocity=np.array([t.max_velocity for t in types]).reshape(n),
-        max_acceleration=np.array([t.max_acceleration for t in types]).reshape(n),
+        radius=params[:, 0].reshape(n),
+        max_velocity=params[:, 1].reshape(n),
+        max_acceleration=params[:, 2].reshape(n),
         goal_radius=DEFAULT_GOAL_RADIUS,
         name=name,
-        meta={"generator": "ldh_jax.generate", **meta},
+        parameters=parameters,
+        meta={"generator": "ldh_jax.generate", **meta, **({"robots": "random"} if own_types else {})},
     )
 
 
@@ -329,9 +348,13 @@ def map_name(num_robots: int, density: float, seed: int, index: int, placement: 
     return f"n{num_robots}_{kind}{int(round(density * 100)):02d}{width}_s{seed}_{tag}{index:04d}"
 
 
+# The robots the heads are to be trained on: radius [m], v_max [m/s], a_max [m/s^2], each uniform in its range.
+RANDOM_ROBOTS = ((0.1, 0.2), (0.5, 1.0), (0.5, 2.0))
+
+
 def generate_maps(num_robots: int, density: float, count: int, seed: int, robot_type="double_integrator",
                   placement: str = "cells", clearance: float = CLEARANCE, gap: float = GAP, obstacles: str = "cells",
-                  size: float | None = None):
+                  size: float | None = None, robot_ranges=None):
     """``count`` maps; map k depends only on (seed, N, density, placement, obstacles, size, k), not on ``count``.
 
     The paper's maps (cells on 8 m) keep the streams (and names) they always had; free placement,
@@ -340,12 +363,16 @@ def generate_maps(num_robots: int, density: float, count: int, seed: int, robot_
     size = DEFAULT_SIZE[obstacles] if size is None else size
     extra = [] if (obstacles, float(size)) == ("cells", 8.0) else [2 if obstacles == "boxes" else 3,
                                                                     int(round(float(size) * 100))]
+    extra += [] if robot_ranges is None else [4]  # random robots: streams of their own
     out = []
     for k in range(count):
         key = [seed, num_robots, int(round(density * 1000)), k] + ([] if placement == "cells" else [1]) + extra
+        name = map_name(num_robots, density, seed, k, placement, obstacles, size)
+        if robot_ranges is not None:
+            name = name.replace(f"_s{seed}_", f"_s{seed}_rr_", 1)
         inst = generate_instance(np.random.default_rng(key), num_robots, density, size, robot_type=robot_type,
-                                 name=map_name(num_robots, density, seed, k, placement, obstacles, size),
-                                 placement=placement, clearance=clearance, gap=gap, obstacles=obstacles)
+                                 name=name, placement=placement, clearance=clearance, gap=gap, obstacles=obstacles,
+                                 robot_ranges=robot_ranges)
         out.append(dataclasses.replace(inst, meta={**inst.meta, "density": float(density), "seed": int(seed)}))
     return out
 
@@ -368,6 +395,9 @@ def main(argv=None) -> int:
                     help="random seed of the maps (evaluation: 7919, held out from training; validation: 7921)")
     ap.add_argument("--robot-type", nargs="+", default=["double_integrator"], choices=sorted(ROBOT_TYPES),
                     help="robot types: one for every robot, or several that robot i takes the i-th of, cyclically")
+    ap.add_argument("--random-robots", action="store_true",
+                    help="every robot a type of its own, its radius, v_max and a_max drawn uniformly from "
+                         f"{RANDOM_ROBOTS} (the heads' training robots)")
     ap.add_argument("--placement", default="cells", choices=PLACEMENTS,
                     help="starts and goals at free-cell centres (the paper's) or anywhere in free space")
     ap.add_argument("--clearance", type=float, default=CLEARANCE,
@@ -386,7 +416,7 @@ def main(argv=None) -> int:
             if not 0 <= d < 1:
                 raise InputError(None, "--density", f"must be in [0, 1), got {d}")
             for inst in generate_maps(n, d, args.count, args.seed, types, args.placement, args.clearance,
-                                      args.gap, args.obstacles, size):
+                                      args.gap, args.obstacles, size, RANDOM_ROBOTS if args.random_robots else None):
                 save_instance(inst, os.path.join(args.out, inst.name + ".yaml"))
             print(f"wrote {args.count} maps with {n} robots at density {d} ({args.obstacles}, {args.placement} "
                   f"placement) to {args.out}")

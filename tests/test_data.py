@@ -151,3 +151,18 @@ def test_noisy_copies_carry_tracking_labels_and_clear_the_boxes():
         if inst.num_obstacles:
             cp = np.clip(p[:, None], inst.box_lo[None], inst.box_hi[None])
             assert np.all(np.linalg.norm(cp - p[:, None], axis=-1) > 0.125)
+
+
+def test_random_robot_data_keeps_each_robots_parameters(tmp_path):
+    """``--random-robots``: every robot its own radius and bounds, the expert plans them, and the shards keep the
+    observed parameters (own and neighbours') for heads that read them."""
+    from train.shards import load_shards
+
+    out = str(tmp_path / "ds")
+    assert data.main(TINY + ["--workers", "0", "--random-robots", "--out", out]) == 0
+    obs, target, _ = load_shards(out)
+    assert obs.robot is not None and obs.neighbor_robot is not None and len(obs.robot) == len(target) > 0
+    radius, vmax, amax = obs.robot[:, 0], obs.robot[:, 1], obs.robot[:, 2]
+    assert 0.1 <= radius.min() and radius.max() <= 0.2 and len(np.unique(radius)) > 1
+    assert 0.5 <= vmax.min() and vmax.max() <= 1.0 and 0.5 <= amax.min() and amax.max() <= 2.0
+    assert np.all(np.linalg.norm(target, axis=-1) <= amax + 1e-4)  # each label within its own robot's a_max

@@ -175,3 +175,23 @@ def test_cli_writes_box_maps_and_refuses_a_fractional_cell_size(tmp_path):
     r = subprocess.run([sys.executable, "-m", "ldh_jax.generate", "--size", "7.5", "--out", str(tmp_path)],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "--size" in r.stderr
+
+
+def test_random_robots_each_get_a_type_of_their_own_that_the_file_keeps(tmp_path):
+    from ldh_jax.generate import RANDOM_ROBOTS
+    from ldh_jax.instances.problem import save_instance
+
+    for placement in ("cells", "free"):
+        (inst,) = generate_maps(6, 0.1, 1, seed=4, placement=placement, robot_ranges=RANDOM_ROBOTS)
+        assert "_rr_" in inst.name and inst.meta["robots"] == "random"
+        assert len(set(inst.robot_types)) == 6 and len(set(inst.radius.tolist())) > 1
+        for values, (lo, hi) in zip((inst.radius, inst.max_velocity, inst.max_acceleration), RANDOM_ROBOTS):
+            assert np.all((values >= lo) & (values <= hi))
+        for pts in (inst.starts[:, :2], inst.goals[:, :2]):  # each disc by its own radius
+            gap = np.linalg.norm(pts[:, None] - pts[None], axis=-1) - inst.radius[:, None] - inst.radius[None]
+            assert (gap + np.eye(6) * 10).min() > 0
+        save_instance(inst, tmp_path / "rr.yaml")
+        back = load_instance(tmp_path / "rr.yaml")
+        np.testing.assert_allclose(back.radius, inst.radius)
+        np.testing.assert_allclose(back.max_acceleration, inst.max_acceleration)
+    assert generate_maps(6, 0.1, 1, seed=4)[0].robot_types == ("double_integrator",) * 6  # the paper's maps as before

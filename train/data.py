@@ -37,7 +37,7 @@ from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.expert import ExpertConfig, solve_expert
 from ldh_jax.core.fileio import atomic_write_text
 from ldh_jax.core.settings import guard_settings
-from ldh_jax.generate import PLACEMENTS, generate_maps
+from ldh_jax.generate import PLACEMENTS, RANDOM_ROBOTS, generate_maps
 from ldh_jax.learned.observation import Observation, ObservationConfig, observe
 from ldh_jax.instances.problem import Instance, to_problem
 from train.shards import list_shards, write_shard
@@ -51,6 +51,9 @@ class DataConfig:
     maps: int = 10  # maps per (robots, density) configuration
     seed: int = 0
     placement: str = "cells"  # starts and goals at cell centres or anywhere in free space (ldh_jax.generate)
+    # Every robot a type of its own, its radius, v_max and a_max uniform in these ranges (ldh_jax.generate's
+    # RANDOM_ROBOTS for the heads that read them); None: the paper's robot.
+    robot_ranges: Optional[tuple] = None
     maps_per_shard: int = 25
     # Every Euler node is a sample (0.1 s): the closed loop holds each action for one 0.1 s
     # step, so each label is exactly the acceleration the policy is asked to hold.
@@ -311,7 +314,9 @@ def _jobs(pending: list[ShardSpec], cfg: DataConfig):
     for spec in pending:
         key = (spec.robots, spec.density)
         if key not in cache:
-            cache[key] = generate_maps(spec.robots, spec.density, cfg.maps, cfg.seed, placement=cfg.placement)
+            ranges = None if cfg.robot_ranges is None else tuple(tuple(r) for r in cfg.robot_ranges)
+            cache[key] = generate_maps(spec.robots, spec.density, cfg.maps, cfg.seed, placement=cfg.placement,
+                                       robot_ranges=ranges)
         yield spec, cache[key][spec.first:spec.stop]
 
 
@@ -423,6 +428,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seed of the maps")
     ap.add_argument("--placement", default=DataConfig.placement, choices=PLACEMENTS,
                     help="starts and goals at cell centres (the paper's maps) or anywhere in free space")
+    ap.add_argument("--random-robots", action="store_true",
+                    help="every robot a type of its own, its radius, v_max and a_max drawn from ldh_jax.generate's "
+                         "RANDOM_ROBOTS (data for heads that read robot parameters, train.steer --robot-features)")
     ap.add_argument("--workers", type=int, default=1, help="expert worker processes (0: in this process)")
     ap.add_argument("--shard", default="0/1", help="i/n: this job's share of the shards")
     ap.add_argument("--maps-per-shard", type=int, default=DataConfig.maps_per_shard, help="maps per shard file")
@@ -447,7 +455,7 @@ def main(argv=None) -> int:
             raise InputError(None, flag, f"must be >= {low}, got {value}")
     cfg = DataConfig(robots=tuple(args.robots), densities=tuple(args.density), maps=args.maps, seed=args.seed,
                      placement=args.placement, maps_per_shard=args.maps_per_shard, sample_period=args.sample_period,
-                     noise_copies=args.noise_copies)
+                     noise_copies=args.noise_copies, robot_ranges=RANDOM_ROBOTS if args.random_robots else None)
     manifest = build_dataset(args.out, cfg, args.workers, shard, progress=not args.no_progress)
     print(report(manifest))
     return 0
