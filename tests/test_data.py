@@ -166,3 +166,20 @@ def test_random_robot_data_keeps_each_robots_parameters(tmp_path):
     assert 0.1 <= radius.min() and radius.max() <= 0.2 and len(np.unique(radius)) > 1
     assert 0.5 <= vmax.min() and vmax.max() <= 1.0 and 0.5 <= amax.min() and amax.max() <= 2.0
     assert np.all(np.linalg.norm(target, axis=-1) <= amax + 1e-4)  # each label within its own robot's a_max
+
+
+def test_guided_data_observes_waypoints_as_the_goal_part(tmp_path):
+    """``--guidance on``: the same samples, each goal part the robot's waypoint (about a metre ahead on its own
+    shortest path) instead of its goal, as guided policy steps observe it; the labels are the expert's still."""
+    from train.shards import load_shards
+
+    plain, guided = str(tmp_path / "plain"), str(tmp_path / "guided")
+    assert data.main(TINY + ["--workers", "0", "--out", plain]) == 0
+    assert data.main(TINY + ["--workers", "0", "--guidance", "on", "--out", guided]) == 0
+    (a, ta, _), (b, tb, _) = load_shards(plain), load_shards(guided)
+    np.testing.assert_array_equal(ta, tb)  # the same expert labels
+    np.testing.assert_array_equal(a.neighbors, b.neighbors)  # the same states
+    dist_a, dist_b = np.linalg.norm(a.goal[:, :2], axis=-1), np.linalg.norm(b.goal[:, :2], axis=-1)
+    far = dist_a > 1.5
+    assert far.any() and np.all(dist_b[far] < 1.5)  # a waypoint within the lookahead, not the far goal
+    assert not np.array_equal(a.goal, b.goal)

@@ -38,6 +38,7 @@ from ldh_jax.expert import ExpertConfig, solve_expert
 from ldh_jax.core.fileio import atomic_write_text
 from ldh_jax.core.settings import guard_settings
 from ldh_jax.generate import PLACEMENTS, RANDOM_ROBOTS, generate_maps
+from ldh_jax.learned.guidance import GuidanceConfig, waypoints, with_fields
 from ldh_jax.learned.observation import Observation, ObservationConfig, observe
 from ldh_jax.instances.problem import Instance, to_problem
 from train.shards import list_shards, write_shard
@@ -54,6 +55,9 @@ class DataConfig:
     # Every robot a type of its own, its radius, v_max and a_max uniform in these ranges (ldh_jax.generate's
     # RANDOM_ROBOTS for the heads that read them); None: the paper's robot.
     robot_ranges: Optional[tuple] = None
+    # The goal part of every sample a waypoint on the robot's own shortest path (ldh_jax.learned.guidance), as
+    # guided policy steps see it in the closed loop and the planner; None: the robot's goal, the paper's way.
+    guidance: Optional[GuidanceConfig] = None
     maps_per_shard: int = 25
     # Every Euler node is a sample (0.1 s): the closed loop holds each action for one 0.1 s
     # step, so each label is exactly the acceleration the policy is asked to hold.
@@ -193,9 +197,16 @@ def sample_map(job: tuple[Instance, "DataConfig"]) -> dict:
     return out
 
 
-def make_observer(cfg: ObservationConfig):
-    """Jitted observations of S sampled joint states: x [S, N, 4] -> Observation [S, N, ...]."""
-    return jax.jit(jax.vmap(lambda x, goal, problem: observe(x, goal, problem, cfg), in_axes=(0, None, None)))
+def make_observer(cfg: ObservationConfig, guidance: Optional[GuidanceConfig] = None):
+    """Jitted observations of S sampled joint states: x [S, N, 4] -> Observation [S, N, ...].
+
+    With ``guidance`` (the problem then carries its fields) each robot's goal part is its waypoint at that state,
+    as a guided closed loop observes it."""
+    def one(x, goal, problem):
+        target = goal if guidance is None else waypoints(x, goal, problem, guidance)
+        return observe(x, target, problem, cfg)
+
+    return jax.jit(jax.vmap(one, in_axes=(0, None, None)))
 
 
 def _bucket(s: int) -> int:
@@ -211,8 +222,10 @@ def shard_arrays(instances: list[Instance], samples: list[dict], observer, cfg: 
         x = smp["states"]
         s, n = x.shape[:2]
         pad = np.concatenate([x, np.repeat(x[-1:], _bucket(s) - s, axis=0)])
-        obs = observer(jnp.asarray(pad), jnp.asarray(inst.goals, jnp.float32),
-                       to_problem(inst, max_obstacles=max(1, inst.num_obstacles)))
+        problem = to_problem(inst, max_obstacles=max(1, inst.num_obstacles))
+        if cfg.guidance is not None:
+            problem = jax.tree.map(lambda a: a[0], with_fields(jax.tree.map(lambda a: a[None], problem), cfg.guidance))
+        obs = observer(jnp.asarray(pad), jnp.asarray(inst.goals, jnp.float32), problem)
         keep = smp["keep"].reshape(s * n)
         obs = jax.tree.map(lambda a: np.asarray(a)[:s].reshape((s * n,) + a.shape[2:])[keep], obs)
         fields["obs"].append(obs)
@@ -329,7 +342,7 @@ def write_expert_shards(shard_dir: str, jobs, total_maps: int, cfg: DataConfig, 
     Returns (maps run, points written).
     """
     existing = {} if existing is None else existing
-    observer = make_observer(cfg.obs)
+    observer = make_observer(cfg.obs, cfg.guidance)
     bar = tqdm(total=total_maps, desc=desc, unit="map", disable=not progress)
     run_maps = run_points = run_kept = 0
     pool = None
@@ -431,6 +444,9 @@ def main(argv=None) -> int:
     ap.add_argument("--random-robots", action="store_true",
                     help="every robot a type of its own, its radius, v_max and a_max drawn from ldh_jax.generate's "
                          "RANDOM_ROBOTS (data for heads that read robot parameters, train.steer --robot-features)")
+    ap.add_argument("--guidance", default="off", choices=("on", "off"),
+                    help="on: every sample's goal part is the robot's waypoint on its own shortest path, as guided "
+                         "policy steps see it in the closed loop and the planner (off: its goal, the paper's way)")
     ap.add_argument("--workers", type=int, default=1, help="expert worker processes (0: in this process)")
     ap.add_argument("--shard", default="0/1", help="i/n: this job's share of the shards")
     ap.add_argument("--maps-per-shard", type=int, default=DataConfig.maps_per_shard, help="maps per shard file")
@@ -455,7 +471,8 @@ def main(argv=None) -> int:
             raise InputError(None, flag, f"must be >= {low}, got {value}")
     cfg = DataConfig(robots=tuple(args.robots), densities=tuple(args.density), maps=args.maps, seed=args.seed,
                      placement=args.placement, maps_per_shard=args.maps_per_shard, sample_period=args.sample_period,
-                     noise_copies=args.noise_copies, robot_ranges=RANDOM_ROBOTS if args.random_robots else None)
+                     noise_copies=args.noise_copies, robot_ranges=RANDOM_ROBOTS if args.random_robots else None,
+                     guidance=GuidanceConfig() if args.guidance == "on" else None)
     manifest = build_dataset(args.out, cfg, args.workers, shard, progress=not args.no_progress)
     print(report(manifest))
     return 0
