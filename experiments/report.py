@@ -189,16 +189,20 @@ def attribution_table(rows, variants=None) -> str:
     order = {v: i for i, v in enumerate(variants or ())}
     keys.sort(key=lambda k: (config_order(k[0]), order.get(k[2], len(order)), k[1] != "rollout",
                              k[2].replace("-analytic", ""), heads_of(k[2])))
-    lines = ["| config | cell | heads | solved | first rollout | rescued / failed-first | control effort | time [s] |",
-             "|---|---|---|---|---|---|---|---|"]
+    where = machines_by(rows, key=lambda r: (r.get("config", ""), r["planner"], r["variant"]))
+    letters = machine_keys({k: where[k] for k in keys if k in where})
+    head = " machine |" if len(letters) > 1 else ""
+    lines = ["| config | cell | heads | solved | first rollout | rescued / failed-first | control effort | time [s] |" +
+             head, "|---|---|---|---|---|---|---|---|" + "---|" * bool(head)]
     for cfg, planner, variant in keys:
         s = stats[(cfg, planner, variant)]
+        ran = f" {', '.join(letters[m] for m in where.get((cfg, planner, variant), []))} |" if head else ""
         first = "–" if s["first"] is None else str(s["first"])
         rescued = "–" if s["failed_first"] is None or planner == "rollout" else f"{s['rescued']}/{s['failed_first']}"
         effort = "–" if math.isnan(s["effort"]) else f"{s['effort']:.3g}"
         lines.append(f"| {cfg} | {variant.replace('-analytic', '')} ({planner}) | {heads_of(variant)} | "
-                     f"{s['solved']}/{s['maps']} | {first} | {rescued} | {effort} | {s['time']:.2g} |")
-    return "\n".join(lines) + "\n"
+                     f"{s['solved']}/{s['maps']} | {first} | {rescued} | {effort} | {s['time']:.2g} |{ran}")
+    return "\n".join(lines) + "\n" + machine_legend(letters)
 
 
 PLUS = "BOTH+-safe-guided-perturb"  # what ``ldh_jax.plan --variant BOTH+`` binds
@@ -212,6 +216,8 @@ def plus_table(rows, plus: str = PLUS, policy: str = POLICY_GUIDED) -> str:
     stats = attribution(rows)
     cfgs = sorted({k[0] for k in stats if k[2] in (plus, policy)}, key=config_order)
     analytic = lambda v: v.replace("-safe", "-analytic-safe", 1)  # noqa: E731
+    shown = {plus, policy, analytic(plus), analytic(policy)}
+    where = machines_by([r for r in rows if r["variant"] in shown])
 
     def cell(cfg, planner, variant):
         s = stats.get((cfg, planner, variant))
@@ -220,8 +226,10 @@ def plus_table(rows, plus: str = PLUS, policy: str = POLICY_GUIDED) -> str:
         effort = "" if math.isnan(s["effort"]) else f" ({s['effort']:.3g})"
         return f"{s['solved']}/{s['maps']}{effort}"
 
+    keys = machine_keys(where)
+    head = " machine |" if len(keys) > 1 else ""
     lines = ["| config | BOTH+, learned | BOTH+, PD | policy, learned | policy, PD | BOTH+ learned: first rollout | "
-             "rescued / failed-first | time [s] |", "|---|---|---|---|---|---|---|---|"]
+             "rescued / failed-first | time [s] |" + head, "|---|---|---|---|---|---|---|---|" + "---|" * bool(head)]
     for cfg in cfgs:
         s = stats.get((cfg, "joint", plus))
         first = "–" if s is None or s["first"] is None else str(s["first"])
@@ -229,8 +237,39 @@ def plus_table(rows, plus: str = PLUS, policy: str = POLICY_GUIDED) -> str:
         time_ = "–" if s is None else f"{s['time']:.2g}"
         lines.append(f"| {cfg} | {cell(cfg, 'joint', plus)} | {cell(cfg, 'joint', analytic(plus))} | "
                      f"{cell(cfg, 'rollout', policy)} | {cell(cfg, 'rollout', analytic(policy))} | {first} | "
-                     f"{rescued} | {time_} |")
-    return "\n".join(lines) + "\n"
+                     f"{rescued} | {time_} |" + (f" {', '.join(keys[m] for m in where[cfg])} |" if head else ""))
+    return "\n".join(lines) + "\n" + machine_legend(keys)
+
+
+NOT_RECORDED = "not recorded (cells from before rows named their machine)"
+
+
+def machines_by(rows, key=lambda r: r.get("config", "")) -> dict:
+    """Each group's machines (the rows' ``machine``, :func:`ldh_jax.core.machine.label`), in first-seen order."""
+    where: dict = {}
+    for r in rows:
+        m = r.get("machine") or NOT_RECORDED
+        seen = where.setdefault(key(r), [])
+        if m not in seen:
+            seen.append(m)
+    return where
+
+
+def machine_keys(where: dict) -> dict[str, str]:
+    """A letter per distinct machine (A, B, ...), in the order the configurations first name them."""
+    keys: dict[str, str] = {}
+    for group in sorted(where, key=lambda g: config_order(g if isinstance(g, str) else g[0])):
+        for m in where[group]:
+            keys.setdefault(m, chr(ord("A") + len(keys)))
+    return keys
+
+
+def machine_legend(keys: dict[str, str]) -> str:
+    """The line under a table whose rows ran on more than one machine ("" for one machine)."""
+    if len(keys) < 2:
+        return ""
+    return ("\n" + "; ".join(f"machine {k}: {m}" for m, k in keys.items()) +
+            ". Under a time budget the solved counts and times are the machine's as much as the planner's.\n")
 
 
 def expert_table(rows) -> str:

@@ -3,9 +3,9 @@
 Held-out 64-robot maps (the validation seed's, free placement) on which the guided policy's first rollout
 from the start does not reach the goal set: the search must solve it later (``rescued``), within an
 iteration budget, so the outcome does not depend on the machine's speed. It can depend on its instruction
-set: 64 robots rolled out over hundreds of steps differ in the last bits between CPUs (AVX2 against
-AVX-512 kernels), and the validation seed's map 7, rescued within the budget on one, was not on the other.
-Map 8 is rescued on both. The trees grow past the first size class,
+set: 64 robots rolled out over hundreds of steps can differ in the last bits between CPUs, and the
+validation seed's map 7, rescued within the budget on the machine this test was written on, was not on an
+AVX2-only one. Map 8 is rescued on both. The trees grow past the first size class,
 where the search ahead engages, so every path a user's run takes at this size runs here: guidance, the
 layer, perturbations, the pass ahead and its goal list, and the shorter calls of crowds
 (engine.call_length).

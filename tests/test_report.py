@@ -39,3 +39,27 @@ def test_attribution_counts_first_rollouts_and_rescues_by_hand():
 def test_plus_table_sets_the_learned_heads_beside_pd_in_one_row():
     table = plus_table(ROWS)
     assert "| n64_d10 | 2/3 (15) | 0/1 | 1/2 (4) | – | 1 | 1/2 | 4 |" in table
+
+
+def test_tables_name_each_rows_machine_when_cells_ran_on_several():
+    a, b = "x86_64, 2 cores, CPU one, AVX2", "x86_64, 2 cores, CPU two, AVX-512"
+    rows = [{**r, "machine": a} for r in ROWS] + [{**_row(PLUS, "joint", True, 1, "solved", 5.0, 1.0, "n128_d10_w16"),
+                                                   "machine": b}]
+    table = plus_table(rows)
+    assert table.splitlines()[0].endswith("| machine |")
+    assert "| n64_d10 | 2/3 (15) | 0/1 | 1/2 (4) | – | 1 | 1/2 | 4 | A |" in table
+    assert "| n128_d10_w16 | 1/1 (5) | – | – | – | 1 | 0/0 | 1 | B |" in table
+    assert f"machine A: {a}; machine B: {b}." in table
+    cells = attribution_table(rows)
+    assert "| n128_d10_w16 | BOTH+-safe-guided-perturb (joint) | learned | 1/1 | 1 | 0/0 | 5 | 1 | B |" in cells
+    # One machine (or none recorded): no column, no legend.
+    assert "machine" not in plus_table(ROWS) and "machine" not in plus_table([{**r, "machine": a} for r in ROWS])
+
+
+def test_machine_label_names_the_cpu_and_its_vector_extension():
+    from ldh_jax.core import machine
+
+    label = machine.label()
+    assert f"{__import__('os').cpu_count()} cores" in label and machine.cpu_model() in label
+    assert machine.vector_isa() in label
+    assert set(machine.machine()) >= {"cpu_count", "cpu_model", "vector_isa", "jax", "load_average"}

@@ -110,7 +110,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.steps < 1 or a.repeats < 1 or min(a.robots) < 1:
         raise InputError(None, "--steps/--repeats/--robots", "must be positive")
-    from experiments.bench.first_plan import machine
+    from ldh_jax.core.machine import machine
 
     m = machine()
     rows = []

@@ -17,12 +17,11 @@ from __future__ import annotations
 import argparse
 import csv
 import os
-import platform
 import sys
-from importlib import metadata
 
 from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.core.fileio import atomic_write_json
+from ldh_jax.core.machine import machine
 
 from experiments.bench.cold_warm import cold_and_warm
 
@@ -30,25 +29,6 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 # The README's first plan; DIR is the output folder, a new one for each run (a rerun into a folder resumes).
 COMMAND = ("python -m ldh_jax.plan examples/swap2_double_integrator.yaml --variant BOTH+ --time-limit 10"
            " --out DIR")
-
-
-def cpu_model() -> str:
-    """The CPU's model name (Linux ``/proc/cpuinfo``): machines of one description compile at rates apart."""
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def machine() -> dict:
-    """The facts of this machine that the timing depends on."""
-    return {"cpu_count": os.cpu_count(), "cpu_model": cpu_model(), "platform": platform.platform(),
-            "machine": platform.machine(), "python": platform.python_version(), "jax": metadata.version("jax"),
-            "jaxlib": metadata.version("jaxlib"), "load_average": os.getloadavg()[0]}
 
 
 def _argv(out: str) -> list[str]:

@@ -23,7 +23,7 @@ import sys
 from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.core.fileio import atomic_write_json
 
-from experiments.bench.first_plan import cpu_model
+from ldh_jax.core.machine import cpu_model
 from experiments.bench.cold_warm import cold_and_warm
 
 COMMAND = [sys.executable, "-m", "experiments.evaluate", "--no-progress"]

@@ -30,7 +30,7 @@ from collections import defaultdict
 from ldh_jax.core.errors import InputError, cli_main
 from ldh_jax.core.fileio import atomic_write_json
 
-from experiments.bench.first_plan import machine
+from ldh_jax.core.machine import machine
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 # The README's test command (timed from the venv's creation; the venv is this Python's).
