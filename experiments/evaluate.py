@@ -292,7 +292,7 @@ def run_policy_cell(cfg: EvalConfig, insts: list[Instance], variant: str, out: s
         row = dict(map=inst.name, n_robots=inst.num_robots, variant=variant, planner="rollout", seed=cfg.seed,
                    success=False, reason=reason, iterations=1, map_seconds=seconds, nodes=int(res.num_steps) + 1,
                    wall_time=wall, compile_seconds=compiled, cost="", makespan="", solution="",
-                   solution_iteration="", first_rollout=reason or "solved", config=cfgname, machine=machine.label())
+                   solution_iteration="", first_rollout=reason or "solved", **cell_fields(cfgname))
         if bool(res.success):
             report = validate(inst, sol)
             if report.valid:
@@ -325,6 +325,12 @@ def variant_binding(variant: str, capacity: int, learned: Callable[[], tuple]):
                         perturb="perturb" in mods)
 
 
+def cell_fields(cfgname: str) -> dict:
+    """The columns every cell's row carries beside the planner's: its configuration, and the machine that ran
+    the map (a resumed cell's rows keep the machine each map ran on)."""
+    return {"config": cfgname, "machine": machine.label()}
+
+
 def run_planner_cell(cfg: EvalConfig, insts: list[Instance], planner: str, variant: str, out: str, cfgname: str,
                      cache: dict, progress: bool, partial: str, batch: int | None = None) -> list[dict]:
     """The cell's rows; ``partial`` holds the finished maps' rows while it runs (:func:`partial_path`)."""
@@ -348,7 +354,7 @@ def run_planner_cell(cfg: EvalConfig, insts: list[Instance], planner: str, varia
     def finished(i: int, result) -> None:
         with deferred_interrupt():  # the solution and the row that names it, both or neither
             row, = result_rows([todo[i]], [result], sol_dir, out, variant=variant, seed=cfg.seed, planner=planner)
-            rows.append({**row, "config": cfgname, "machine": machine.label()})
+            rows.append({**row, **cell_fields(cfgname)})
             write_results(partial, rows)
 
     if todo:
@@ -375,7 +381,7 @@ def run_baseline_cell(cfg: EvalConfig, paths: list[str], name: str, out: str, cf
     directory = os.path.join(out, "baselines", name, cfgname)
     rows = ompl.run_baseline(paths, BASELINES[name], cfg.time_limit, directory, cfg.workers, cfg.seed)
     for r in rows:
-        r.update(config=cfgname, machine=machine.label())
+        r.update(cell_fields(cfgname))
         r["map_seconds"] = r["wall_time"]  # one map alone in its worker process: its share is its clock
         if r.get("solution"):
             r["solution"] = os.path.relpath(os.path.join(directory, r["solution"]), out)
@@ -392,8 +398,7 @@ def run_expert_cell(insts: list[Instance], out: str, cfgname: str, progress: boo
     os.makedirs(directory, exist_ok=True)
     rows = run_expert(insts, directory, ExpertConfig(), progress=progress)
     for r in rows:
-        r.update(config=cfgname, map_seconds=r["wall_time"], first_rollout="", solution_iteration="",
-                 machine=machine.label())
+        r.update(cell_fields(cfgname), map_seconds=r["wall_time"], first_rollout="", solution_iteration="")
         if r.get("solution"):
             r["solution"] = os.path.relpath(os.path.join(directory, r["solution"]), out)
     return rows

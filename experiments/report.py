@@ -190,7 +190,7 @@ def attribution_table(rows, variants=None) -> str:
     keys.sort(key=lambda k: (config_order(k[0]), order.get(k[2], len(order)), k[1] != "rollout",
                              k[2].replace("-analytic", ""), heads_of(k[2])))
     where = machines_by(rows, key=lambda r: (r.get("config", ""), r["planner"], r["variant"]))
-    letters = machine_keys({k: where[k] for k in keys if k in where})
+    letters = machine_keys(where, keys)
     head = " machine |" if len(letters) > 1 else ""
     lines = ["| config | cell | heads | solved | first rollout | rescued / failed-first | control effort | time [s] |" +
              head, "|---|---|---|---|---|---|---|---|" + "---|" * bool(head)]
@@ -226,7 +226,7 @@ def plus_table(rows, plus: str = PLUS, policy: str = POLICY_GUIDED) -> str:
         effort = "" if math.isnan(s["effort"]) else f" ({s['effort']:.3g})"
         return f"{s['solved']}/{s['maps']}{effort}"
 
-    keys = machine_keys(where)
+    keys = machine_keys(where, cfgs)
     head = " machine |" if len(keys) > 1 else ""
     lines = ["| config | BOTH+, learned | BOTH+, PD | policy, learned | policy, PD | BOTH+ learned: first rollout | "
              "rescued / failed-first | time [s] |" + head, "|---|---|---|---|---|---|---|---|" + "---|" * bool(head)]
@@ -255,11 +255,11 @@ def machines_by(rows, key=lambda r: r.get("config", "")) -> dict:
     return where
 
 
-def machine_keys(where: dict) -> dict[str, str]:
-    """A letter per distinct machine (A, B, ...), in the order the configurations first name them."""
+def machine_keys(where: dict, groups) -> dict[str, str]:
+    """A letter per distinct machine (A, B, ...), in the order the table's ``groups`` (its rows) first name them."""
     keys: dict[str, str] = {}
-    for group in sorted(where, key=lambda g: config_order(g if isinstance(g, str) else g[0])):
-        for m in where[group]:
+    for group in groups:
+        for m in where.get(group, ()):
             keys.setdefault(m, chr(ord("A") + len(keys)))
     return keys
 
