@@ -62,3 +62,17 @@ def test_deferred_interrupt_finishes_the_block_then_raises():
             done.append("metrics line")
     assert done == ["checkpoint", "metrics line"]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_the_fast_yaml_dump_writes_pyyaml_s_own_text():
+    import yaml
+    doc = {
+        "success": True,
+        "cost": 3.0000000000000004,
+        "durations": [0.1, 1e-300, -0.0, 12345678.901234567],
+        "result": [{"states": [[0.5, -1.25, 1 / 3, 2.0]] * 3, "actions": [[0.1, 0.2]] * 2}] * 2,
+        "meta": {"planner": "joint", "note": "yes: a 'quoted' #string", "empty": [], "nested": {"k": None}},
+        "names": ["on", "no", "1.5", "", "a" * 120],
+    }
+    assert fileio.safe_dump_yaml(doc) == yaml.safe_dump(doc, sort_keys=False, default_flow_style=None)
+    assert fileio.safe_load_yaml(fileio.safe_dump_yaml(doc)) == doc

@@ -23,7 +23,7 @@ import yaml
 from flax import struct
 
 from ldh_jax.core.errors import InputError, check_finite
-from ldh_jax.core.fileio import atomic_write_text, safe_load_yaml
+from ldh_jax.core.fileio import atomic_write_text, safe_dump_yaml, safe_load_yaml
 from ldh_jax.instances.robots import DEFAULT_GOAL_RADIUS, ROBOT_TYPES
 
 PARAMETER_KEYS = ("robot_radius", "max_velocity", "max_acceleration", "goal_radius")
@@ -279,7 +279,7 @@ def instance_to_dict(inst: Instance) -> dict:
 
 
 def save_instance(inst: Instance, path: str | os.PathLike) -> None:
-    atomic_write_text(path, yaml.safe_dump(instance_to_dict(inst), sort_keys=False, default_flow_style=None))
+    atomic_write_text(path, safe_dump_yaml(instance_to_dict(inst)))
 
 
 @struct.dataclass

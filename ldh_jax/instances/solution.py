@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 
 from ldh_jax.core.errors import InputError
-from ldh_jax.core.fileio import atomic_write_text, safe_load_yaml
+from ldh_jax.core.fileio import atomic_write_text, safe_dump_yaml, safe_load_yaml
 
 GOAL_MODES = ("joint", "per_robot")
 
@@ -113,7 +113,7 @@ def solution_to_dict(sol: Solution) -> dict:
 
 
 def save_solution(sol: Solution, path: str | os.PathLike) -> None:
-    atomic_write_text(path, yaml.safe_dump(solution_to_dict(sol), sort_keys=False, default_flow_style=None))
+    atomic_write_text(path, safe_dump_yaml(solution_to_dict(sol)))
 
 
 def _matrix(value: Any, cols: int, source: str, field: str) -> np.ndarray:
