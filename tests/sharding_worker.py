@@ -62,6 +62,17 @@ def main(path: str) -> None:
         out["notes"][d] = notes
         res = make_rollout_fn(pd_policy, roll_cfg, chunk=20, devices=d)(stack_problems(roll_maps, 8))
         out["roll"][d] = jax.tree.map(np.asarray, res)
+    # A team past the unrolled size: the metric's loop over robot blocks, its carry under shard_map.
+    from ldh_jax.core.distributed import local_mesh, over_maps
+    from ldh_jax.planner.nearest import UNROLL_ROBOTS, block_distance
+
+    rng = np.random.default_rng(0)
+    n = UNROLL_ROBOTS + 5
+    blocks = rng.normal(size=(8, 4 * n + 1, 300)).astype(np.float32)
+    targets = rng.normal(size=(8, n, 4)).astype(np.float32)
+    dist = jax.vmap(lambda b, x: block_distance(b, x, 1.0, 0.1, 0.3))
+    out["metric"] = {d: np.asarray(jax.jit(over_maps(dist, local_mesh(d)) if d > 1 else dist)(blocks, targets))
+                     for d in (1, 4)}
     for d in (1, 2):
         out["seq"][d] = summary(plan_sequential(seq_maps, bind_variant("NONE", SMALL).config, seed=1,
                                                 max_iterations=150, progress=False, engine=EngineConfig(devices=d)))

@@ -96,7 +96,7 @@ def test_blocked_selection_matches_argmin_and_top_k_ties_included(m):
         np.testing.assert_array_equal(np.asarray(vals), -np.asarray(neg))
 
 
-@pytest.mark.parametrize("n", [1, 4, 16, 32])
+@pytest.mark.parametrize("n", [1, 4, 16, 21, 64])
 def test_the_scans_distances_are_the_metrics_bit_for_bit_at_every_robot_count(n):
     # block_distance (the scan's and the pass's, on the coordinate-major table) and node_distance
     # (state_distance: ApproxSteer's, the brute-force reference) add the robots' squares in one
@@ -114,6 +114,30 @@ def test_the_scans_distances_are_the_metrics_bit_for_bit_at_every_robot_count(n)
         got = jax.jit(jax.vmap(block_distance, in_axes=(0, None, None, None, None)))(blocks, x, 5.0, LT, w)
         want = jax.jit(lambda s, t: node_distance(s, t, x, 5.0, LT, w))(states, times)
         np.testing.assert_array_equal(np.asarray(got).view(np.uint32), np.asarray(want).view(np.uint32))
+
+
+@pytest.mark.parametrize("n", [17, 64])
+def test_teams_past_the_unrolled_size_sum_their_robots_in_a_loop_of_blocks(n):
+    # Past UNROLL_ROBOTS the metric sums the robots in a loop over blocks, so that the trace and the
+    # kernel do not grow with the team. The sum is the metric's (float64 reference; XLA may fuse a
+    # square into its addition, so a last bit may differ from one reference order), and every path
+    # agrees with every other bit for bit (test above, at 21 and 64 robots).
+    from ldh_jax.planner import nearest
+
+    assert n > nearest.UNROLL_ROBOTS
+    rng = np.random.default_rng(n)
+    states = (rng.normal(size=(700, n, 4)) * rng.choice([1e-3, 1.0, 30.0], (700, n, 4))).astype(np.float32)
+    x = rng.normal(size=(n, 4)).astype(np.float32)
+    fn = jax.jit(lambda s, w: nearest.state_distance(s, x, w))
+    for w in (W, 1.7):
+        d = states.astype(np.float64) - x
+        want = np.sqrt(np.sum(d[..., :2] ** 2, axis=(-2, -1)) + w**2 * np.sum(d[..., 2:] ** 2, axis=(-2, -1)))
+        np.testing.assert_allclose(np.asarray(fn(states, w)), want, rtol=4 * n * 2.0**-24)
+    # The loop is there: the jaxpr holds one block of per-robot terms and the rest, not n of them.
+    jaxpr = jax.make_jaxpr(lambda s: nearest.state_distance(s, x, W))(states).jaxpr
+    assert any(e.primitive.name in ("scan", "while") for e in jaxpr.eqns)
+    squares = sum(e.primitive.name == "integer_pow" for e in jaxpr.eqns)
+    assert squares == 4 * (n % nearest.ROBOT_BLOCK)  # the robots after the last whole block, unrolled
 
 
 @pytest.mark.parametrize("capacity, tile, counts", [(1000, 256, (1, 7, 255, 256, 257, 700, 744, 745, 999, 1000)),

@@ -87,6 +87,10 @@ def test_rollouts_do_not_depend_on_the_device_count(worker):
             np.testing.assert_array_equal(getattr(one, field), getattr(worker["roll"][d], field), err_msg=field)
 
 
+def test_the_metric_of_a_large_team_is_device_independent(worker):
+    np.testing.assert_array_equal(worker["metric"][1], worker["metric"][4])  # the blocked sum's loop, sharded
+
+
 def test_buckets_are_multiples_of_the_device_count():
     assert bucket_sizes(64, 4) == [64, 16, 4, 1]  # one device: as before
     assert bucket_sizes(7, 4) == [7, 2, 1]

@@ -22,7 +22,7 @@ the same order everywhere, so every path gives the same floats bit for bit.
 from __future__ import annotations
 
 import math
-from typing import Optional
+from typing import Callable, Optional
 
 import jax
 import jax.numpy as jnp
@@ -31,20 +31,64 @@ from ldh_jax.core.distributed import varying
 from ldh_jax.planner.lazy import only_if
 
 
+# Teams up to UNROLL_ROBOTS robots sum the metric over robots in straight-line code; larger ones in a loop
+# over blocks of ROBOT_BLOCK robots, each block unrolled: the same additions in the same order, with a trace
+# and a kernel that grow with the block, not the team (64 robots traced 64 copies of the per-robot terms at
+# every distance call site: at 64 robots, most of the seconds spent tracing and compiling a plan's kernels).
+# Every distance goes through robot_sum, so all paths still agree bit for bit; against the straight-line
+# code of a large team, a last bit may differ where XLA fuses a square into its addition differently.
+UNROLL_ROBOTS = 16
+ROBOT_BLOCK = 8
+
+
+def robot_sum(n: int, step: Callable, slice_robots: Callable, operands, out: jax.ShapeDtypeStruct) -> jax.Array:
+    """``acc = step(acc, ops, j)`` for robot 0, 1, ..., n - 1 in order, from ``acc = 0``: an ``out`` array.
+
+    ``operands`` hold the robots' data; ``slice_robots(operands, first, count)`` gives the same for
+    robots ``[first, first + count)`` (``first`` may be traced), and ``step`` reads robot ``j`` (static)
+    of what it is given. Up to :data:`UNROLL_ROBOTS` robots the sum is unrolled over ``operands``
+    themselves; past that, a ``fori_loop`` over blocks of :data:`ROBOT_BLOCK` robots, then the rest.
+    """
+    if n <= UNROLL_ROBOTS:
+        acc = 0.0
+        for j in range(n):
+            acc = step(acc, operands, j)
+        return acc
+    full, rest = divmod(n, ROBOT_BLOCK)
+
+    def block(b, acc):
+        ops = slice_robots(operands, b * ROBOT_BLOCK, ROBOT_BLOCK)
+        for j in range(ROBOT_BLOCK):
+            acc = step(acc, ops, j)
+        return acc
+
+    # 0 + x is x: the zeros start the same sum as the unrolled 0.0 (varying: under shard_map the
+    # carry varies over the maps, as the terms do).
+    acc = jax.lax.fori_loop(0, full, block, varying(jnp.zeros(out.shape, out.dtype)))
+    ops = slice_robots(operands, full * ROBOT_BLOCK, rest)
+    for j in range(rest):
+        acc = step(acc, ops, j)
+    return acc
+
+
 def state_distance(x: jax.Array, target: jax.Array, velocity_weight) -> jax.Array:
     """Hand-tuned joint metric: x [..., N, 4], target [N, 4] -> [...].
 
     Euclidean over all robots' positions, with velocity differences scaled by
-    ``velocity_weight``. The sum over robots is unrolled (N is static): XLA then
-    vectorizes along the node axis instead of reducing tiny minor axes, which made the
-    nearest-node scan ~30% faster on CPU for N = 4.
+    ``velocity_weight``. The sum over robots is a sum of per-robot terms along the node axis
+    (:func:`robot_sum`), not a reduction over the tiny minor axes: XLA then vectorizes along
+    the node axis, which made the nearest-node scan ~30% faster on CPU for N = 4.
     """
     d = x - target
     w2 = velocity_weight**2
-    sq = 0.0
-    for i in range(x.shape[-2]):
-        sq = sq + d[..., i, 0] ** 2 + d[..., i, 1] ** 2 + w2 * (d[..., i, 2] ** 2 + d[..., i, 3] ** 2)
-    return jnp.sqrt(sq)
+
+    def step(sq, d, i):
+        return sq + d[..., i, 0] ** 2 + d[..., i, 1] ** 2 + w2 * (d[..., i, 2] ** 2 + d[..., i, 3] ** 2)
+
+    def robots(d, first, count):
+        return jax.lax.dynamic_slice_in_dim(d, first, count, axis=d.ndim - 2)
+
+    return jnp.sqrt(robot_sum(x.shape[-2], step, robots, d, jax.ShapeDtypeStruct(d.shape[:-2], d.dtype)))
 
 
 def node_distance(states: jax.Array, times: jax.Array, x_rand: jax.Array, t_rand, lambda_t,
@@ -107,10 +151,19 @@ def block_distance(block: jax.Array, x_rand: jax.Array, t_rand, lambda_t, veloci
     ``x² + y² + w²(vx² + vy²)``), so the two give bit-identical distances.
     """
     w2 = velocity_weight**2
-    sq = 0.0
-    for i in range(x_rand.shape[0]):
+
+    def step(sq, ops, i):
+        block, x_rand = ops
         d = [block[..., 4 * i + c, :] - x_rand[i, c] for c in range(4)]
-        sq = sq + d[0] ** 2 + d[1] ** 2 + w2 * (d[2] ** 2 + d[3] ** 2)
+        return sq + d[0] ** 2 + d[1] ** 2 + w2 * (d[2] ** 2 + d[3] ** 2)
+
+    def robots(ops, first, count):
+        block, x_rand = ops
+        return (jax.lax.dynamic_slice_in_dim(block, 4 * first, 4 * count, axis=block.ndim - 2),
+                jax.lax.dynamic_slice_in_dim(x_rand, first, count, axis=0))
+
+    out = jax.ShapeDtypeStruct(block.shape[:-2] + block.shape[-1:], jnp.result_type(block, x_rand))
+    sq = robot_sum(x_rand.shape[0], step, robots, (block, x_rand), out)
     return jnp.sqrt(sq) + lambda_t * jnp.abs(block[..., -1, :] - t_rand)
 
 
