@@ -144,9 +144,28 @@ def test_time_limit_is_each_maps_own_share(share_maps):
     batch = plan_instances(share_maps, cfg, seed=0, time_limit=limit, progress=False)
     wall = time.perf_counter() - t0
     (alone,) = plan_instances(share_maps[:1], cfg, seed=0, time_limit=limit, progress=False)
-    for r in batch + [alone]:
-        assert r.reason == "timeout" and limit <= r.map_seconds < 3 * limit, (r.name, r.reason, r.map_seconds)
-    assert wall > len(share_maps) * limit  # eight maps' shares, not one batch clock shared by them
+    for r in batch + [alone]:  # within the share (a map stops when its next call would end past it); loose: loaded
+        assert r.reason == "timeout" and limit / 2 < r.map_seconds < 1.5 * limit, (r.name, r.reason, r.map_seconds)
+    assert wall > len(share_maps) * limit / 2  # eight maps' shares, not one batch clock shared by them
+
+
+def test_a_map_stops_within_its_share_when_each_call_is_slow(share_maps, monkeypatch):
+    # Calls made 0.3 s slow on purpose (as a call of policy extensions at 128 robots is seconds long): under
+    # a 1 s limit a map stops when its next call, at the pace of its last, would end past the limit (after
+    # 3 calls, 0.9 s; slower calls on a loaded machine stop it sooner), not one call past it (4 calls, 1.2 s).
+    from ldh_jax.planner import engine
+
+    real = engine.run_chunk
+
+    def slow(*args, **kwargs):
+        time.sleep(0.3)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(engine, "run_chunk", slow)
+    steps = EngineConfig().resolved().steps_per_call
+    (res,) = plan_instances(share_maps[:1], bind_variant("NONE", SHARE).config, seed=0, time_limit=1.0, progress=False)
+    assert res.reason == "timeout" and 0.5 < res.map_seconds <= 1.0, (res.reason, res.map_seconds)
+    assert res.iterations in (2 * steps, 3 * steps), res.iterations
 
 
 def test_unknown_variant_and_missing_heuristic():

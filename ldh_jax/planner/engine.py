@@ -27,7 +27,9 @@ way; results and host trees never carry the caches.
 
 Accounting: a chunk's wall time, less the compilation inside it, is shared by the maps
 live in it on each device; a map's sum of shares is its ``map_seconds``, and
-``PlanOptions.time_limit`` bounds it. Alone on one device a map's share is the wall clock
+``PlanOptions.time_limit`` bounds it: a map stops when its next call, at the pace of its
+last chunk, would end past the limit (:meth:`Ledger.out_of_time`), so it ends within its
+share unless a call runs slower than the one before. Alone on one device a map's share is the wall clock
 it used; in a batch of B on a machine that batching does not speed up, each map gets about
 the same share for the same work. Compilation (new shapes, re-packs) is reported apart.
 
@@ -222,6 +224,7 @@ class Ledger:
     iterations: np.ndarray  # [M] int64, expansion budget of each map
     seconds: np.ndarray  # [M] float64, time budget [s] of each map's share (inf: none)
     spent: np.ndarray  # [M] float64, map_seconds so far [s]
+    pace: np.ndarray  # [M] float64, each map's share of one call in its last chunk [s] (0 before its first)
 
     @classmethod
     def of(cls, n_maps: int, options: PlanOptions, budgets=None, seconds=None) -> "Ledger":
@@ -233,12 +236,22 @@ class Ledger:
         secs = np.full(n_maps, limit) if seconds is None else np.minimum(limit, np.asarray(seconds, np.float64))
         if len(iters) != n_maps or len(secs) != n_maps:
             raise ValueError(f"budgets/seconds need one entry per map ({n_maps})")
-        return cls(iters, secs, np.zeros(n_maps))
+        return cls(iters, secs, np.zeros(n_maps), np.zeros(n_maps))
 
-    def charge(self, batch: "Batch", seconds: float, shards: int) -> None:
-        """Share a chunk's ``seconds`` among the maps live in it, per device block."""
+    def charge(self, batch: "Batch", seconds: float, shards: int, calls: int = 1) -> None:
+        """Share a chunk of ``calls`` calls and ``seconds`` among the maps live in it, per device block."""
         live = np.flatnonzero(batch.live)
-        self.spent[batch.slots[live]] += seconds / batch.live_per_device(shards)[live]
+        share = seconds / batch.live_per_device(shards)[live]
+        self.spent[batch.slots[live]] += share
+        self.pace[batch.slots[live]] = share / max(calls, 1)
+
+    def out_of_time(self, maps: np.ndarray) -> np.ndarray:
+        """[len(maps)] bool: the maps whose next call, at the pace of their last chunk, would end past their share.
+
+        A map stops within its time share, not a call past it: a call of policy extensions at 128 robots
+        takes seconds. Before its first call a map's pace is 0 (it gets one call whatever its budget).
+        """
+        return self.spent[maps] + self.pace[maps] >= self.seconds[maps]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -371,7 +384,7 @@ def _collect(batch: Batch, instances, ledger: Ledger, config: PlannerConfig, opt
     maps = batch.slots
     out_of_time = options.batch_time_limit is not None and elapsed >= options.batch_time_limit
     done = batch.live & (solved | (iters >= ledger.iterations[maps]) | (count >= config.capacity)
-                         | (ledger.spent[maps] >= ledger.seconds[maps]) | out_of_time)
+                         | ledger.out_of_time(maps) | out_of_time)
     size = size_class(int(count.max()), config.capacity)
     finished = []
     for s in np.flatnonzero(done):
@@ -495,7 +508,7 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
         batch = _repack(batch, buckets, ledger, mesh, log)
         size, calls = _schedule(batch, ledger, step_time, clock, options, config, engine, shards)
         batch, work = _run(batch, config, fns, size, calls, engine.steps_per_call, mesh, search)
-        ledger.charge(batch, work, shards)
+        ledger.charge(batch, work, shards, calls)
         step_time[(len(batch.slots), size)] = work / (calls * engine.steps_per_call)
         bar.set_postfix(nodes=int(batch.count[batch.live].sum()), B=len(batch.slots), size=size, refresh=False)
     bar.close()
