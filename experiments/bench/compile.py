@@ -21,7 +21,6 @@ import argparse
 import json
 import logging
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -169,7 +168,9 @@ def main(argv=None) -> int:
     if a.out:
         import jax
 
-        machine = f"{platform.machine()}, {os.cpu_count()} cores, {jax.devices()[0].device_kind}"
+        from ldh_jax.core.machine import label
+
+        machine = f"{label()}, jax {jax.__version__}"
         path = os.path.join(a.out, "compile.json")
         out = {"machine": machine, "rows": rows}
         if before is not None:
