@@ -149,23 +149,27 @@ def test_time_limit_is_each_maps_own_share(share_maps):
     assert wall > len(share_maps) * limit / 2  # eight maps' shares, not one batch clock shared by them
 
 
-def test_a_map_stops_within_its_share_when_each_call_is_slow(share_maps, monkeypatch):
-    # Calls made 0.3 s slow on purpose (as a call of policy extensions at 128 robots is seconds long): under
-    # a 1 s limit a map stops when its next call, at the pace of its last, would end past the limit (after
-    # 3 calls, 0.9 s; slower calls on a loaded machine stop it sooner), not one call past it (4 calls, 1.2 s).
+@pytest.mark.parametrize("first, rest, calls", [(0.3, 0.3, (2, 3)), (0.7, 0.1, (2, 3))])
+def test_a_map_stops_within_its_share_when_each_call_is_slow(share_maps, monkeypatch, first, rest, calls):
+    # Calls made slow on purpose (as a call of policy extensions at 128 robots is seconds long). Under a 1 s limit
+    # a map stops when its next call, at the pace of its last, would end past the limit, not one call past it:
+    # 0.3 s calls stop after 3 (0.9 s), where the old rule ran a 4th (1.2 s); slower calls on a loaded machine
+    # stop it sooner. The first call, the rollout from the root at 128 robots, sets no pace: a 0.7 s first call
+    # followed by 0.1 s ones still gets its later calls (at its pace it would have stopped after one).
     from ldh_jax.planner import engine
 
-    real = engine.run_chunk
+    real, seen = engine.run_chunk, []
 
     def slow(*args, **kwargs):
-        time.sleep(0.3)
+        time.sleep(first if not seen else rest)
+        seen.append(1)
         return real(*args, **kwargs)
 
     monkeypatch.setattr(engine, "run_chunk", slow)
     steps = EngineConfig().resolved().steps_per_call
     (res,) = plan_instances(share_maps[:1], bind_variant("NONE", SHARE).config, seed=0, time_limit=1.0, progress=False)
     assert res.reason == "timeout" and 0.5 < res.map_seconds <= 1.0, (res.reason, res.map_seconds)
-    assert res.iterations in (2 * steps, 3 * steps), res.iterations
+    assert res.iterations in tuple(c * steps for c in calls), res.iterations
 
 
 def test_unknown_variant_and_missing_heuristic():

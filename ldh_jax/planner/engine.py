@@ -224,7 +224,7 @@ class Ledger:
     iterations: np.ndarray  # [M] int64, expansion budget of each map
     seconds: np.ndarray  # [M] float64, time budget [s] of each map's share (inf: none)
     spent: np.ndarray  # [M] float64, map_seconds so far [s]
-    pace: np.ndarray  # [M] float64, each map's share of one call in its last chunk [s] (0 before its first)
+    pace: np.ndarray  # [M] float64, each map's share of one call in its last chunk past its first [s] (else 0)
 
     @classmethod
     def of(cls, n_maps: int, options: PlanOptions, budgets=None, seconds=None) -> "Ledger":
@@ -243,13 +243,17 @@ class Ledger:
         live = np.flatnonzero(batch.live)
         share = seconds / batch.live_per_device(shards)[live]
         self.spent[batch.slots[live]] += share
-        self.pace[batch.slots[live]] = share / max(calls, 1)
+        # A map's first chunk holds its iteration 1, the policy's rollout from the root (at 128 robots seconds
+        # longer than the calls after it): it sets no pace.
+        paced = batch.iters[live] > 0
+        self.pace[batch.slots[live[paced]]] = share[paced] / max(calls, 1)
 
     def out_of_time(self, maps: np.ndarray) -> np.ndarray:
         """[len(maps)] bool: the maps whose next call, at the pace of their last chunk, would end past their share.
 
         A map stops within its time share, not a call past it: a call of policy extensions at 128 robots
-        takes seconds. Before its first call a map's pace is 0 (it gets one call whatever its budget).
+        takes seconds. Until a chunk after its first has run, a map's pace is 0: it gets its first call
+        whatever its budget, and a second if the first left time.
         """
         return self.spent[maps] + self.pace[maps] >= self.seconds[maps]
 
