@@ -124,6 +124,20 @@ def test_expert_drops_unreachable_goal_with_reason():
     assert not res.kept and res.reason == "unreachable" and res.solution is None
 
 
+def test_a_passage_narrower_than_the_grid_step_is_planned_on_a_finer_grid():
+    # A wall at x in [3, 3.5] with a 0.4 m gap at y in [2.6, 3.0]: no node of the 0.5 m grid lies in the gap with the
+    # robot's clearance (0.145 m), so that grid joins neither side to the other; a finer one has a row through it.
+    # The expert drops the map without the finer grids and keeps it with them.
+    wall = [((3.0, 0.0), (3.5, 2.6)), ((3.0, 3.0), (3.5, 8.0))]
+    inst = make_instance([(1.0, 2.75)], [(6.0, 2.75)], wall)
+    coarse = solve_expert(inst, ExpertConfig(finer_grids=0))
+    assert not coarse.kept and coarse.reason in ("unreachable", "roadmap_disconnected"), coarse.reason
+    res = solve_expert(inst)
+    assert res.kept, res.reason
+    assert res.solution.meta["spacing"] < ExpertConfig().spacing
+    assert validate(inst, res.solution).valid
+
+
 def test_expert_keeps_starts_closer_than_its_conflict_distance():
     # 0.28 m apart: valid discs (0.25 m), closer than the default d_safe (0.31 m): the expert shrinks its own margin.
     inst = make_instance([(1.0, 1.0), (1.28, 1.0)], [(5.0, 5.0), (6.0, 6.0)])

@@ -34,6 +34,7 @@ DROPPED = "dropped"
 @dataclasses.dataclass(frozen=True)
 class ExpertConfig:
     spacing: float = 0.5  # roadmap grid step [m]
+    finer_grids: int = 2  # where no path exists on the grid, halve its step up to this many times (0.25, 0.125 m)
     node_margin: float = 0.02  # roadmap clearance beyond the robot radius [m]
     conflict_gap: float = 0.06  # d_safe = 2 r_max + conflict_gap [m]
     suboptimality: tuple[float, ...] = (1.5, 2.0, 3.0)  # focal bounds w tried in turn (1 = optimal CBS)
@@ -92,6 +93,21 @@ def conflict_distance(instance: Instance, config: ExpertConfig) -> float:
 MIN_CONFLICT_ROOM = 1e-3  # d_safe stays this far above 2 r_max, and this far below the closest start or goal pair [m]
 
 
+def _discrete(rm, config: ExpertConfig, t0: float) -> tuple[list | None, str]:
+    """CBS on the roadmap under each focal bound in turn (a looser one finds some plan much faster on crowded
+    maps): the paths, or None and why the last bound failed (``unreachable``: no bound can help)."""
+    reason = ""
+    for k, w in enumerate(config.suboptimality):
+        budget = (config.cbs_time_limit - (time.perf_counter() - t0)) / (len(config.suboptimality) - k)
+        try:
+            return cbs(rm, w, budget, config.cbs_max_nodes), ""
+        except SearchFailed as e:
+            reason = e.reason
+            if reason == "unreachable":
+                break
+    return None, reason
+
+
 def solve_expert(instance: Instance, config: ExpertConfig = ExpertConfig()) -> ExpertResult:
     """Plan, refine and validate one instance. Never raises on a hard map: it drops it."""
     t0 = time.perf_counter()
@@ -100,21 +116,20 @@ def solve_expert(instance: Instance, config: ExpertConfig = ExpertConfig()) -> E
     def dropped(reason, retries=0, cbs_s=0.0, steps=0):
         return ExpertResult(DROPPED, reason, retries, None, time.perf_counter() - t0, cbs_s, steps)
 
-    try:
-        rm = build_roadmap(instance, config.spacing, config.node_margin, d_safe)
-    except ValueError:
-        return dropped("roadmap_disconnected")
-    # A looser focal bound finds some plan much faster on crowded maps, so escalate.
-    paths, reason = None, ""
-    for k, w in enumerate(config.suboptimality):
-        budget = (config.cbs_time_limit - (time.perf_counter() - t0)) / (len(config.suboptimality) - k)
+    # A passage narrower than the grid's step can hold no grid node with the robot's clearance (db-CBS's random
+    # boxes leave many): where the grid joins no start to its goal, a finer grid is tried.
+    for k in range(config.finer_grids + 1):
+        spacing = config.spacing * 0.5**k
         try:
-            paths = cbs(rm, w, budget, config.cbs_max_nodes)
+            rm = build_roadmap(instance, spacing, config.node_margin, d_safe)
+        except ValueError:
+            reason = "roadmap_disconnected"
+            continue
+        paths, reason = _discrete(rm, config, t0)
+        if reason != "unreachable":
             break
-        except SearchFailed as e:
-            reason = e.reason
-            if reason == "unreachable":
-                break
+    if reason in ("roadmap_disconnected", "unreachable"):
+        return dropped(reason, cbs_s=time.perf_counter() - t0)
     discrete = "cbs"
     if paths is None and reason != "unreachable" and config.prioritized_time_limit > 0:
         try:
@@ -135,7 +150,8 @@ def solve_expert(instance: Instance, config: ExpertConfig = ExpertConfig()) -> E
     for base in passes:
         for attempt in range(config.max_retries + 1):
             retries += 1
-            step_time = config.step_time * config.stretch**attempt
+            step_time = config.step_time * (spacing / config.spacing) * config.stretch**attempt  # a finer grid's
+            # shorter steps at the same speed
             n_sub = max(1, int(round(step_time / base.dt)))
             rcfg = dataclasses.replace(base, osqp_eps=max(1e-6, base.osqp_eps * 0.1**attempt))
             try:
@@ -152,6 +168,8 @@ def solve_expert(instance: Instance, config: ExpertConfig = ExpertConfig()) -> E
                 meta["min_room"] = base.min_room
             if discrete != "cbs":
                 meta["discrete"] = discrete
+            if spacing != config.spacing:
+                meta["spacing"] = spacing
             sol = Solution.from_joint(states, actions, durations, meta=meta)
             report = validate(instance, sol)
             if report.valid:
