@@ -109,7 +109,8 @@ def _before_rows(before: dict) -> dict:
 def compile_markdown(result: dict) -> str:
     """The README table of the benchmark JSON ``result`` (with its ``before`` rows beside, where recorded)."""
     rows, before = result["rows"], _before_rows(result["before"]) if result.get("before") else {}
-    head = (f"{rows[0]['maps']} held-out maps per row (10% obstacles; 16 m maps at 128 robots), one batch, the "
+    maps = rows[0]["maps"]
+    head = (f"{maps} held-out map{'s' if maps != 1 else ''} per row (10% obstacles; 16 m maps at 128 robots), one batch, the "
             f"iteration budget of each robot count, the persistent cache off; {result['machine']}.")
     if not before:
         mem = all("peak_rss_gb" in r for r in rows)
