@@ -150,8 +150,8 @@ def solve_expert(instance: Instance, config: ExpertConfig = ExpertConfig()) -> E
     for base in passes:
         for attempt in range(config.max_retries + 1):
             retries += 1
-            step_time = config.step_time * (spacing / config.spacing) * config.stretch**attempt  # a finer grid's
-            # shorter steps at the same speed
+            # A finer grid's shorter steps take proportionally less time: the same speed.
+            step_time = config.step_time * (spacing / config.spacing) * config.stretch**attempt
             n_sub = max(1, int(round(step_time / base.dt)))
             rcfg = dataclasses.replace(base, osqp_eps=max(1e-6, base.osqp_eps * 0.1**attempt))
             try:

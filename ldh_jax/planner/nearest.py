@@ -65,9 +65,10 @@ def robot_sum(n: int, step: Callable, slice_robots: Callable, operands, out: jax
     # 0 + x is x: the zeros start the same sum as the unrolled 0.0 (varying: under shard_map the
     # carry varies over the maps, as the terms do).
     acc = jax.lax.fori_loop(0, full, block, varying(jnp.zeros(out.shape, out.dtype)))
-    ops = slice_robots(operands, full * ROBOT_BLOCK, rest)
-    for j in range(rest):
-        acc = step(acc, ops, j)
+    if rest:  # the robots after the last whole block
+        ops = slice_robots(operands, full * ROBOT_BLOCK, rest)
+        for j in range(rest):
+            acc = step(acc, ops, j)
     return acc
 
 
