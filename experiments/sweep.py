@@ -24,7 +24,8 @@ from ldh_jax.generate import EVAL_SEED
 from ldh_jax.instances.results import read_results, write_results
 
 from experiments import report
-from experiments.evaluate import EvalConfig, MapSet, check_settings, maps_for, plan_options
+from experiments.cells import plan_options
+from experiments.evaluate import EvalConfig, MapSet, check_settings, maps_for
 from experiments.tables import budget_of, rate_ci
 
 

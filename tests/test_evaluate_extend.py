@@ -9,32 +9,32 @@ from ldh_jax.instances.problem import load_instance
 from ldh_jax.instances.solution import load_solution
 from ldh_jax.exact.validator import validate
 
-from experiments import evaluate
+from experiments import cells, evaluate
 from experiments.report import policy_table
 
 
 def test_variant_names_parse_and_bad_ones_are_refused():
-    assert evaluate.parse_variant("BOTH") == ("BOTH", (), {})
-    assert evaluate.parse_variant("BOTH+-safe-L10-G100") == ("BOTH+", ("safe",),
+    assert cells.parse_variant("BOTH") == ("BOTH", (), {})
+    assert cells.parse_variant("BOTH+-safe-L10-G100") == ("BOTH+", ("safe",),
                                                              {"extend_steps": 10, "extend_goal_steps": 100})
-    assert evaluate.parse_variant("STEER-truncate") == ("STEER", ("truncate",), {})
-    assert evaluate.parse_variant("POLICY-safe") == ("POLICY", ("safe",), {})
-    assert evaluate.parse_variant("POLICY-safe-guided") == ("POLICY", ("safe", "guided"), {})
-    guided = evaluate.variant_binding("BOTH+-safe-guided", 1024, load_default_heads)
+    assert cells.parse_variant("STEER-truncate") == ("STEER", ("truncate",), {})
+    assert cells.parse_variant("POLICY-safe") == ("POLICY", ("safe",), {})
+    assert cells.parse_variant("POLICY-safe-guided") == ("POLICY", ("safe", "guided"), {})
+    guided = cells.variant_binding("BOTH+-safe-guided", 1024, load_default_heads)
     assert guided.config.guidance is not None and guided.config.extend_goal_steps == 800
-    assert evaluate.variant_binding("BOTH+-safe", 1024, load_default_heads).config.guidance is None
-    assert evaluate.parse_variant("POLICY-analytic-safe-guided") == ("POLICY", ("analytic", "safe", "guided"), {})
-    pd = evaluate.variant_binding("BOTH+-analytic-safe-guided-perturb", 1024, load_default_heads)
+    assert cells.variant_binding("BOTH+-safe", 1024, load_default_heads).config.guidance is None
+    assert cells.parse_variant("POLICY-analytic-safe-guided") == ("POLICY", ("analytic", "safe", "guided"), {})
+    pd = cells.variant_binding("BOTH+-analytic-safe-guided-perturb", 1024, load_default_heads)
     from ldh_jax.learned.safety import behind_layer
 
     assert behind_layer(pd.steer_fn) and pd.config.perturb  # -analytic keeps -safe: PD behind the same layer
     for bad in ("BOTH++", "BOTH-L10", "POLICY-perturb", "BOTH+-fast", "NONE-x", "BOTH-guided", "POLICY-truncate",
                 "BOTH-perturb"):
         with pytest.raises(evaluate.InputError, match="unknown variant"):
-            evaluate.parse_variant(bad)
-    b = evaluate.variant_binding("BOTH+-L10", 1024, load_default_heads)
+            cells.parse_variant(bad)
+    b = cells.variant_binding("BOTH+-L10", 1024, load_default_heads)
     assert (b.config.extend_steps, b.config.extend_goal_steps, b.config.beta_s) == (10, 800, 0.5)
-    paper = evaluate.variant_binding("BOTH", 1024, load_default_heads)
+    paper = cells.variant_binding("BOTH", 1024, load_default_heads)
     assert (paper.config.extend_steps, paper.config.extend_goal_steps, paper.config.truncate) == (0, 0, False)
 
 

@@ -126,8 +126,8 @@ def test_every_flat_module_of_ldh_jax_is_a_command():
 
 
 # Modules of experiments/ that are no command: the tables' and the benchmarks' shared helpers.
-EXPERIMENT_HELPERS = {"experiments", "experiments.report", "experiments.tables", "experiments.baselines",
-                      "experiments.bench", "experiments.bench.report", "experiments.bench.cold_warm",
+EXPERIMENT_HELPERS = {"experiments", "experiments.cells", "experiments.report", "experiments.tables",
+                      "experiments.baselines", "experiments.bench", "experiments.bench.report", "experiments.bench.cold_warm",
                       "experiments.bench.extend", "experiments.bench.guided"}
 
 

@@ -38,7 +38,7 @@ def measure(n: int, variant: str, maps: int, iterations: int) -> dict:
     """One configuration, in this process (call it in a fresh one: see :func:`run`)."""
     import jax
 
-    from experiments.evaluate import variant_binding
+    from experiments.cells import variant_binding
     from ldh_jax.generate import EVAL_SEED, generate_maps
     from ldh_jax.learned.checkpoints import load_default_heads
     from ldh_jax.planner import PlannerConfig, PlanOptions, plan_instances

@@ -22,7 +22,7 @@ VARIANTS = ("NONE", "BOTH-safe", "BOTH+-safe")  # the plain step, the paper's gu
 def extend_rows(robots, maps: int = 4, seconds: float = 4.0, variants=VARIANTS, capacity: int = 50_000,
                 progress: bool = True) -> list[dict]:
     """One row per (robot count, variant); see the module doc."""
-    from experiments.evaluate import variant_binding
+    from experiments.cells import variant_binding
     from ldh_jax.learned.checkpoints import load_default_heads
     from ldh_jax.planner import PlanOptions, plan_instances
 
