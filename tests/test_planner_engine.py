@@ -172,6 +172,67 @@ def test_a_map_stops_within_its_share_when_each_call_is_slow(share_maps, monkeyp
     assert res.iterations in tuple(c * steps for c in calls), res.iterations
 
 
+def _still(obs):
+    """An H_s that holds every robot still: an extension never gets nearer its target and runs its full length."""
+    import jax.numpy as jnp
+
+    return jnp.zeros(obs.goal.shape[:-1] + (2,), obs.goal.dtype)
+
+
+# Every iteration an H_s extension of exactly 50 nodes (beta_s 1, no goal targets, no stall stop): 4 per call.
+STILL = PlannerConfig(capacity=4096, beta_s=1.0, goal_bias=0.0, stall_steps=10**6, extend_steps=50,
+                      extend_goal_steps=50)
+
+
+@pytest.mark.parametrize("capped", [True, False])
+def test_a_call_of_long_extensions_stops_them_at_the_maps_time_left(share_maps, monkeypatch, capped):
+    # Extensions made slow on purpose, 2 ms a node (as goal rollouts at 64 robots are): the first call writes
+    # 4 x 50 nodes in 0.4 s of a 0.5 s limit and, being the first, sets no pace, so a second call runs. Its step
+    # cap (the nodes 0.1 s pays for at the first call's 2 ms a node) stops its first extension at 50 nodes; its
+    # other H_s picks take ApproxSteer's edge, and the map ends within its share (fewer nodes where the first
+    # call's rate, which holds its host work too, is above 2 ms). Without the cap (capped=False)
+    # the second call writes its 200 nodes too and ends 0.3 s past the limit.
+    import jax
+
+    from ldh_jax.planner import engine
+
+    real = engine.run_chunk
+
+    def slow(trees, *args, **kwargs):
+        before = int(jax.device_get(trees.steps).sum())
+        out = real(trees, *args, **kwargs)
+        time.sleep(0.002 * (int(jax.device_get(out.steps).sum()) - before))
+        return out
+
+    monkeypatch.setattr(engine, "run_chunk", slow)
+    if not capped:
+        monkeypatch.setattr(engine.Ledger, "step_caps", lambda self, maps: np.full(len(maps), engine.INT32_MAX))
+    _, dist = analytic_heuristics()
+    b = bind_variant("BOTH+", STILL, _still, dist, safety=False, guidance=False, perturb=False)
+    (res,) = plan_instances(share_maps[:1], b.config, seed=0, time_limit=0.5, progress=False, steer_fn=b.steer_fn,
+                            distance_fn=b.distance_fn, engine=EngineConfig(steps_per_call=4), keep_trees=True)
+    assert res.reason == "timeout", res.reason
+    written = int(res.tree.steps)
+    if capped:
+        assert 0.4 <= res.map_seconds <= 0.55 and 200 < written <= 250, (res.map_seconds, written)
+    else:
+        assert res.map_seconds >= 0.75 and written == 400, (res.map_seconds, written)
+
+
+def test_step_caps_pay_for_the_time_left_at_the_last_rate_and_none_without_one():
+    from ldh_jax.planner import PlanOptions
+    from ldh_jax.planner.engine import INT32_MAX, Ledger
+
+    ledger = Ledger.of(4, PlanOptions(time_limit=2.0))
+    ledger.steps[:] = [100, 100, 100, 0]
+    ledger.spent[:] = [1.0, 1.0, 2.5, 1.0]
+    ledger.step_rate[:] = [0.01, 0.003, 0.01, 0.0]  # s per node; 0: no chunk has written a node yet
+    assert ledger.step_caps(np.arange(4)).tolist() == [200, 433, 100, INT32_MAX]  # past its share: no more nodes
+    free = Ledger.of(1, PlanOptions(max_iterations=10))  # iteration budgets: never a cap
+    free.step_rate[:] = 0.01
+    assert free.step_caps(np.arange(1)).tolist() == [INT32_MAX]
+
+
 def test_unknown_variant_and_missing_heuristic():
     with pytest.raises(ValueError, match="unknown variant"):
         bind_variant("FAST", SMALL)

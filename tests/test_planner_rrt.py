@@ -23,6 +23,7 @@ FREE = make_instance([[1, 1, 0, 0], [3, 3, 0, 0]], [[3, 1, 0, 0], [1, 3, 0, 0]],
 
 
 STEPS = 10  # static steps per call; tests repeat calls rather than vary it
+NO_CAP = 2**31 - 1  # no step cap on the policy extensions (run_chunk's budgets: iterations, step cap)
 
 
 def grow(inst, steps, config=NONE, steer_fn=None, distance_fn=None, budget=10**6, seed=0, capacity=C):
@@ -31,7 +32,8 @@ def grow(inst, steps, config=NONE, steer_fn=None, distance_fn=None, budget=10**6
     keys = map_key(seed, inst.name)[None]
     assert steps % STEPS == 0
     for _ in range(steps // STEPS):
-        trees = run_chunk(trees, problems, keys, jnp.asarray([budget], jnp.int32), config.replace(capacity=capacity),
+        trees = run_chunk(trees, problems, keys, jnp.asarray([[budget, NO_CAP]], jnp.int32),
+                          config.replace(capacity=capacity),
                           steer_fn, distance_fn, num_steps=STEPS)
     return jax.tree.map(lambda a: np.asarray(a[0]), trees), problems
 
@@ -174,7 +176,7 @@ def grow_cached(inst, steps, config, steer_fn, distance_fn, cache=True, seed=0):
         trees = jax.vmap(with_caches, in_axes=(0, 0, None, None, None))(trees, problems, config, steer_fn, distance_fn)
     keys = map_key(seed, inst.name)[None]
     for _ in range(steps // STEPS):
-        trees = run_chunk(trees, problems, keys, jnp.asarray([10**6], jnp.int32), config, steer_fn, distance_fn,
+        trees = run_chunk(trees, problems, keys, jnp.asarray([[10**6, NO_CAP]], jnp.int32), config, steer_fn, distance_fn,
                           num_steps=STEPS)
     return trees, jax.tree.map(lambda a: np.asarray(a[0]), without_caches(trees)), problems
 

@@ -19,14 +19,14 @@ def test_init_tree_shapes_and_sentinels():
     np.testing.assert_array_equal(t.states[Tree.ROOT_INDEX], start)
     assert np.all(np.asarray(t.parents) == Tree.NO_PARENT)
     assert int(t.count) == 1 and int(t.iterations) == 0 and not bool(t.solved)
-    assert int(t.goal_node) == Tree.NO_NODE
+    assert int(t.goal_node) == Tree.NO_NODE and int(t.steps) == 0
 
 
 def test_tree_nbytes_hand_count():
     # C=10, N=2: states 10*2*4*4 + controls 10*2*2*4 + 4 per-node float/int32 arrays 4*10*4
-    # + the node table (6N + 3) * 10 * 4 + count, iterations, goal_node, solved_at, first_rollout (int32)
+    # + the node table (6N + 3) * 10 * 4 + count, iterations, goal_node, solved_at, first_rollout, steps (int32)
     # + solved (bool).
-    assert tree_nbytes(2, 10) == 320 + 160 + 160 + 600 + 20 + 1
+    assert tree_nbytes(2, 10) == 320 + 160 + 160 + 600 + 24 + 1
 
 
 def test_tiers():
@@ -50,7 +50,7 @@ def test_path_to_follows_parents():
     parents = np.array([Tree.NO_PARENT, 0, 1, 0, 2])
     z = np.zeros(5)
     t = Tree(states=z, times=z, parents=parents, controls=z, durations=z, costs=z, count=5, iterations=0,
-             solved=True, goal_node=4, solved_at=1, first_rollout=Tree.FIRST_NONE)
+             solved=True, goal_node=4, solved_at=1, first_rollout=Tree.FIRST_NONE, steps=0)
     np.testing.assert_array_equal(path_to(t, 4), [0, 1, 2, 4])
     np.testing.assert_array_equal(path_to(t, 0), [0])
     with pytest.raises(ValueError):

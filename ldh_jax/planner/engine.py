@@ -28,8 +28,13 @@ way; results and host trees never carry the caches.
 Accounting: a chunk's wall time, less the compilation inside it, is shared by the maps
 live in it on each device; a map's sum of shares is its ``map_seconds``, and
 ``PlanOptions.time_limit`` bounds it: a map stops when its next call, at the pace of its
-last chunk, would end past the limit (:meth:`Ledger.out_of_time`), so it ends within its
-share unless a call runs slower than the one before. Alone on one device a map's share is the wall clock
+last chunk, would end past the limit (:meth:`Ledger.out_of_time`). A call's policy extensions are bounded
+too: from each chunk the ledger learns a map's seconds per node the extensions wrote (``Tree.steps``), and
+the next chunk's kernel stops every extension of the map at the nodes its time left pays for
+(:meth:`Ledger.step_caps`; an H_s pick past it takes ApproxSteer's edge), so a call of goal rollouts at 64
+robots cannot run seconds past the share. A map's first chunk has no rate yet: it runs its root rollout
+whole. Under iteration budgets no cap applies and the plans are those of an unbounded call. Alone on one
+device a map's share is the wall clock
 it used; in a batch of B on a machine that batching does not speed up, each map gets about
 the same share for the same work. Compilation (new shapes, re-packs) is reported apart.
 
@@ -225,6 +230,8 @@ class Ledger:
     seconds: np.ndarray  # [M] float64, time budget [s] of each map's share (inf: none)
     spent: np.ndarray  # [M] float64, map_seconds so far [s]
     pace: np.ndarray  # [M] float64, each map's share of one call in its last chunk past its first [s] (else 0)
+    steps: np.ndarray  # [M] int64, nodes the map's policy extensions wrote (Tree.steps) at its last chunk
+    step_rate: np.ndarray  # [M] float64, its share per such node in its last chunk that wrote any [s] (0: unknown)
 
     @classmethod
     def of(cls, n_maps: int, options: PlanOptions, budgets=None, seconds=None) -> "Ledger":
@@ -236,13 +243,23 @@ class Ledger:
         secs = np.full(n_maps, limit) if seconds is None else np.minimum(limit, np.asarray(seconds, np.float64))
         if len(iters) != n_maps or len(secs) != n_maps:
             raise ValueError(f"budgets/seconds need one entry per map ({n_maps})")
-        return cls(iters, secs, np.zeros(n_maps), np.zeros(n_maps))
+        return cls(iters, secs, np.zeros(n_maps), np.zeros(n_maps), np.zeros(n_maps, np.int64), np.zeros(n_maps))
 
-    def charge(self, batch: "Batch", seconds: float, shards: int, calls: int = 1) -> None:
-        """Share a chunk of ``calls`` calls and ``seconds`` among the maps live in it, per device block."""
+    def charge(self, batch: "Batch", seconds: float, shards: int, calls: int = 1,
+               steps: Optional[np.ndarray] = None) -> None:
+        """Share a chunk of ``calls`` calls and ``seconds`` among the maps live in it, per device block.
+
+        ``steps`` [B]: the trees' ``Tree.steps`` after the chunk. A map whose extensions wrote nodes in it
+        gets a new step rate: its whole share over those nodes, an upper bound on a node's cost.
+        """
         live = np.flatnonzero(batch.live)
         share = seconds / batch.live_per_device(shards)[live]
         self.spent[batch.slots[live]] += share
+        if steps is not None:
+            maps = batch.slots[live]
+            wrote = np.asarray(steps, np.int64)[live] - self.steps[maps]
+            self.step_rate[maps[wrote > 0]] = share[wrote > 0] / wrote[wrote > 0]
+            self.steps[maps] = np.asarray(steps, np.int64)[live]
         # A map's first chunk holds its iteration 1, the policy's rollout from the root (at 128 robots seconds
         # longer than the calls after it): it sets no pace.
         paced = batch.iters[live] > 0
@@ -257,6 +274,20 @@ class Ledger:
         """
         return self.spent[maps] + self.pace[maps] >= self.seconds[maps]
 
+    def step_caps(self, maps: np.ndarray) -> np.ndarray:
+        """[len(maps)] int64: each map's limit on ``Tree.steps`` for its next chunk, the nodes its time left
+        pays for at its step rate (:meth:`charge`); INT32_MAX where it has no rate or no time limit."""
+        rate, left = self.step_rate[maps], self.seconds[maps] - self.spent[maps]
+        known = (rate > 0) & np.isfinite(left)
+        more = np.floor(np.maximum(left, 0.0) / np.where(known, rate, 1.0))
+        caps = np.where(known, np.minimum(self.steps[maps] + more, INT32_MAX), INT32_MAX)
+        return caps.astype(np.int64)
+
+    def budgets(self, slots: np.ndarray, live: np.ndarray) -> np.ndarray:
+        """[B, 2] int32 per slot: its map's iteration limit and step cap (0 and 0 for a slot not live)."""
+        out = np.stack([self.iterations[slots], self.step_caps(slots)], -1)
+        return np.where(live[:, None], out, 0).astype(np.int32)
+
 
 @dataclasses.dataclass(frozen=True)
 class Batch:
@@ -269,7 +300,7 @@ class Batch:
     trees: Tree  # [B, C, ...] on the devices
     problems: Problem  # [B, ...] on the devices
     keys: jax.Array  # [B] per-map base keys
-    budgets: jax.Array  # [B] int32 iteration budgets on the devices
+    budgets: jax.Array  # [B, 2] int32 iteration budgets and step caps on the devices (Ledger.budgets)
     moving: Optional[MovingObstacles]  # [B, ...] or None
     slots: np.ndarray  # [B] int, the map held by each slot
     live: np.ndarray  # [B] bool, a real map that has not finished
@@ -365,7 +396,7 @@ def _open(instances, config: PlannerConfig, ledger: Ledger, options: PlanOptions
         problems, seconds = timed_fields(problems, config.guidance)
         ledger.spent[slots[live]] += seconds[live]
     keys = jnp.stack([map_key(options.seed, instances[m].name) for m in slots])
-    budgets = np.where(live, ledger.iterations[slots], 0).astype(np.int32)
+    budgets = ledger.budgets(slots, live)
     sharding = SingleDeviceSharding(jax.local_devices()[0]) if mesh is None else batch_sharding(mesh)
     problems, keys, budgets = jax.device_put((problems, keys, budgets), sharding)
     if moving is not None:
@@ -414,13 +445,24 @@ def _repack(batch: Batch, buckets: Sequence[int], ledger: Ledger, mesh, log) -> 
         log(f"planner: re-packing {len(live)} unfinished maps from a batch of {len(batch.slots)} into {size}")
     index = np.concatenate([live, np.full(size - len(live), live[0])])
     slots, keep = batch.slots[index], np.arange(size) < len(live)
-    budgets = np.where(keep, ledger.iterations[slots], 0).astype(np.int32)
     moved = (batch.trees, batch.problems, batch.keys, batch.moving)
-    if mesh is None:
-        moved, budgets = _gather(moved, index), jax.device_put(budgets, jax.local_devices()[0])
-    else:
-        moved, budgets = gather_batch(moved, index, mesh), shard_batch(budgets, mesh)
+    moved = _gather(moved, index) if mesh is None else gather_batch(moved, index, mesh)
+    budgets = _place(ledger.budgets(slots, keep), mesh)
     return Batch(*moved[:3], budgets, moved[3], slots, keep, batch.count[index], batch.iters[index])
+
+
+def _place(budgets: np.ndarray, mesh) -> jax.Array:
+    """Host budgets [B, 2] onto the devices, laid out as the batch is."""
+    return jax.device_put(budgets, jax.local_devices()[0]) if mesh is None else shard_batch(budgets, mesh)
+
+
+def _capped(batch: Batch, ledger: Ledger, mesh) -> Batch:
+    """The batch with its maps' step caps for the next chunk (:meth:`Ledger.step_caps`); no transfer while
+    no live map has a step rate under a time limit (iteration budgets: never)."""
+    maps = batch.slots[batch.live]
+    if not np.any((ledger.step_rate[maps] > 0) & np.isfinite(ledger.seconds[maps])):
+        return batch
+    return dataclasses.replace(batch, budgets=_place(ledger.budgets(batch.slots, batch.live), mesh))
 
 
 def _schedule(batch: Batch, ledger: Ledger, step_time: dict, clock: Clock, options: PlanOptions,
@@ -453,19 +495,19 @@ def _schedule(batch: Batch, ledger: Ledger, step_time: dict, clock: Clock, optio
 
 
 def _run(batch: Batch, config: PlannerConfig, fns: tuple, size: int, calls: int, steps: int, mesh,
-         search: NearestSearch) -> tuple[Batch, float]:
+         search: NearestSearch) -> tuple[Batch, float, np.ndarray]:
     """``calls`` calls of ``steps`` expansions, dispatched without waiting; one sync at the end.
 
-    Returns the new batch and the chunk's wall time without compilation [s].
+    Returns the new batch, the chunk's wall time without compilation [s] and the trees' ``Tree.steps`` [B].
     """
     t0, w0 = time.perf_counter(), time.time()
     trees, query = batch.trees, search.chunk_args(size)
     for _ in range(calls):
         trees = run_chunk(trees, batch.problems, batch.keys, batch.budgets, config, *fns, batch.moving,
                           num_steps=steps, mesh=mesh, **query)
-    trees.count.block_until_ready()
+    written = np.asarray(jax.device_get(trees.steps))  # the sync: the last call's output
     wall = time.perf_counter() - t0
-    return dataclasses.replace(batch, trees=trees), max(0.0, wall - compile_seconds(w0, time.time()))
+    return dataclasses.replace(batch, trees=trees), max(0.0, wall - compile_seconds(w0, time.time())), written
 
 
 def _ignore(*_) -> None:
@@ -511,8 +553,9 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
             break
         batch = _repack(batch, buckets, ledger, mesh, log)
         size, calls = _schedule(batch, ledger, step_time, clock, options, config, engine, shards)
-        batch, work = _run(batch, config, fns, size, calls, engine.steps_per_call, mesh, search)
-        ledger.charge(batch, work, shards, calls)
+        batch = _capped(batch, ledger, mesh)
+        batch, work, written = _run(batch, config, fns, size, calls, engine.steps_per_call, mesh, search)
+        ledger.charge(batch, work, shards, calls, written)
         step_time[(len(batch.slots), size)] = work / (calls * engine.steps_per_call)
         bar.set_postfix(nodes=int(batch.count[batch.live].sum()), B=len(batch.slots), size=size, refresh=False)
     bar.close()

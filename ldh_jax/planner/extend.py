@@ -107,7 +107,7 @@ def _policy(steer_fn: SteerFn, x, x_rand, problem: Problem, config: PlannerConfi
 
 
 def policy_extension(steer_fn: SteerFn, x0, t0, x_rand, is_goal, run, problem: Problem, config: PlannerConfig,
-                     check: EdgeCheck, stall=True, homing=None) -> Segment:
+                     check: EdgeCheck, stall=True, homing=None, max_steps=None) -> Segment:
     """Roll the policy from x0 [N, 4] (time t0) toward x_rand [N, 4] for up to L steps (see the module doc).
 
     ``run`` []: whether to extend at all (False: an empty segment, and no work unbatched).
@@ -117,6 +117,8 @@ def policy_extension(steer_fn: SteerFn, x0, t0, x_rand, is_goal, run, problem: P
     (:func:`perturbation_target`): with ``perturb_steps`` > 0 its robots head for their spots that many steps
     and then every robot home, for up to ``extend_goal_steps`` steps in all, the stall stop counting from the
     kick's end; with ``perturb_steps`` = 0 it runs ``extend_steps`` toward the spots alone.
+    ``max_steps`` [] int32: at most this many steps whatever the length (the engine's step budget: the map's time
+    left); the segment then ends open, as when its length runs out. None: no cap.
     """
     size, dt = config.nodes_per_step, jnp.asarray(config.policy_dt, x0.dtype)
     n = x0.shape[0]
@@ -126,6 +128,8 @@ def policy_extension(steer_fn: SteerFn, x0, t0, x_rand, is_goal, run, problem: P
     kicking = (kick > 0) & is_goal & ~jnp.all(homing)  # a perturbation that goes on home
     whole = jnp.all(homing) | kicking  # every robot toward its goal (after the kick): a goal rollout
     limit = jnp.where(is_goal & whole, config.extend_goal_steps or config.extend_steps, config.extend_steps)
+    if max_steps is not None:
+        limit = jnp.minimum(limit, jnp.maximum(max_steps, 0))
     kick_end = jnp.where(kicking, kick, 0)  # steps of the kick ([] int; 0 when there is none)
     radius = problem.goal_threshold / n  # each robot's own goal region, as in the closed loop
 

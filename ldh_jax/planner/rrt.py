@@ -249,7 +249,8 @@ def expand(
 ) -> Tree:
     """One RRT iteration on one map (unbatched); the nearest search reads the live slots only.
 
-    ``budget`` [] is the iteration limit of this map.
+    ``budget`` [2] int32: this map's iteration limit and its limit on ``tree.steps``, the nodes policy
+    extensions write (an extension stops at it: the engine's step budget, from the map's time left).
     ``ahead``: this step's :class:`Ahead` and its index in it (see :func:`run_chunk`).
     A head runs from the tree's encoding cache when the tree has one for it (see
     :func:`with_caches`), otherwise on full observations. ``moving``: other robots'
@@ -257,7 +258,7 @@ def expand(
     planner); None for joint planning.
     """
     capacity = tree.capacity
-    active = (~tree.solved) & (tree.iterations < budget) & (tree.count < capacity)
+    active = (~tree.solved) & (tree.iterations < budget[0]) & (tree.count < capacity)
     # Alg. 1 (1): x_rand with goal bias mu; it and the step's other random numbers are drawn
     # ahead, from the same keys, when searching ahead.
     learned = (steer_fn is not None, distance_fn is not None)
@@ -283,7 +284,7 @@ def expand(
     u = steer_among(draws["controls"], x_near, x_rand, dt, problem, config)
     if config.extend_steps > 0 or config.truncate:  # beside the paper: several nodes per iteration
         return _expand_segment(tree, problem, config, steer_fn, distance_fn, moving, active, nearest, x_near,
-                               t_near, cost_near, x_rand, is_goal, u, dt, draws)
+                               t_near, cost_near, x_rand, is_goal, u, dt, draws, budget[1] - tree.steps)
     if steer_fn is not None:
         u_h = learned_steer(tree, problem, nearest, x_rand, config, steer_fn)
         u = jnp.where(draws["mix"] < config.beta_s, u_h, u)
@@ -326,12 +327,13 @@ def expand(
 
 
 def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_fn, distance_fn, moving, active,
-                    nearest, x_near, t_near, cost_near, x_rand, is_goal, u, dt, draws) -> Tree:
+                    nearest, x_near, t_near, cost_near, x_rand, is_goal, u, dt, draws, room) -> Tree:
     """Alg. 1 (3) to (7) with policy extensions and/or edge truncation (:mod:`ldh_jax.planner.extend`).
 
     With ``extend_steps`` L > 0 an H_s pick rolls the policy out for up to L nodes (H_s's
-    single edge is not drawn); the other picks take ApproxSteer's edge ``u`` for ``dt``,
-    truncated to its longest valid prefix with ``truncate``. Up to L nodes are inserted.
+    single edge is not drawn), and at most ``room`` [] (the map's step budget left); the other
+    picks take ApproxSteer's edge ``u`` for ``dt``, truncated to its longest valid prefix with
+    ``truncate``. Up to L nodes are inserted.
     """
     def check(x, uu, tau, t):
         x1, ok = edge_check(x, uu, tau, problem, margin=config.edge_margin)
@@ -351,6 +353,7 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
             # holds the closed loop's own rollout over L_g steps, whatever the draws.
             first = (tree.iterations == 0) & config.root_rollout
             x_rand, is_goal, use_h = jnp.where(first, problem.goal, x_rand), is_goal | first, use_h | first
+            use_h = use_h & (room > 0)  # out of its step budget, an H_s pick takes ApproxSteer's edge
         if tree.goal_rolled is not None:
             # The policy is deterministic: from a node whose goal rollout the tree holds, it would
             # only repeat it. ApproxSteer's random edge toward the goal starts a new one instead, or,
@@ -375,7 +378,7 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
     seg = single_segment(x1, u, dt, ok & active, length)
     if config.extend_steps > 0 and steer_fn is not None:
         ext = policy_extension(steer_fn, x_near, t_near, x_rand, is_goal, active & use_h, problem, config, check,
-                               stall=~first, homing=homing)
+                               stall=~first, homing=homing, max_steps=room)
         seg = choose(use_h, ext, seg)
     seg = seg._replace(length=jnp.where(active, seg.length, 0))
     cached = tree.steer_cache is not None or tree.distance_cache is not None
@@ -401,6 +404,7 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
         reached = reached & (parked >= config.edge_margin)
     hit = jnp.any(reached)
     iterations = tree.iterations + active.astype(jnp.int32)
+    steps = tree.steps + jnp.where(use_h, seg.length, 0) if config.extend_steps > 0 else tree.steps
     # How the root's goal rollout ended: the goal set, a rejected step, or its length run out.
     outcome = jnp.where(hit, Tree.FIRST_SOLVED, jnp.where(seg.open_end, Tree.FIRST_TIMEOUT, Tree.FIRST_COLLISION))
     return tree.replace(
@@ -409,6 +413,7 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
         goal_node=jnp.where(hit, slots[jnp.argmax(reached)], tree.goal_node).astype(jnp.int32),
         solved_at=jnp.where(hit, iterations, tree.solved_at),
         first_rollout=jnp.where(first & active, outcome, tree.first_rollout).astype(jnp.int32),
+        steps=steps.astype(jnp.int32),
     )
 
 
@@ -438,7 +443,8 @@ def run_chunk(
     Args:
       trees: batched :class:`Tree` ``[B, C, ...]`` (donated: updated in place).
       problems: batched planning problems ``[B, ...]`` (see :func:`planning_problem`).
-      keys: ``[B]`` per-map base keys. budgets: ``[B]`` int32 iteration limits.
+      keys: ``[B]`` per-map base keys. budgets: ``[B, 2]`` int32, each map's iteration limit and its limit on
+        the nodes policy extensions write (``Tree.steps``; see :func:`expand`).
       config: the planner config (its floats are traced: a beta sweep does not recompile).
       steer_fn, distance_fn: heuristics or None (pytrees: wrap in ``jax.tree_util.Partial``;
         a :class:`ldh_jax.learned.types.SplitHead` runs from the trees' encoding cache if they have one).

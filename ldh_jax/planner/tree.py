@@ -56,6 +56,7 @@ class Tree:
     goal_node: jax.Array  # [] int32 slot of the first goal node, NO_NODE until solved
     solved_at: jax.Array  # [] int32 the iteration (1, 2, ...) that reached the goal set, 0 until solved
     first_rollout: jax.Array  # [] int32 how the root's goal rollout (policy extensions) ended: FIRST_ROLLOUT's index
+    steps: jax.Array  # [] int32 nodes the policy extensions wrote: the work the engine's step budget bounds
     table: Optional[jax.Array] = None  # [6N + 3, C] coordinate-major node table (table_rows); None in host copies
     steer_cache: Optional[jax.Array] = None  # [C, N, W_s] H_s's set encodings per node; None: not cached
     distance_cache: Optional[jax.Array] = None  # [C, N, W_d] H_d's set encodings per node; None: not cached
@@ -100,6 +101,7 @@ def init_tree(start: jax.Array, capacity: int) -> Tree:
         goal_node=jnp.asarray(Tree.NO_NODE, jnp.int32),
         solved_at=jnp.asarray(0, jnp.int32),
         first_rollout=jnp.asarray(Tree.FIRST_NONE, jnp.int32),
+        steps=jnp.asarray(0, jnp.int32),
     )
 
 
