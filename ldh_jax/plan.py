@@ -185,7 +185,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--batch", type=int, default=100, help="maps per batch")
     ap.add_argument("--capacity", type=int, default=PlannerConfig.capacity, help="tree nodes per map")
     ap.add_argument("--memory-limit-gb", type=float, default=EngineConfig.memory_limit_gb,
-                    help="refuse a batch whose estimated footprint exceeds this")
+                    help="refuse a batch whose estimated footprint exceeds this (default: half of this machine's "
+                         "memory, or of the accelerator's)")
     ap.add_argument("--seed", type=int, default=0, help="planner RNG seed")
     ap.add_argument("--devices", type=int, default=None, help="local devices to shard maps over (default: all)")
     ap.add_argument("--nn", default=None, choices=NN_SEARCHES,

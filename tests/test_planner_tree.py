@@ -1,4 +1,4 @@
-"""Tree pytree, size classes, memory estimate and refusal (no planning, no big compiles)."""
+"""Tree pytree, size classes, memory estimate, refusal and batch splitting (small plans, no big compiles)."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -105,3 +105,28 @@ def test_searching_ahead_is_in_the_memory_estimate():
     brute = estimate_memory(5, 8, 16, cfg, EngineConfig(nn="brute"))
     ahead = estimate_memory(5, 8, 16, cfg, EngineConfig(nn="ahead", ahead_steps=32))
     assert ahead - brute >= 2 * 5 * 30_000 * 32 * 4
+
+
+def test_the_default_memory_limit_is_half_the_machines_and_a_given_one_is_kept():
+    import os
+
+    from ldh_jax.planner.config import MEMORY_SHARE
+
+    total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 1e9
+    assert EngineConfig().memory_gb() == pytest.approx(MEMORY_SHARE * total) and MEMORY_SHARE == 0.5
+    assert EngineConfig(memory_limit_gb=3.0).memory_gb() == 3.0
+
+
+def test_a_batch_past_the_memory_limit_is_split_and_plans_the_same():
+    from ldh_jax.generate import generate_maps
+
+    maps = generate_maps(2, 0.1, 5, 0)
+    cfg = PlannerConfig(capacity=256, beta_s=0.0, beta_d=0.0)
+    two = estimate_memory(2, 2, padded_obstacles(maps, EngineConfig()), cfg) / 1e9  # room for 2 maps, not 3
+    notes = []
+    kw = dict(seed=0, max_iterations=40, progress=False, keep_trees=False)
+    split = plan_instances(maps, cfg, engine=EngineConfig(memory_limit_gb=1.01 * two), log=notes.append, **kw)
+    assert any("batches of 2 maps of N=2 robots, not 5" in n for n in notes), notes
+    whole = plan_instances(maps, cfg, **kw)
+    assert [(r.name, r.iterations, r.nodes, repr(r.cost)) for r in split] == [
+        (r.name, r.iterations, r.nodes, repr(r.cost)) for r in whole]

@@ -10,6 +10,7 @@ lengths per backend, buckets, memory limit, devices) and never reaches compiled 
 from __future__ import annotations
 
 import dataclasses
+import os
 from typing import Optional
 
 from flax import struct
@@ -107,6 +108,26 @@ BACKEND_DEFAULTS: dict[str, dict] = {
     "tpu": {"chunk_seconds": 1.0, "steps_per_call": 128, "nn": "brute"},
 }
 NN_SEARCHES = ("brute", "ahead")
+# With EngineConfig.memory_limit_gb None: this share of the machine's memory (CPU) or of the device's. The
+# estimate counts the trees, caches and the search's work but not every XLA temporary: under the old fixed
+# 24 GB limit, STEER on 25 maps of 32 robots kept its encoding cache (estimated 16.9 GB) on a 24 GB machine,
+# and the process was killed for memory. Half the memory leaves the estimate room to be short by 2x.
+MEMORY_SHARE = 0.5
+
+
+def default_memory_gb(backend: Optional[str] = None) -> float:
+    """:data:`MEMORY_SHARE` of the device's memory (an accelerator that reports it) or of the machine's."""
+    import jax
+
+    if (backend or jax.default_backend()) != "cpu":
+        limit = (jax.local_devices()[0].memory_stats() or {}).get("bytes_limit")
+        if limit:
+            return MEMORY_SHARE * limit / 1e9
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):  # not POSIX: the 24 GB of the machine the defaults came from
+        return MEMORY_SHARE * 24.0
+    return MEMORY_SHARE * total / 1e9
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,7 +136,7 @@ class EngineConfig:
     steps_per_call: Optional[int] = None  # static trip count of one jitted call; a chunk is several calls; None: per backend
     max_chunk_steps: int = 4096
     bucket_ratio: int = 4  # batch sizes B, B/r, B/r^2, ..., 1 for re-packing unsolved maps
-    memory_limit_gb: float = 24.0  # refuse a batch whose estimated footprint exceeds this
+    memory_limit_gb: Optional[float] = None  # refuse a batch whose estimated footprint exceeds this; None: default_memory_gb
     obstacle_bucket: int = 8  # obstacle slots are padded to a multiple of this (fewer compiled shapes)
     devices: Optional[int] = None  # local devices the map axis is sharded over; None: all of them
     node_cache: bool = True  # cache learned heads' set encodings per tree node (same plans, faster); off where memory is short
@@ -129,6 +150,10 @@ class EngineConfig:
             raise ValueError(f"EngineConfig.nn must be one of {NN_SEARCHES}, got {self.nn!r}")
         if self.ahead_rows is not None and self.ahead_rows < 1:
             raise ValueError(f"EngineConfig.ahead_rows must be >= 1 or None, got {self.ahead_rows!r}")
+
+    def memory_gb(self) -> float:
+        """The memory limit [GB]: ``memory_limit_gb``, or :func:`default_memory_gb` where it is None."""
+        return default_memory_gb() if self.memory_limit_gb is None else float(self.memory_limit_gb)
 
     def resolved(self, backend: Optional[str] = None) -> "EngineConfig":
         """This config with the None fields set for ``backend`` (default: JAX's default backend).

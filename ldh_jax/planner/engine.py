@@ -177,16 +177,16 @@ def padded_obstacles(instances: Sequence[Instance], engine: EngineConfig) -> int
 def check_memory(batch, num_robots, num_obstacles, config, engine, log: Optional[Callable[[str], None]],
                  cache_width: int = 0) -> int:
     need = estimate_memory(batch, num_robots, num_obstacles, config, engine, cache_width)
-    gb = need / 1e9
+    gb, limit = need / 1e9, engine.memory_gb()
     if log:
         cached = f", encoding cache {cache_width} floats per robot and node" if cache_width else ""
         log(f"planner: memory estimate {gb:.3g} GB for B={batch} maps x N={num_robots} robots x "
-            f"C={config.capacity} nodes{cached} (limit {engine.memory_limit_gb:g} GB)")
-    if gb > engine.memory_limit_gb:
+            f"C={config.capacity} nodes{cached} (limit {limit:.3g} GB)")
+    if gb > limit:
         raise PlannerMemoryError(
             None, "batch",
             f"estimated planner memory {gb:.2f} GB for B={batch}, N={num_robots}, C={config.capacity} exceeds "
-            f"the {engine.memory_limit_gb:g} GB limit; lower --batch or --capacity",
+            f"the {limit:.3g} GB limit; lower --batch or --capacity",
         )
     return need
 
@@ -342,6 +342,20 @@ def _partial(fn):
     return None if fn is None else as_pytree(fn)
 
 
+def fitting_batch(instances: Sequence[Instance], batch: int, config: PlannerConfig, engine: EngineConfig,
+                  log: Optional[Callable[[str], None]]) -> int:
+    """The largest batch, at most ``batch`` and halved from it, whose estimate (no encoding caches) fits the
+    memory limit; ``log`` says when it is smaller than asked. Per-map results do not depend on the batch."""
+    n, boxes, limit = instances[0].num_robots, padded_obstacles(instances, engine), engine.memory_gb()
+    size = batch
+    while size > 1 and estimate_memory(size, n, boxes, config, engine) / 1e9 > limit:
+        size = -(-size // 2)
+    if size < batch and log:
+        log(f"planner: batches of {size} maps of N={n} robots, not {batch}: {batch} would need "
+            f"{estimate_memory(batch, n, boxes, config, engine) / 1e9:.3g} GB (limit {limit:.3g} GB)")
+    return size
+
+
 def cache_plan(batch: int, num_robots: int, num_obstacles: int, config: PlannerConfig, engine: EngineConfig,
                fns: tuple, log: Optional[Callable[[str], None]]) -> tuple[bool, bool]:
     """Which of (steer_fn, distance_fn) get a per-node encoding cache.
@@ -358,12 +372,12 @@ def cache_plan(batch: int, num_robots: int, num_obstacles: int, config: PlannerC
     width = sum(fn.encoding_width for fn, on in zip(fns, want) if on)
     if not width:
         return (False, False)
-    need = estimate_memory(batch, num_robots, num_obstacles, config, engine, width) / 1e9
-    if need <= engine.memory_limit_gb:
+    need, limit = estimate_memory(batch, num_robots, num_obstacles, config, engine, width) / 1e9, engine.memory_gb()
+    if need <= limit:
         return want
     if log:
         log(f"planner: node encoding cache off: B={batch} x N={num_robots} x C={config.capacity} with it would need "
-            f"{need:.3g} GB (limit {engine.memory_limit_gb:g} GB); heads run on full observations (same results)")
+            f"{need:.3g} GB (limit {limit:.3g} GB); heads run on full observations (same results)")
     return (False, False)
 
 
@@ -608,8 +622,9 @@ def plan_instances(
     """Plan every instance; returns one :class:`MapResult` per instance, in input order.
 
     Maps are grouped by robot count (first appearance order) and split into batches of at
-    most ``options.batch``. Each map gets ``time_limit`` seconds of its own share of the
-    machine and at most ``max_iterations`` expansions; each batch at most
+    most ``options.batch``, fewer where the memory limit needs it (:func:`fitting_batch`). Each
+    map gets ``time_limit`` seconds of its own share of the machine and at most
+    ``max_iterations`` expansions; each batch at most
     ``batch_time_limit`` seconds of wall clock. ``config``'s betas select the variant (see
     :func:`ldh_jax.planner.bind_variant`); a beta > 0 needs its heuristic. ``log`` receives
     one-line notes (the memory estimate); by default they go to stderr when ``progress`` is
@@ -623,7 +638,10 @@ def plan_instances(
     groups: dict[int, list[int]] = {}
     for i, inst in enumerate(instances):
         groups.setdefault(inst.num_robots, []).append(i)
-    parts = [idx[lo:lo + options.batch] for idx in groups.values() for lo in range(0, len(idx), options.batch)]
+    parts = []
+    for idx in groups.values():
+        size = fitting_batch([instances[i] for i in idx], min(options.batch, len(idx)), config, options.engine, log)
+        parts += [idx[lo:lo + size] for lo in range(0, len(idx), size)]
     for part in parts:  # refuse before planning anything
         check_memory(len(part), instances[part[0]].num_robots,
                      padded_obstacles([instances[i] for i in part], options.engine), config, options.engine, None)
