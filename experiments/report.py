@@ -150,7 +150,8 @@ def attribution(rows) -> dict:
 
     ``first``: maps solved by the first rollout from the start (iteration 1, where the cell has one);
     ``failed_first``: maps whose first rollout did not solve them; ``rescued``: of those, the ones the
-    search solved later; ``effort``: mean control effort Σ‖u‖²Δt over the solved maps.
+    search solved later; ``effort``: mean control effort Σ‖u‖²Δt over the solved maps; ``time`` and ``longest``:
+    the mean and the longest time per map (:func:`map_time`).
     """
     groups = defaultdict(list)
     for r in rows:
@@ -167,7 +168,8 @@ def attribution(rows) -> dict:
         out[key] = {"maps": len(rs), "solved": sum(ok), "first": first if has_first else None,
                     "failed_first": len(failed) if has_first else None, "rescued": sum(failed) if has_first else None,
                     "effort": float(effort.mean()) if len(effort) else math.nan,
-                    "time": float(np.nanmean(times)) if len(times) else math.nan}
+                    "time": float(np.nanmean(times)) if len(times) else math.nan,
+                    "longest": float(np.nanmax(times)) if len(times) else math.nan}
     return out
 
 
@@ -212,7 +214,7 @@ POLICY_GUIDED = "POLICY-safe-guided"
 def plus_table(rows, plus: str = PLUS, policy: str = POLICY_GUIDED) -> str:
     """One row per configuration: BOTH+ with the learned heads beside the PD controller in their slot, and the
     policy alone beside the PD law alone; solved maps (control effort over the solved maps), then what gave
-    BOTH+'s solutions (the first rollout, and ``rescued / failed-first``) and its mean time per map."""
+    BOTH+'s solutions (the first rollout, and ``rescued / failed-first``) and its mean and longest time per map."""
     stats = attribution(rows)
     cfgs = sorted({k[0] for k in stats if k[2] in (plus, policy)}, key=config_order)
     analytic = lambda v: v.replace("-safe", "-analytic-safe", 1)  # noqa: E731
@@ -229,12 +231,12 @@ def plus_table(rows, plus: str = PLUS, policy: str = POLICY_GUIDED) -> str:
     keys = machine_keys(where, cfgs)
     head = " machine |" if len(keys) > 1 else ""
     lines = ["| config | BOTH+, learned | BOTH+, PD | policy, learned | policy, PD | BOTH+ learned: first rollout | "
-             "rescued / failed-first | time [s] |" + head, "|---|---|---|---|---|---|---|---|" + "---|" * bool(head)]
+             "rescued / failed-first | time [s], mean / longest |" + head, "|---|---|---|---|---|---|---|---|" + "---|" * bool(head)]
     for cfg in cfgs:
         s = stats.get((cfg, "joint", plus))
         first = "–" if s is None or s["first"] is None else str(s["first"])
         rescued = "–" if s is None or s["failed_first"] is None else f"{s['rescued']}/{s['failed_first']}"
-        time_ = "–" if s is None else f"{s['time']:.2g}"
+        time_ = "–" if s is None else f"{s['time']:.2g} / {s['longest']:.3g}"
         lines.append(f"| {cfg} | {cell(cfg, 'joint', plus)} | {cell(cfg, 'joint', analytic(plus))} | "
                      f"{cell(cfg, 'rollout', policy)} | {cell(cfg, 'rollout', analytic(policy))} | {first} | "
                      f"{rescued} | {time_} |" + (f" {', '.join(keys[m] for m in where[cfg])} |" if head else ""))

@@ -28,7 +28,7 @@ def test_attribution_counts_first_rollouts_and_rescues_by_hand():
     s = attribution(ROWS)
     plus = s[("n64_d10", "joint", PLUS)]
     assert (plus["solved"], plus["first"], plus["failed_first"], plus["rescued"]) == (2, 1, 2, 1)
-    assert plus["effort"] == 15.0 and plus["time"] == 4.0
+    assert plus["effort"] == 15.0 and plus["time"] == 4.0 and plus["longest"] == 8.0
     assert s[("n64_d10", "joint", "BOTH")]["first"] is None  # no rollout from the start
     table = attribution_table(ROWS)
     assert "| n64_d10 | BOTH+-safe-guided-perturb (joint) | learned | 2/3 | 1 | 1/2 | 15 | 4 |" in table
@@ -38,7 +38,7 @@ def test_attribution_counts_first_rollouts_and_rescues_by_hand():
 
 def test_plus_table_sets_the_learned_heads_beside_pd_in_one_row():
     table = plus_table(ROWS)
-    assert "| n64_d10 | 2/3 (15) | 0/1 | 1/2 (4) | – | 1 | 1/2 | 4 |" in table
+    assert "| n64_d10 | 2/3 (15) | 0/1 | 1/2 (4) | – | 1 | 1/2 | 4 / 8 |" in table
 
 
 def test_tables_name_each_rows_machine_when_cells_ran_on_several():
@@ -47,8 +47,8 @@ def test_tables_name_each_rows_machine_when_cells_ran_on_several():
                                                    "machine": b}]
     table = plus_table(rows)
     assert table.splitlines()[0].endswith("| machine |")
-    assert "| n64_d10 | 2/3 (15) | 0/1 | 1/2 (4) | – | 1 | 1/2 | 4 | A |" in table
-    assert "| n128_d10_w16 | 1/1 (5) | – | – | – | 1 | 0/0 | 1 | B |" in table
+    assert "| n64_d10 | 2/3 (15) | 0/1 | 1/2 (4) | – | 1 | 1/2 | 4 / 8 | A |" in table
+    assert "| n128_d10_w16 | 1/1 (5) | – | – | – | 1 | 0/0 | 1 / 1 | B |" in table
     assert f"machine A: {a}; machine B: {b}." in table
     cells = attribution_table(rows)
     assert "| n128_d10_w16 | BOTH+-safe-guided-perturb (joint) | learned | 1/1 | 1 | 0/0 | 5 | 1 | B |" in cells
