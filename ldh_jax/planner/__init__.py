@@ -1,9 +1,8 @@
 """Batched kinodynamic RRT with pluggable decentralized heuristics (the paper's Algorithm 1)."""
 
 from ldh_jax.planner.config import NN_SEARCHES, EngineConfig, PlannerConfig, PlanOptions, plan_options
-from ldh_jax.planner.engine import (
-    MapResult, PlannerMemoryError, estimate_memory, map_key, plan_batch, plan_instances, solution_of,
-)
+from ldh_jax.planner.engine import MapResult, map_key, plan_batch, plan_instances, solution_of
+from ldh_jax.planner.memory import PlannerMemoryError, estimate_memory
 from ldh_jax.planner.heuristics import (
     EXTEND_STEPS, EXTENDED_VARIANTS, VARIANTS, Binding, DistanceFn, SteerFn, analytic_heuristics, bind_variant, metric_distance, pd_steer,
 )
