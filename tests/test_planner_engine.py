@@ -206,7 +206,7 @@ def test_a_call_of_long_extensions_stops_them_at_the_maps_time_left(share_maps, 
 
     monkeypatch.setattr(engine, "run_chunk", slow)
     if not capped:
-        monkeypatch.setattr(engine.Ledger, "step_caps", lambda self, maps: np.full(len(maps), engine.INT32_MAX))
+        monkeypatch.setattr(engine.Ledger, "step_caps", lambda self, slots, *_: np.full(len(slots), engine.INT32_MAX))
     _, dist = analytic_heuristics()
     b = bind_variant("BOTH+", STILL, _still, dist, safety=False, guidance=False, perturb=False)
     (res,) = plan_instances(share_maps[:1], b.config, seed=0, time_limit=0.5, progress=False, steer_fn=b.steer_fn,
@@ -219,18 +219,54 @@ def test_a_call_of_long_extensions_stops_them_at_the_maps_time_left(share_maps, 
         assert res.map_seconds >= 0.75 and written == 400, (res.map_seconds, written)
 
 
-def test_step_caps_pay_for_the_time_left_at_the_last_rate_and_none_without_one():
-    from ldh_jax.planner import PlanOptions
-    from ldh_jax.planner.engine import INT32_MAX, Ledger
+def test_the_chunk_cost_fit_separates_a_calls_work_from_its_nodes():
+    from ldh_jax.planner.ledger import fit_costs
 
-    ledger = Ledger.of(4, PlanOptions(time_limit=2.0))
-    ledger.steps[:] = [100, 100, 100, 0]
-    ledger.spent[:] = [1.0, 1.0, 2.5, 1.0]
-    ledger.step_rate[:] = [0.01, 0.003, 0.01, 0.0]  # s per node; 0: no chunk has written a node yet
-    assert ledger.step_caps(np.arange(4)).tolist() == [200, 433, 100, INT32_MAX]  # past its share: no more nodes
-    free = Ledger.of(1, PlanOptions(max_iterations=10))  # iteration budgets: never a cap
-    free.step_rate[:] = 0.01
-    assert free.step_caps(np.arange(1)).tolist() == [INT32_MAX]
+    def sums(*chunks):  # (calls k, most nodes w, seconds T) -> the five running sums
+        return np.sum([[k * k, k * w, w * w, k * t, w * t] for k, w, t in chunks], axis=0)
+
+    exact = [(1, 200, 0.05 + 0.4), (3, 50, 0.15 + 0.1), (2, 0, 0.1)]  # T = 0.05 k + 0.002 w
+    assert fit_costs(sums(*exact)) == pytest.approx((0.05, 0.002))
+    assert fit_costs(sums(exact[0])) == pytest.approx((0.0, 0.45 / 200))  # one chunk: T / w, an upper bound
+    assert fit_costs(sums(exact[0], (2, 400, 0.9))) == pytest.approx((0.0, 0.45 / 200))  # same nodes per call
+    assert fit_costs(sums((2, 0, 0.1))) == pytest.approx((0.05, 0.0))  # no node yet: all of it is calls
+    # Noise that would give a negative a: the one-term fit instead (sum w T / sum w^2).
+    assert fit_costs(sums((1, 100, 0.1), (1, 200, 0.3))) == pytest.approx((0.0, 70 / 50000))
+
+
+def test_step_caps_give_every_map_what_the_tightest_time_left_pays_after_the_calls_work():
+    from types import SimpleNamespace
+
+    from ldh_jax.planner import PlanOptions
+    from ldh_jax.planner.ledger import INT32_MAX, Ledger
+
+    ledger = Ledger.of(3, PlanOptions(time_limit=2.0))
+    batch = SimpleNamespace(slots=np.arange(3), live=np.ones(3, bool), iters=np.ones(3, np.int64))
+    live = batch.live
+    assert not ledger.capped(batch.slots, live) and ledger.step_caps(batch.slots, live).tolist() == [INT32_MAX] * 3
+    # Chunks of T = 0.05 k + 0.002 w, w the most nodes a map wrote; each map pays T / 3.
+    steps = np.zeros(3, np.int64)
+    for calls, wrote, seconds in ((3, [50, 10, 0], 0.25), (2, [0, 0, 0], 0.1), (1, [200, 100, 0], 0.45)):
+        steps = steps + wrote
+        ledger.charge(batch, seconds, 1, calls, steps)
+    assert ledger.spent == pytest.approx([0.8 / 3] * 3)
+    assert ledger.costs(3) == pytest.approx((0.05, 0.002))
+    # The block's time left is 3 x (2 - 0.8 / 3) = 5.2 s. One call: the last chunk's 0.45 s / 200 nodes binds
+    # (2311 nodes); forty calls reserve 2 s first, 3.2 s / 0.002 = 1600.
+    assert ledger.capped(batch.slots, live)
+    assert ledger.step_caps(batch.slots, live, 1, 1).tolist() == (steps + 2311).tolist()
+    assert ledger.step_caps(batch.slots, live, 1, 40).tolist() == (steps + 1600).tolist()
+    # One map with less time left (its guidance fields, say) bounds them all: 3 x 0.7333 = 2.2 s.
+    ledger.spent[2] += 1.0
+    assert ledger.step_caps(batch.slots, live, 1, 1).tolist() == (steps + 977).tolist()
+    # A slot not live gets budgets (0, 0); a re-packed smaller batch uses the larger one's model until its own
+    # chunks write nodes, and a larger one has none.
+    assert ledger.budgets(batch.slots, np.array([True, True, False]), 1, 1)[2].tolist() == [0, 0]
+    assert ledger.step_caps(np.arange(2), np.ones(2, bool)).max() < INT32_MAX
+    assert ledger.step_caps(np.arange(3).repeat(2), np.ones(6, bool)).tolist() == [INT32_MAX] * 6
+    free = Ledger.of(3, PlanOptions(max_iterations=10))  # iteration budgets: never a cap
+    free.charge(batch, 0.45, 1, 1, np.full(3, 200))
+    assert not free.capped(batch.slots, live) and free.step_caps(batch.slots, live).tolist() == [INT32_MAX] * 3
 
 
 def test_unknown_variant_and_missing_heuristic():

@@ -29,9 +29,10 @@ Accounting: a chunk's wall time, less the compilation inside it, is shared by th
 live in it on each device; a map's sum of shares is its ``map_seconds``, and
 ``PlanOptions.time_limit`` bounds it: a map stops when its next call, at the pace of its
 last chunk, would end past the limit (:meth:`Ledger.out_of_time`). A call's policy extensions are bounded
-too: from each chunk the ledger learns a map's seconds per node the extensions wrote (``Tree.steps``), and
-the next chunk's kernel stops every extension of the map at the nodes its time left pays for
-(:meth:`Ledger.step_caps`; an H_s pick past it takes ApproxSteer's edge), so a call of goal rollouts at 64
+too: the ledger fits a chunk's time as a call's fixed work plus a node's cost times the most nodes a map's
+extensions wrote (``Tree.steps``), and the next chunk's kernel stops every extension at the nodes the
+tightest map's time left pays for after the calls' fixed work (:mod:`ldh_jax.planner.ledger`;
+an H_s pick past the cap takes ApproxSteer's edge), so a call of goal rollouts at 64
 robots cannot run seconds past the share. A map's first chunk has no rate yet: it runs its root rollout
 whole. Under iteration budgets no cap applies and the plans are those of an unbounded call. Alone on one
 device a map's share is the wall clock
@@ -77,6 +78,7 @@ from ldh_jax.learned.guidance import timed_fields
 from ldh_jax.learned.policy import as_pytree
 from ldh_jax.planner.config import EngineConfig, PlannerConfig, PlanOptions, plan_options
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn
+from ldh_jax.planner.ledger import INT32_MAX, Ledger, live_per_device
 from ldh_jax.exact.moving import MovingObstacles
 from ldh_jax.planner.rrt import cacheable, planning_problem, run_chunk, with_caches
 from ldh_jax.planner.memory import (  # noqa: F401 (re-exported: the engine's interface)
@@ -99,9 +101,6 @@ SIZE_BASE, SIZE_GROWTH = 1024, 4
 def size_class(nodes: int, capacity: int) -> int:
     """The size class of a tree of ``nodes`` nodes (capped at the capacity)."""
     return prefix_for(nodes, capacity, SIZE_BASE, SIZE_GROWTH)
-
-
-INT32_MAX = 2**31 - 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,73 +172,6 @@ def solution_of(tree: Tree, meta: Optional[dict] = None) -> Optional[Solution]:
                                success=True, meta=meta)
 
 
-@dataclasses.dataclass
-class Ledger:
-    """Per-map budgets and accounts of one batched call, on the host. ``M`` = maps."""
-
-    iterations: np.ndarray  # [M] int64, expansion budget of each map
-    seconds: np.ndarray  # [M] float64, time budget [s] of each map's share (inf: none)
-    spent: np.ndarray  # [M] float64, map_seconds so far [s]
-    pace: np.ndarray  # [M] float64, each map's share of one call in its last chunk past its first [s] (else 0)
-    steps: np.ndarray  # [M] int64, nodes the map's policy extensions wrote (Tree.steps) at its last chunk
-    step_rate: np.ndarray  # [M] float64, its share per such node in its last chunk that wrote any [s] (0: unknown)
-
-    @classmethod
-    def of(cls, n_maps: int, options: PlanOptions, budgets=None, seconds=None) -> "Ledger":
-        default = INT32_MAX if options.max_iterations is None else int(options.max_iterations)
-        iters = np.full(n_maps, default, np.int64)
-        if budgets is not None:
-            iters = np.minimum(iters, np.asarray(budgets, np.int64))
-        limit = math.inf if options.time_limit is None else float(options.time_limit)
-        secs = np.full(n_maps, limit) if seconds is None else np.minimum(limit, np.asarray(seconds, np.float64))
-        if len(iters) != n_maps or len(secs) != n_maps:
-            raise ValueError(f"budgets/seconds need one entry per map ({n_maps})")
-        return cls(iters, secs, np.zeros(n_maps), np.zeros(n_maps), np.zeros(n_maps, np.int64), np.zeros(n_maps))
-
-    def charge(self, batch: "Batch", seconds: float, shards: int, calls: int = 1,
-               steps: Optional[np.ndarray] = None) -> None:
-        """Share a chunk of ``calls`` calls and ``seconds`` among the maps live in it, per device block.
-
-        ``steps`` [B]: the trees' ``Tree.steps`` after the chunk. A map whose extensions wrote nodes in it
-        gets a new step rate: its whole share over those nodes, an upper bound on a node's cost.
-        """
-        live = np.flatnonzero(batch.live)
-        share = seconds / batch.live_per_device(shards)[live]
-        self.spent[batch.slots[live]] += share
-        if steps is not None:
-            maps = batch.slots[live]
-            wrote = np.asarray(steps, np.int64)[live] - self.steps[maps]
-            self.step_rate[maps[wrote > 0]] = share[wrote > 0] / wrote[wrote > 0]
-            self.steps[maps] = np.asarray(steps, np.int64)[live]
-        # A map's first chunk holds its iteration 1, the policy's rollout from the root (at 128 robots seconds
-        # longer than the calls after it): it sets no pace.
-        paced = batch.iters[live] > 0
-        self.pace[batch.slots[live[paced]]] = share[paced] / max(calls, 1)
-
-    def out_of_time(self, maps: np.ndarray) -> np.ndarray:
-        """[len(maps)] bool: the maps whose next call, at the pace of their last chunk, would end past their share.
-
-        A map stops within its time share, not a call past it: a call of policy extensions at 128 robots
-        takes seconds. Until a chunk after its first has run, a map's pace is 0: it gets its first call
-        whatever its budget, and a second if the first left time.
-        """
-        return self.spent[maps] + self.pace[maps] >= self.seconds[maps]
-
-    def step_caps(self, maps: np.ndarray) -> np.ndarray:
-        """[len(maps)] int64: each map's limit on ``Tree.steps`` for its next chunk, the nodes its time left
-        pays for at its step rate (:meth:`charge`); INT32_MAX where it has no rate or no time limit."""
-        rate, left = self.step_rate[maps], self.seconds[maps] - self.spent[maps]
-        known = (rate > 0) & np.isfinite(left)
-        more = np.floor(np.maximum(left, 0.0) / np.where(known, rate, 1.0))
-        caps = np.where(known, np.minimum(self.steps[maps] + more, INT32_MAX), INT32_MAX)
-        return caps.astype(np.int64)
-
-    def budgets(self, slots: np.ndarray, live: np.ndarray) -> np.ndarray:
-        """[B, 2] int32 per slot: its map's iteration limit and step cap (0 and 0 for a slot not live)."""
-        out = np.stack([self.iterations[slots], self.step_caps(slots)], -1)
-        return np.where(live[:, None], out, 0).astype(np.int32)
-
-
 @dataclasses.dataclass(frozen=True)
 class Batch:
     """The state of one batched call between chunks. ``B`` = slots (a bucket size).
@@ -260,8 +192,7 @@ class Batch:
 
     def live_per_device(self, shards: int) -> np.ndarray:
         """[B] the number of live maps in the device block of each slot (blocks of B / shards)."""
-        block = np.arange(len(self.slots)) // (len(self.slots) // shards)
-        return np.bincount(block[self.live], minlength=shards)[block]
+        return live_per_device(self.live, shards)
 
 
 def _finish(inst: Instance, host: Tree, wall: float, budget: int, capacity: int, options: PlanOptions,
@@ -407,13 +338,12 @@ def _place(budgets: np.ndarray, mesh) -> jax.Array:
     return jax.device_put(budgets, jax.local_devices()[0]) if mesh is None else shard_batch(budgets, mesh)
 
 
-def _capped(batch: Batch, ledger: Ledger, mesh) -> Batch:
-    """The batch with its maps' step caps for the next chunk (:meth:`Ledger.step_caps`); no transfer while
-    no live map has a step rate under a time limit (iteration budgets: never)."""
-    maps = batch.slots[batch.live]
-    if not np.any((ledger.step_rate[maps] > 0) & np.isfinite(ledger.seconds[maps])):
+def _capped(batch: Batch, ledger: Ledger, mesh, shards: int, calls: int) -> Batch:
+    """The batch with its maps' step caps for a next chunk of ``calls`` calls (:meth:`Ledger.step_caps`); no
+    transfer while no chunk has written extension nodes under a time limit (iteration budgets: never)."""
+    if not ledger.capped(batch.slots, batch.live):
         return batch
-    return dataclasses.replace(batch, budgets=_place(ledger.budgets(batch.slots, batch.live), mesh))
+    return dataclasses.replace(batch, budgets=_place(ledger.budgets(batch.slots, batch.live, shards, calls), mesh))
 
 
 def _schedule(batch: Batch, ledger: Ledger, step_time: dict, clock: Clock, options: PlanOptions,
@@ -504,7 +434,7 @@ def plan_batch(instances: Sequence[Instance], config: PlannerConfig, options: Op
             break
         batch = _repack(batch, buckets, ledger, mesh, log)
         size, calls = _schedule(batch, ledger, step_time, clock, options, config, engine, shards)
-        batch = _capped(batch, ledger, mesh)
+        batch = _capped(batch, ledger, mesh, shards, calls)
         batch, work, written = _run(batch, config, fns, size, calls, engine.steps_per_call, mesh, search)
         ledger.charge(batch, work, shards, calls, written)
         step_time[(len(batch.slots), size)] = work / (calls * engine.steps_per_call)
