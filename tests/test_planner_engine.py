@@ -264,6 +264,17 @@ def test_step_caps_give_every_map_what_the_tightest_time_left_pays_after_the_cal
     assert ledger.budgets(batch.slots, np.array([True, True, False]), 1, 1)[2].tolist() == [0, 0]
     assert ledger.step_caps(np.arange(2), np.ones(2, bool)).max() < INT32_MAX
     assert ledger.step_caps(np.arange(3).repeat(2), np.ones(6, bool)).tolist() == [INT32_MAX] * 6
+    # A last chunk dearer per node than the fit (crowded steps): its own node cost, (0.35 - a) / 100, pays.
+    dear = Ledger.of(3, PlanOptions(time_limit=2.0))
+    steps = np.zeros(3, np.int64)
+    for calls, most, seconds in ((3, 50, 0.25), (2, 0, 0.1), (1, 200, 0.45), (1, 100, 0.35)):
+        steps = steps + most
+        dear.charge(batch, seconds, 1, calls, steps)
+    a, b = dear.costs(3)
+    assert (a, b) == pytest.approx((0.05128, 0.002179), rel=1e-3)
+    left = 3 * (2.0 - 1.15 / 3)  # 4.85 s
+    assert dear.step_caps(batch.slots, live, 1, 40).tolist() == (steps + int((left - 40 * a) / ((0.35 - a) / 100))).tolist()
+    assert dear.step_caps(batch.slots, live, 1, 1).tolist() == (steps + int(left / 0.0035)).tolist()  # T / w binds
     free = Ledger.of(3, PlanOptions(max_iterations=10))  # iteration budgets: never a cap
     free.charge(batch, 0.45, 1, 1, np.full(3, 200))
     assert not free.capped(batch.slots, live) and free.step_caps(batch.slots, live).tolist() == [INT32_MAX] * 3

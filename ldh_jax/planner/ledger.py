@@ -16,8 +16,9 @@ search, H_d, ApproxSteer's edges), ``b`` an extension node's cost in lock-step. 
 least squares over the batch's chunks (:func:`fit_costs`, five running sums per batch size, as a re-pack
 changes the costs). Each map may then write the nodes that the tightest block's time left pays for, after
 ``a`` for each of the chunk's calls: every map's share stays within the time left of the map that has
-least. The cap never exceeds the bound of the last chunk's time per node (no reservation, but a rate that
-holds that chunk's calls too).
+least. Nodes are paid at the dearer of ``b`` and the last chunk's own node cost, as a node's cost varies
+from chunk to chunk, and the cap never exceeds the bound of the last chunk's time per node (no
+reservation, but a rate that holds that chunk's calls too).
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ class Ledger:
     pace: np.ndarray  # [M] float64, each map's share of one call in its last chunk past its first [s] (else 0)
     steps: np.ndarray  # [M] int64, nodes the map's policy extensions wrote (Tree.steps) at its last chunk
     sums: dict = dataclasses.field(default_factory=dict)  # batch size -> [5] cost sums (KK, KW, WW, KT, WT)
-    rate: dict = dataclasses.field(default_factory=dict)  # batch size -> T / w of its last chunk with w > 0
+    last: dict = dataclasses.field(default_factory=dict)  # batch size -> (k, w, T) of its last chunk with w > 0
 
     @classmethod
     def of(cls, n_maps: int, options: PlanOptions, budgets=None, seconds=None) -> "Ledger":
@@ -102,20 +103,23 @@ class Ledger:
             self.sums[size] = self.sums.get(size, np.zeros(5)) + np.array([k * k, k * w, w * w, k * seconds,
                                                                             w * seconds])
             if w > 0:
-                self.rate[size] = seconds / w
+                self.last[size] = (k, w, seconds)
         # A map's first chunk holds its iteration 1, the policy's rollout from the root (at 128 robots seconds
         # longer than the calls after it): it sets no pace.
         paced = batch.iters[live] > 0
         self.pace[batch.slots[live[paced]]] = share[paced] / max(calls, 1)
 
     def _model(self, size: int) -> Optional[tuple[float, float, float]]:
-        """``(a, b, rate)`` of batch size ``size``; before its first chunk with nodes, those of the next larger
-        size that has one (a re-pack makes chunks cheaper: an upper bound); None: no chunk has written a node."""
-        known = sorted(s for s in self.rate if s >= size)
+        """``(a, b, rate, node)`` of batch size ``size``: the fit, and its last chunk with nodes (``k, w, T``) as
+        seconds per node (``T / w``) and its own node cost after the fitted calls' work (``(T - a k) / w``).
+        Before its first chunk with nodes, those of the next larger size that has one (a re-pack makes chunks
+        cheaper: an upper bound); None: no chunk has written a node."""
+        known = sorted(s for s in self.last if s >= size)
         if not known:
             return None
         a, b = fit_costs(self.sums[known[0]])
-        return a, b, self.rate[known[0]]
+        k, w, t = self.last[known[0]]
+        return a, b, t / w, max(t - a * k, 0.0) / w
 
     def costs(self, size: int) -> tuple[float, float]:
         """``(a, b)``: seconds per call and per extension node of a chunk at batch size ``size`` (0, 0: unknown)."""
@@ -136,7 +140,9 @@ class Ledger:
 
         The chunk may take the time that the tightest device block can pay: its live maps times the least
         time left among them. Every map may write the nodes that time pays for, the fewer of: all of it at
-        the last chunk's seconds per node, and what is left after ``a`` per call at ``b`` (:meth:`costs`).
+        the last chunk's seconds per node, and what is left after ``a`` per call (:meth:`costs`) at the
+        dearer of ``b`` and the last chunk's own node cost (a node's cost varies: crowded steps take the
+        safety layer longer).
         INT32_MAX where no chunk has written a node yet or no live map has a time limit.
         """
         caps = np.full(len(slots), INT32_MAX, np.int64)
@@ -146,10 +152,10 @@ class Ledger:
         timed = np.isfinite(self.seconds[maps])
         if model is None or not timed.any():
             return caps
-        a, b, rate = model
+        a, b, rate, node = model
         left = (self.seconds[maps] - self.spent[maps]) * live_per_device(live, shards)[index]
         time = max(float(left[timed].min()), 0.0)
-        more = math.floor(min(time / rate, max(time - a * calls, 0.0) / b))
+        more = math.floor(min(time / rate, max(time - a * calls, 0.0) / max(b, node)))
         caps[index] = np.minimum(self.steps[maps] + more, INT32_MAX)
         return caps
 
