@@ -26,8 +26,12 @@ from ldh_jax.instances.problem import stack_problems  # noqa: E402
 from ldh_jax.learned.policy import RolloutConfig, make_rollout_fn  # noqa: E402
 from ldh_jax.learned.safety import SafetyConfig, with_safety  # noqa: E402
 from ldh_jax.planner import EngineConfig, PlannerConfig, analytic_heuristics, bind_variant, plan_instances  # noqa: E402
+from ldh_jax.planner.engine import call_length  # noqa: E402
 from ldh_jax.planner.rrt import cacheable  # noqa: E402
 from paper_golden import tree_digest  # noqa: E402
+
+
+TIME_LIMIT = 2.0  # seconds of each map's share in the timed BOTH+ run: ample, so that no cap binds
 
 
 def main(path: str) -> None:
@@ -56,6 +60,13 @@ def main(path: str) -> None:
             out[f"{variant}/{d}"] = [[r.success, r.iterations, r.nodes, tree_digest(r.tree)] for r in res]
             out[f"{variant}/{d}/log"] = cached
         out[f"{variant}/cacheable"] = [s is not None and cacheable(s), h is not None and cacheable(h)]
+        if variant == "BOTH+":
+            # The same kernel under a time limit on 2 devices: each block's maps get step caps (Ledger.step_caps,
+            # budgets [B, 2] sharded as the batch is) once a chunk has written extension nodes.
+            res = plan_instances(instances, b.config, time_limit=TIME_LIMIT, progress=False,
+                                 engine=EngineConfig(devices=2, **engine), steer_fn=b.steer_fn, distance_fn=b.distance_fn)
+            out["BOTH+/timed"] = [[r.success, r.reason, r.map_seconds, r.iterations] for r in res]
+            out["BOTH+/steps_per_call"] = call_length(EngineConfig(devices=2), b.config, 4).steps_per_call
     # The shipped steer head's closed loop behind the layer: its parameters a replicated argument of the
     # kernel. The head's batched numerics depend on the batch size, so both runs give each device 4 maps.
     head = heads.load_head(heads.pretrained_dir("steer"), "steer")

@@ -32,6 +32,13 @@ def test_both_plus_none_and_learned_both_plan_the_same_on_two_devices_past_the_a
     assert max(r[2] for r in res["BOTH/1"]) > 1024
     assert max(r[2] for r in res["BOTH+/1"]) > 1024 - 64  # trees past the first size class: the ahead pass ran
     assert max(r[2] for r in res["NONE/1"]) > 1024  # past the first size class (1k): the search-ahead path
+    # Under an ample time limit on 2 devices (sharding_extend_worker.TIME_LIMIT, 2 s) every map ends within its
+    # share (loose: the machine is shared), and a map that ran past its first call had its step caps sent to the
+    # devices, laid out as the batch is; caps that do not bind leave the plans those of the iteration budgets.
+    timed, plans = res["BOTH+/timed"], res["BOTH+/2"]
+    assert all(reason in ("", "timeout") and seconds <= 1.5 * 2.0 for _, reason, seconds, _ in timed), timed
+    assert any(iterations > res["BOTH+/steps_per_call"] for _, _, _, iterations in timed), timed
+    assert [[s, i] for s, _, _, i in timed if s] == [[p[0], p[1]] for p, t in zip(plans, timed) if t[0]], (timed, plans)
     # The learned closed loop sharded: the head's parameters replicated, each device its block of maps.
     assert res["rollout/1"] == res["rollout/2"]
     assert any(res["rollout/1"][0])
