@@ -33,10 +33,6 @@ from ldh_jax.planner.config import PlanOptions
 
 INT32_MAX = 2**31 - 1
 
-# Entries of a batch size's cost sums: over its chunks, of k*k, k*w, w*w, k*T and w*T.
-KK, KW, WW, KT, WT = range(5)
-
-
 def fit_costs(sums: np.ndarray) -> tuple[float, float]:
     """Least-squares ``(a, b)`` of ``T = a * calls + b * nodes`` from a batch size's cost sums [5].
 
@@ -66,7 +62,7 @@ class Ledger:
     spent: np.ndarray  # [M] float64, map_seconds so far [s]
     pace: np.ndarray  # [M] float64, each map's share of one call in its last chunk past its first [s] (else 0)
     steps: np.ndarray  # [M] int64, nodes the map's policy extensions wrote (Tree.steps) at its last chunk
-    sums: dict = dataclasses.field(default_factory=dict)  # batch size -> [5] cost sums (KK, KW, WW, KT, WT)
+    sums: dict = dataclasses.field(default_factory=dict)  # batch size -> [5] sums over its chunks of kk, kw, ww, kT, wT
     last: dict = dataclasses.field(default_factory=dict)  # batch size -> (k, w, T) of its last chunk with w > 0
 
     @classmethod
@@ -109,7 +105,7 @@ class Ledger:
         paced = batch.iters[live] > 0
         self.pace[batch.slots[live[paced]]] = share[paced] / max(calls, 1)
 
-    def _model(self, size: int) -> Optional[tuple[float, float, float]]:
+    def _model(self, size: int) -> Optional[tuple[float, float, float, float]]:
         """``(a, b, rate, node)`` of batch size ``size``: the fit, and its last chunk with nodes (``k, w, T``) as
         seconds per node (``T / w``) and its own node cost after the fitted calls' work (``(T - a k) / w``).
         Before its first chunk with nodes, those of the next larger size that has one (a re-pack makes chunks
