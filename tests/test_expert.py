@@ -1,6 +1,7 @@
 """The centralized expert: roadmap geometry, CBS on hand-made conflicts, refined trajectories."""
 
 import numpy as np
+import pytest
 
 from ldh_jax.expert import ExpertConfig, solve_expert
 from ldh_jax.expert.cbs import Constraints, bfs_distances, cbs, find_conflicts, path_moves, space_time_astar
@@ -122,6 +123,18 @@ def test_expert_drops_unreachable_goal_with_reason():
     wall = [((3.0, 0.0), (3.5, 8.0))]
     res = solve_expert(make_instance([(1.0, 1.0)], [(6.0, 6.0)], wall))
     assert not res.kept and res.reason == "unreachable" and res.solution is None
+
+
+def test_a_goal_cut_off_from_its_start_is_refused_before_the_conflict_table():
+    # The roadmap's parts are read off its edges; the conflict table of a fine grid (millions of candidate
+    # pairs) is never built for a map no grid path solves.
+    from ldh_jax.expert.roadmap import Unreachable
+
+    inst = make_instance([(1.0, 1.0), (5.0, 1.0)], [(2.0, 6.0), (6.0, 6.0)], [((3.0, 0.0), (3.5, 8.0))])
+    build_roadmap(inst, spacing=0.5, margin=0.02, d_safe=D_SAFE)  # each goal on its own start's side
+    crossed = make_instance([(1.0, 1.0), (5.0, 1.0)], [(2.0, 6.0), (1.0, 6.0)], [((3.0, 0.0), (3.5, 8.0))])
+    with pytest.raises(Unreachable, match="robot 1's goal"):
+        build_roadmap(crossed, spacing=0.5, margin=0.02, d_safe=D_SAFE)
 
 
 def test_a_passage_narrower_than_the_grid_step_is_planned_on_a_finer_grid():

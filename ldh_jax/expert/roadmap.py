@@ -21,6 +21,8 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ldh_jax.exact.reference import segment_box_distance
@@ -112,6 +114,20 @@ def segment_box_closest(p0: np.ndarray, p1: np.ndarray, lo: np.ndarray, hi: np.n
     return q_seg, q_box, np.where(meets, 0.0, np.min(dist, axis=0))
 
 
+class Unreachable(ValueError):
+    """A robot's goal lies in another part of the roadmap than its start: no grid path joins them."""
+
+
+def _sorted_pairs(tree: cKDTree, radius: float) -> np.ndarray:
+    """Every pair (i, j), i < j, of the tree's points within ``radius``, in lexicographic order -> [P, 2] int64.
+
+    As ``sorted(tree.query_pairs(radius))`` gives them, without a Python set and sort of tuples (the
+    conflict candidates of a fine grid are millions of pairs).
+    """
+    pairs = np.asarray(tree.query_pairs(radius, output_type="ndarray"), np.int64).reshape(-1, 2)
+    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+
+
 @dataclasses.dataclass(frozen=True)
 class Roadmap:
     """Roadmap and move table of one instance. ``V`` nodes, ``E`` moves (waits included)."""
@@ -152,6 +168,7 @@ def build_roadmap(inst: Instance, spacing: float = 0.5, margin: float = 0.02, d_
       reach: a start or goal without a clear edge within 1.5 h looks up to (reach + 0.5) h away.
     Raises:
       ValueError: when a start or goal cannot be joined to the roadmap.
+      Unreachable: (a ValueError) when a robot's goal is in another part of the roadmap than its start.
     """
     r = float(np.max(inst.radius)) + margin
     wmin, wmax = inst.workspace_min, inst.workspace_max
@@ -190,7 +207,7 @@ def build_roadmap(inst: Instance, spacing: float = 0.5, margin: float = 0.02, d_
 
     # Edges: grid 8-neighbours, tested against r + margin with the sampled lower bound.
     tree = cKDTree(positions)
-    pairs = np.array(sorted(tree.query_pairs(spacing * np.sqrt(2) * 1.01)), dtype=int).reshape(-1, 2)
+    pairs = _sorted_pairs(tree, spacing * np.sqrt(2) * 1.01)
     pairs = pairs[(pairs[:, 0] < num_grid) & (pairs[:, 1] < num_grid)]
     pairs = pairs[edge_ok(positions[pairs[:, 0]], positions[pairs[:, 1]])] if len(pairs) else pairs
     # Start and goal nodes ("extra") join the grid nodes and each other within 1.5 h, with an
@@ -229,13 +246,24 @@ def build_roadmap(inst: Instance, spacing: float = 0.5, margin: float = 0.02, d_
     for k in ids:
         if len(node_moves[k]) <= 1:
             raise ValueError(f"start or goal node at {positions[k].tolist()} has no clear edge to the roadmap")
+    # A goal cut off from its start ends the search before the conflict table, the dearest part of a fine grid.
+    _, part = connected_components(coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(v, v)),
+                                   directed=False)
+    cut = [i for i in range(n) if part[ids[i]] != part[ids[n + i]]]
+    if cut:
+        raise Unreachable(f"robot {cut[0]}'s goal is not connected to its start on the {spacing:g} m grid")
 
     # Conflicting move pairs: candidates by midpoint proximity, then the exact distance.
     a0, a1 = positions[src], positions[dst]
     mid = 0.5 * (a0 + a1)
     half = 0.5 * np.linalg.norm(a1 - a0, axis=1)
     reach = 2 * half.max() + d_safe
-    cand = np.array(sorted(cKDTree(mid).query_pairs(reach)), dtype=np.int64).reshape(-1, 2)
+    cand = _sorted_pairs(cKDTree(mid), reach)
+    # Segments are at least their midpoints' distance less both half lengths apart: most candidates of a
+    # fine grid are cleared by that bound alone, before the exact distance.
+    if len(cand):
+        gap = np.linalg.norm(mid[cand[:, 0]] - mid[cand[:, 1]], axis=1) - half[cand[:, 0]] - half[cand[:, 1]]
+        cand = cand[gap < d_safe + 1e-9]  # the slack: rounding never clears a pair the exact test keeps
     if len(cand):
         _, _, dist = segment_segment_closest(a0[cand[:, 0]], a1[cand[:, 0]], a0[cand[:, 1]], a1[cand[:, 1]])
         cand = cand[dist < d_safe]

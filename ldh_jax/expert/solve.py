@@ -23,7 +23,7 @@ import numpy as np
 from ldh_jax.exact.validator import validate
 from ldh_jax.expert.cbs import SearchFailed, cbs, prioritized
 from ldh_jax.expert.refine import RefineConfig, RefineFailed, refine
-from ldh_jax.expert.roadmap import build_roadmap
+from ldh_jax.expert.roadmap import Unreachable, build_roadmap
 from ldh_jax.instances.problem import Instance
 from ldh_jax.instances.solution import Solution
 
@@ -122,6 +122,9 @@ def solve_expert(instance: Instance, config: ExpertConfig = ExpertConfig()) -> E
         spacing = config.spacing * 0.5**k
         try:
             rm = build_roadmap(instance, spacing, config.node_margin, d_safe)
+        except Unreachable:
+            reason = "unreachable"
+            continue
         except ValueError:
             reason = "roadmap_disconnected"
             continue
