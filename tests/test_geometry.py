@@ -128,3 +128,77 @@ def test_edge_check_agrees_with_dense_sampling(pos, vel, dt):
 def test_propagate_is_the_euler_step():
     x = jnp.array([[1.0, 2.0, 0.5, -0.5]])
     np.testing.assert_allclose(propagate(x, jnp.array([[0.2, 0.4]]), 0.5), [[1.25, 1.75, 0.6, -0.3]])
+
+
+def _screen_cases(rng, inst, count, step):
+    """Edges of every robot of ``inst`` from random free-ish states: x0 [count, N, 4], u [count, N, 2]."""
+    n = inst.num_robots
+    pos = rng.uniform(inst.workspace_min + 0.2, inst.workspace_max - 0.2, (count, n, 2))
+    vel = rng.normal(size=(count, n, 2)) * step
+    u = rng.normal(size=(count, n, 2)) * 0.2
+    return (jnp.asarray(np.concatenate([pos, vel], -1), jnp.float32), jnp.asarray(u, jnp.float32))
+
+
+def test_screened_edge_check_gives_the_full_checks_verdict_and_measures_the_rest_only_when_unsure():
+    # edge_check's screen: the k boxes nearest each robot measured exactly, the others only where their bound does
+    # not clear a robot that the k clear. The verdicts must be the full check's, vmapped (the one-trip loop of a
+    # batch) as the planner runs it: on a paper map's cells (closed-loop steps: the bound always clears the rest)
+    # and on a cluster of small boxes (more than k of them near one robot: the full measure runs).
+    from ldh_jax.exact.dynamics import STEP_SCREEN, _boxes_clear
+    from ldh_jax.generate import EVAL_SEED, generate_maps
+
+    rng = np.random.default_rng(3)
+    paper = generate_maps(2, 0.2, 1, EVAL_SEED)[0]  # the paper's cells (one box each), two robots
+    # Eight 1 cm boxes on a ring of 0.165 m around (2, 2): from its centre, a robot (0.125 m) moving 5 cm in a step
+    # has them all at about the same bound, and the box ahead of it may be one the k nearest leave out.
+    ring = [(2.0 + 0.165 * np.cos(a), 2.0 + 0.165 * np.sin(a)) for a in np.arange(8) * np.pi / 4]
+    cluster = [((x - 0.005, y - 0.005), (x + 0.005, y + 0.005)) for x, y in ring]
+    small = _two_robot_instance(cluster + [((5.0, 5.0), (6.0, 6.0))])
+    for inst, step, dts, want_unsure in ((paper, 0.2, (0.1,), False), (small, 0.2, (0.1,), True)):
+        prob = to_problem(inst)
+        assert prob.box_lo.shape[0] > STEP_SCREEN
+        x0, u = _screen_cases(rng, inst, 4000, step)
+        if inst is small:  # robot 0 inside the ring, at up to its speed limit
+            speed = 0.5 * np.sqrt(rng.uniform(0, 1, 4000))[:, None]
+            heading = rng.uniform(0, 2 * np.pi, 4000)
+            x0 = x0.at[:, 0].set(jnp.asarray(np.concatenate([2.0 + rng.normal(size=(4000, 2)) * 0.01, speed * np.stack(
+                [np.cos(heading), np.sin(heading)], 1)], 1), jnp.float32))
+            u = u.at[:, 0].set(0.0)
+        for dt in dts:
+            full = jax.jit(jax.vmap(lambda x, v: edge_check(x, v, dt, prob)[1]))(x0, u)
+            screened = jax.jit(jax.vmap(lambda x, v: edge_check(x, v, dt, prob, screen=STEP_SCREEN)[1]))(x0, u)
+            np.testing.assert_array_equal(np.asarray(screened), np.asarray(full))
+            assert 0.05 < float(jnp.mean(full)) < 0.95  # both verdicts are common
+            # Where the k nearest clear every robot, the bound of the others decides whether to measure them.
+            near, rest = jax.vmap(lambda x, v: geometry.nearest_boxes(
+                x[:, :2], propagate(x, v, dt)[:, :2], prob.box_lo, prob.box_hi, prob.box_mask, STEP_SCREEN))(x0, u)
+            clear = jnp.all(near - prob.radius >= 0, axis=1)
+            unsure = clear & jnp.any(rest - prob.radius < 0, axis=1)
+            assert bool(jnp.any(unsure)) == want_unsure, (dt, int(jnp.sum(unsure)))
+            # The unbatched path (a one-trip loop that runs or not) gives the same verdicts.
+            one = jax.jit(lambda x, v: _boxes_clear(x[:, :2], propagate(x, v, dt)[:, :2], prob, 0.0, STEP_SCREEN))
+            boxes = jax.jit(lambda x, v: jnp.min(geometry.box_clearance(
+                x[:, :2], propagate(x, v, dt)[:, :2], prob.radius, prob.box_lo, prob.box_hi, prob.box_mask)) >= 0)
+            for i in np.flatnonzero(np.asarray(unsure))[:20].tolist() + list(range(20)):
+                assert bool(one(x0[i], u[i])) == bool(boxes(x0[i], u[i]))
+
+
+def test_nearest_boxes_are_exact_on_the_picks_and_bound_the_others():
+    rng = np.random.default_rng(5)
+    lo = rng.uniform(0, 7, (30, 2))
+    hi = lo + rng.uniform(0.05, 1.0, (30, 2))
+    mask = np.arange(30) < 27  # three padded boxes, never picked
+    p0 = rng.uniform(0, 8, (50, 2))
+    p1 = p0 + rng.normal(size=(50, 2)) * 0.3
+    args = [jnp.asarray(a, jnp.float32) for a in (p0, p1, lo, hi)]
+    near, rest = jax.jit(geometry.nearest_boxes, static_argnums=5)(*args, jnp.asarray(mask), 4)
+    all_d = np.asarray(jax.vmap(jax.vmap(geometry.segment_box_distance, (None, None, 0, 0)), (0, 0, None, None))(*args))
+    all_d = np.where(mask[None], all_d, np.inf)
+    bound = np.sqrt((np.maximum(np.maximum(lo[None] - p0[:, None], p0[:, None] - hi[None]), 0) ** 2).sum(-1))
+    bound = np.where(mask[None], bound - np.linalg.norm(p1 - p0, axis=1)[:, None], np.inf)
+    order = np.argsort(bound, axis=1, kind="stable")
+    picked = np.take_along_axis(all_d, order[:, :4], axis=1)
+    np.testing.assert_allclose(np.asarray(near), picked.min(axis=1), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(rest), np.take_along_axis(bound, order[:, 4:5], axis=1)[:, 0], atol=1e-5)
+    others = np.take_along_axis(all_d, order[:, 4:], axis=1)
+    assert np.all(others.min(axis=1) >= np.asarray(rest) - 1e-5)  # the bound holds for every box left out

@@ -76,6 +76,33 @@ def segment_pair_distance(a0: jnp.ndarray, a1: jnp.ndarray, b0: jnp.ndarray, b1:
     return jnp.sqrt(jnp.sum(q * q))
 
 
+def box_clearance(p0, p1, radius, box_lo, box_hi, box_mask):
+    """[N] min over real boxes of (segment distance - radius); +inf with no boxes. p0, p1: [N, 2]."""
+    box_d = jax.vmap(jax.vmap(segment_box_distance, in_axes=(None, None, 0, 0)), in_axes=(0, 0, None, None))(
+        p0, p1, box_lo, box_hi
+    )  # [N, M]
+    box_d = jnp.where(box_mask[None, :], box_d, jnp.inf)
+    return jnp.min(box_d, axis=-1) - radius
+
+
+def pair_clearance(p0, p1, radius):
+    """[N, N] (closest approach - r_i - r_j) of the discs' relative linear motion, +inf on the diagonal."""
+    n = p0.shape[0]
+    pair_d = jax.vmap(jax.vmap(segment_pair_distance, in_axes=(None, None, 0, 0)), in_axes=(0, 0, None, None))(
+        p0, p1, p0, p1
+    )  # [N, N]
+    pair = pair_d - (radius[:, None] + radius[None, :])
+    return jnp.where(jnp.eye(n, dtype=bool), jnp.inf, pair)
+
+
+def wall_clearance(p0, p1, radius, workspace_min, workspace_max):
+    """[N] min distance margin of the disc to the workspace boundary (convex: the end points decide)."""
+    ends = jnp.stack([p0, p1])  # [2, N, 2]
+    return jnp.minimum(
+        jnp.min(ends - workspace_min, axis=(0, 2)), jnp.min(workspace_max - ends, axis=(0, 2))
+    ) - radius
+
+
 def segment_clearances(p0, p1, radius, box_lo, box_hi, box_mask, workspace_min, workspace_max):
     """Signed clearances of N discs moving p0 -> p1 over one common interval.
 
@@ -88,19 +115,29 @@ def segment_clearances(p0, p1, radius, box_lo, box_hi, box_mask, workspace_min, 
       wall: [N] min distance margin of the disc to the workspace boundary.
     A negative value is a collision; the check is exact along the segment.
     """
-    n = p0.shape[0]
-    box_d = jax.vmap(jax.vmap(segment_box_distance, in_axes=(None, None, 0, 0)), in_axes=(0, 0, None, None))(
-        p0, p1, box_lo, box_hi
-    )  # [N, M]
-    box_d = jnp.where(box_mask[None, :], box_d, jnp.inf)
-    obstacle = jnp.min(box_d, axis=-1) - radius
-    pair_d = jax.vmap(jax.vmap(segment_pair_distance, in_axes=(None, None, 0, 0)), in_axes=(0, 0, None, None))(
-        p0, p1, p0, p1
-    )  # [N, N]
-    pair = pair_d - (radius[:, None] + radius[None, :])
-    pair = jnp.where(jnp.eye(n, dtype=bool), jnp.inf, pair)
-    ends = jnp.stack([p0, p1])  # [2, N, 2]
-    wall = jnp.minimum(
-        jnp.min(ends - workspace_min, axis=(0, 2)), jnp.min(workspace_max - ends, axis=(0, 2))
-    ) - radius
-    return obstacle, pair, wall
+    return (box_clearance(p0, p1, radius, box_lo, box_hi, box_mask), pair_clearance(p0, p1, radius),
+            wall_clearance(p0, p1, radius, workspace_min, workspace_max))
+
+
+def nearest_boxes(p0, p1, box_lo, box_hi, box_mask, k: int):
+    """The least segment distance over the ``k`` boxes nearest each start point, and a bound on the others.
+
+    p0, p1: [N, 2]; boxes [M, 2] with M > k. Returns (near [N], rest [N]): ``near`` is the exact
+    :func:`segment_box_distance` minimised over the k real boxes of least bound (+inf where there are
+    none), ``rest`` the least bound of the boxes left out. The bound of a box is its distance from p0
+    less the segment's length (the distance along a segment is 1-Lipschitz), so every box left out is
+    at least ``rest`` from the segment: where ``rest`` clears a robot, ``near`` decides it exactly.
+    The picks are k passes of a min over the boxes (XLA's sort does not vectorize under vmap).
+    """
+    length = jnp.linalg.norm(p1 - p0, axis=-1)  # [N]
+    gap = jnp.maximum(jnp.maximum(box_lo[None] - p0[:, None], p0[:, None] - box_hi[None]), 0.0)  # [N, M, 2]
+    bound = jnp.where(box_mask[None], jnp.sqrt(jnp.sum(gap * gap, axis=-1)) - length[:, None], jnp.inf)
+    cols = jnp.arange(box_lo.shape[0])[None]
+    picks = []
+    for _ in range(k):
+        j = jnp.argmin(bound, axis=1)  # [N]
+        picks.append(j)
+        bound = jnp.where(cols == j[:, None], jnp.inf, bound)
+    idx = jnp.stack(picks, axis=1)  # [N, k]
+    d = jax.vmap(jax.vmap(segment_box_distance, in_axes=(None, None, 0, 0)))(p0, p1, box_lo[idx], box_hi[idx])
+    return jnp.min(jnp.where(box_mask[idx], d, jnp.inf), axis=1), jnp.min(bound, axis=1)

@@ -36,7 +36,7 @@ from flax import struct
 from jax.tree_util import Partial
 
 from ldh_jax.core.distributed import local_mesh, over_maps, pad_batch, padded_size, replicate, shard_batch
-from ldh_jax.exact.dynamics import clip_norm, edge_check, goal_distance_sq
+from ldh_jax.exact.dynamics import STEP_SCREEN, clip_norm, edge_check, goal_distance_sq
 from ldh_jax.learned.guidance import GuidanceConfig, timed_fields, waypoints, with_fields
 from ldh_jax.core.timing import compile_seconds
 from ldh_jax.learned.observation import ObservationConfig, observe
@@ -111,7 +111,7 @@ def _simulate(policy: SteerFn, problem: Problem, cfg: RolloutConfig, carry: _Car
         if cfg.safety is not None:
             u = safe_action(obs, u, cfg.safety)
         u = safe_control(c.x, u, cfg.dt, problem)
-        x1, ok = edge_check(c.x, u, dt, problem)
+        x1, ok = edge_check(c.x, u, dt, problem, screen=STEP_SCREEN)
         running = c.status == RolloutResult.RUNNING
         advance = running & ok
         reached = jnp.where(_at_goal(x1, problem), RolloutResult.SUCCESS, RolloutResult.RUNNING)

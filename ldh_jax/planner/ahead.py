@@ -27,7 +27,7 @@ from flax import struct
 
 from ldh_jax.planner import nearest
 from ldh_jax.planner.config import PlannerConfig
-from ldh_jax.planner.lazy import only_if
+from ldh_jax.core.lazy import only_if
 from ldh_jax.planner.sampling import iteration_draws
 from ldh_jax.planner.tree import Tree, table_rows
 from ldh_jax.instances.problem import Problem

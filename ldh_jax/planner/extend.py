@@ -53,7 +53,7 @@ from ldh_jax.planner.ahead import search_columns
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner.heuristics import head_call
 from ldh_jax.core.distributed import varying
-from ldh_jax.planner.lazy import only_if
+from ldh_jax.core.lazy import only_if
 from ldh_jax.planner.tree import Tree, table_column, table_fields
 from ldh_jax.instances.problem import Problem
 from ldh_jax.learned.policy import safe_control

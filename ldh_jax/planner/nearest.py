@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from ldh_jax.core.distributed import varying
-from ldh_jax.planner.lazy import only_if
+from ldh_jax.core.lazy import only_if
 
 
 # Teams up to UNROLL_ROBOTS robots sum the metric over robots in straight-line code; larger ones in a loop
@@ -195,7 +195,7 @@ def fold_live_tiles(reduce, merge, state, count, capacity: int, tile: int, *oper
     The tiles are ``[first, first + tile)`` for first = start * tile, (start + 1) * tile, ...,
     in a loop whose trip count is the tree's (traced: one kernel for every tree size), then the
     tail ``[full * tile, capacity)`` of a capacity that is not a multiple of the tile, read
-    only once a tree reaches it (:func:`ldh_jax.planner.lazy.only_if`; ``operands``, the
+    only once a tree reaches it (:func:`ldh_jax.core.lazy.only_if`; ``operands``, the
     arrays it reads, are passed through it so that XLA cannot hoist the work out). Float
     entries of a tail that was not read are +inf, so that a merge passes them over.
     """

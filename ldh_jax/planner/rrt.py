@@ -54,7 +54,7 @@ import jax.numpy as jnp
 from jax.sharding import Mesh
 
 from ldh_jax.core.distributed import over_maps
-from ldh_jax.exact.dynamics import clip_norm, edge_check, in_goal, propagate
+from ldh_jax.exact.dynamics import STEP_SCREEN, clip_norm, edge_check, in_goal, propagate
 from ldh_jax.exact.moving import PARKED_UNTIL, MovingObstacles, moving_clearance
 from ldh_jax.learned.observation import goal_parts, observe
 from ldh_jax.planner.config import PlannerConfig
@@ -64,7 +64,7 @@ from ldh_jax.planner.ahead import (
 from ldh_jax.planner.extend import (
     choose, insert_segment, perturbation_target, policy_extension, single_segment, truncate_edge,
 )
-from ldh_jax.planner.lazy import only_if
+from ldh_jax.core.lazy import only_if
 from ldh_jax.planner.heuristics import DistanceFn, SteerFn, head_call
 from ldh_jax.planner.nearest import live_scan, state_distance
 from ldh_jax.planner.sampling import iteration_draws, uniform_disc
@@ -335,8 +335,8 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
     picks take ApproxSteer's edge ``u`` for ``dt``, truncated to its longest valid prefix with
     ``truncate``. Up to L nodes are inserted.
     """
-    def check(x, uu, tau, t):
-        x1, ok = edge_check(x, uu, tau, problem, margin=config.edge_margin)
+    def check(x, uu, tau, t, screen=0):
+        x1, ok = edge_check(x, uu, tau, problem, margin=config.edge_margin, screen=screen)
         if moving is not None:
             gap = robot_clearances(x[:, :2], x[:, 2:], t, tau, problem.radius, moving)
             ok = ok & (jnp.min(gap) >= config.edge_margin)
@@ -377,8 +377,10 @@ def _expand_segment(tree: Tree, problem: Problem, config: PlannerConfig, steer_f
         x1, dt, ok = jnp.where(ok, x1, xt), jnp.where(ok, dt, dtt), ok | okt
     seg = single_segment(x1, u, dt, ok & active, length)
     if config.extend_steps > 0 and steer_fn is not None:
-        ext = policy_extension(steer_fn, x_near, t_near, x_rand, is_goal, active & use_h, problem, config, check,
-                               stall=~first, homing=homing, max_steps=room)
+        # Its steps are closed-loop steps (policy_dt long): the nearest boxes decide them (edge_check's screen).
+        ext = policy_extension(steer_fn, x_near, t_near, x_rand, is_goal, active & use_h, problem, config,
+                               functools.partial(check, screen=STEP_SCREEN), stall=~first, homing=homing,
+                               max_steps=room)
         seg = choose(use_h, ext, seg)
     seg = seg._replace(length=jnp.where(active, seg.length, 0))
     cached = tree.steer_cache is not None or tree.distance_cache is not None
