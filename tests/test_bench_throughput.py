@@ -121,6 +121,11 @@ def test_compile_markdown_sets_the_earlier_code_beside_and_refuses_other_trees()
     text = compile_markdown(result)
     assert "Before: commit X" in text and "| 4 | NONE | 3 | 2 | 24.3 | 13.6 | 0.034 | 0.021 | 10814 |" in text
     assert "| 4 | NONE | 2 | 13.6 | 0.021 | 10814 |" in compile_markdown({"machine": "m", "rows": [row]})
+    # Rows of another density are other maps: matched by density too (rows that name none are 10%).
+    dense = dict(row, density=0.2)
+    text = compile_markdown({"machine": "m", "rows": [dense], "before": {"machine": "m", "code": "commit X", "rows": [
+        old, dict(old, density=0.2, compile_s=30.0)]}})
+    assert "(20% obstacles;" in text and "| 4 | NONE | 3 | 2 | 30.0 | 13.6 |" in text
     result["before"]["rows"][1]["max_nodes"] = 999  # other trees: not a comparison
     with pytest.raises(ValueError, match="same trees"):
         compile_markdown(result)

@@ -1,10 +1,10 @@
 """What compilation costs per robot count: kernels, compile seconds and step time, before and after.
 
-``python -m experiments.bench.compile [--robots 4 8 16] --out DIR [--before FILE]``
+``python -m experiments.bench.compile [--robots 4 8 16] [--density 0.1] --out DIR [--before FILE]``
 
 Each configuration (robot count, variant) runs in a fresh process with the persistent
 compilation cache off, so every kernel is compiled by XLA. It plans the same held-out maps
-(evaluation seed, 10% obstacles) under an iteration budget, so the trees are the same
+(evaluation seed, ``--density`` obstacles, 10% by default) under an iteration budget, so the trees are the same
 whatever the code compiles (the plans do not depend on it). A row gives the compilation
 seconds, the number of planner kernels compiled (``run_chunk`` executables), the planning
 seconds per iteration (compilation apart) and the largest tree.
@@ -12,7 +12,7 @@ seconds per iteration (compilation apart) and the largest tree.
 One kernel serves every tree size of a capacity (the nearest searches loop over the live
 tiles, :mod:`ldh_jax.planner.nearest`), so a cell compiles one kernel per batch size and
 nearest-search mode. ``--before FILE``: a compile.json of earlier code (written by this
-benchmark there) whose rows the table sets beside these, matched by robot count and variant.
+benchmark there) whose rows the table sets beside these, matched by robot count, variant and density.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ ITERATIONS = {4: 16_000, 8: 12_000, 16: 8_000,  # trees of several thousand node
 SIZE = {128: 16}  # workspace side [m] of a robot count's maps where it is not the paper's 8 m
 
 
-def measure(n: int, variant: str, maps: int, iterations: int) -> dict:
+def measure(n: int, variant: str, maps: int, iterations: int, density: float = 0.1) -> dict:
     """One configuration, in this process (call it in a fresh one: see :func:`run`)."""
     import jax
 
@@ -54,7 +54,7 @@ def measure(n: int, variant: str, maps: int, iterations: int) -> dict:
     logger = logging.getLogger("jax._src.interpreters.pxla")
     logger.addHandler(Count())
     logger.propagate = False  # counted, not printed
-    insts = generate_maps(n, 0.1, maps, EVAL_SEED, size=SIZE.get(n))
+    insts = generate_maps(n, density, maps, EVAL_SEED, size=SIZE.get(n))
     b = variant_binding(variant, PlannerConfig.capacity, load_default_heads)
     config = b.config
     from ldh_jax.planner import EngineConfig
@@ -71,13 +71,13 @@ def measure(n: int, variant: str, maps: int, iterations: int) -> dict:
     import resource
 
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # bytes (Linux reports KiB)
-    return dict(N=n, variant=variant, maps=maps, iterations=its, solved=sum(r.success for r in res),
+    return dict(N=n, variant=variant, density=density, maps=maps, iterations=its, solved=sum(r.success for r in res),
                 max_nodes=max(r.nodes for r in res), kernels=len(kernels), compile_s=compiled, wall_s=wall,
                 ms_per_iteration=1e3 * sum(r.map_seconds for r in res) / max(its, 1),
                 memory_estimate_gb=estimate / 1e9, peak_rss_gb=peak / 1e9)
 
 
-def run(robots, variants=VARIANTS, maps: int = 3, progress: bool = True) -> list[dict]:
+def run(robots, variants=VARIANTS, maps: int = 3, progress: bool = True, density: float = 0.1) -> list[dict]:
     rows = []
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     env["LDH_JAX_COMPILE_CACHE"] = "off"  # every kernel compiled by XLA
@@ -85,7 +85,7 @@ def run(robots, variants=VARIANTS, maps: int = 3, progress: bool = True) -> list
           f"{'peak GB':>7}", flush=True)
     for n in robots:
         for variant in variants:
-            arg = json.dumps(dict(n=n, variant=variant, maps=maps, iterations=ITERATIONS.get(n, 8000)))
+            arg = json.dumps(dict(n=n, variant=variant, maps=maps, iterations=ITERATIONS.get(n, 8000), density=density))
             done = subprocess.run([sys.executable, "-m", "experiments.bench.compile", "--worker", arg], env=env,
                                   capture_output=True, text=True)
             if done.returncode != 0:
@@ -98,11 +98,11 @@ def run(robots, variants=VARIANTS, maps: int = 3, progress: bool = True) -> list
 
 
 def _before_rows(before: dict) -> dict:
-    """{(N, variant): row} of an earlier compile.json (of its default tier growth, 4, where it has several)."""
+    """{(N, variant, density): row} of an earlier compile.json (of its default tier growth, 4, where it has several)."""
     out = {}
     for r in before["rows"]:
         if r.get("growth", 4) == 4:
-            out[(r["N"], r["variant"])] = r
+            out[(r["N"], r["variant"], r.get("density", 0.1))] = r
     return out
 
 
@@ -110,7 +110,8 @@ def compile_markdown(result: dict) -> str:
     """The README table of the benchmark JSON ``result`` (with its ``before`` rows beside, where recorded)."""
     rows, before = result["rows"], _before_rows(result["before"]) if result.get("before") else {}
     maps = rows[0]["maps"]
-    head = (f"{maps} held-out map{'s' if maps != 1 else ''} per row (10% obstacles; 16 m maps at 128 robots), one batch, the "
+    density = f"{100 * rows[0].get('density', 0.1):.0f}%"
+    head = (f"{maps} held-out map{'s' if maps != 1 else ''} per row ({density} obstacles; 16 m maps at 128 robots), one batch, the "
             f"iteration budget of each robot count, the persistent cache off; {result['machine']}.")
     if not before:
         mem = all("peak_rss_gb" in r for r in rows)
@@ -125,7 +126,7 @@ def compile_markdown(result: dict) -> str:
              "| robots | variant | kernels before | kernels | compile before [s] | compile [s] | "
              "ms per iteration before | ms per iteration | largest tree |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        b = before.get((r["N"], r["variant"]))
+        b = before.get((r["N"], r["variant"], r.get("density", 0.1)))
         if b is None or b["max_nodes"] != r["max_nodes"]:
             raise ValueError(f"the before rows have no run of {r['N']} robots, {r['variant']} on the same trees")
         lines.append(f"| {r['N']} | {r['variant']} | {b['kernels']} | {r['kernels']} | {b['compile_s']:.1f} | "
@@ -140,6 +141,7 @@ def main(argv=None) -> int:
     ap.add_argument("--robots", type=int, nargs="+", default=[4, 8, 16], help="robot counts")
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), help="planner variants (learned heads)")
     ap.add_argument("--maps", type=int, default=3, help="maps per configuration (one batch)")
+    ap.add_argument("--density", type=float, default=0.1, help="obstacle density of the maps (0.1 or 0.2)")
     ap.add_argument("--before", default=None, metavar="FILE",
                     help="a compile.json of earlier code, kept in the output beside these rows")
     ap.add_argument("--before-code", default=None, metavar="TEXT",
@@ -151,10 +153,12 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.worker is not None:
         kw = json.loads(a.worker)
-        print(json.dumps(measure(kw["n"], kw["variant"], kw["maps"], kw["iterations"])))
+        print(json.dumps(measure(kw["n"], kw["variant"], kw["maps"], kw["iterations"], kw.get("density", 0.1))))
         return 0
     if a.maps < 1:
         raise InputError(None, "--maps", "need maps >= 1")
+    if not 0.0 <= a.density < 1.0:
+        raise InputError(None, "--density", "must lie in [0, 1)")
     before = None
     if a.before is not None:
         if not a.before_code:
@@ -165,7 +169,7 @@ def main(argv=None) -> int:
             _before_rows(before)
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise InputError(a.before, "rows", f"not a compile.json of this benchmark ({e})") from e
-    rows = run(a.robots, tuple(a.variants), a.maps, progress=not a.no_progress)
+    rows = run(a.robots, tuple(a.variants), a.maps, progress=not a.no_progress, density=a.density)
     if a.out:
         import jax
 
