@@ -168,7 +168,10 @@ def test_a_map_stops_within_its_share_when_each_call_is_slow(share_maps, monkeyp
     monkeypatch.setattr(engine, "run_chunk", slow)
     steps = EngineConfig().resolved().steps_per_call
     (res,) = plan_instances(share_maps[:1], bind_variant("NONE", SHARE).config, seed=0, time_limit=1.0, progress=False)
-    assert res.reason == "timeout" and 0.5 < res.map_seconds <= 1.0, (res.reason, res.map_seconds)
+    # The rule predicts the next call from the last one's pace, and on a loaded machine (the suite's other worker) a
+    # call may run a few percent slower than the one before: 1.01 s was seen in CI. The old rule's fourth call would
+    # end at 1.2 s, and the call count below is exact either way.
+    assert res.reason == "timeout" and 0.5 < res.map_seconds <= 1.05, (res.reason, res.map_seconds)
     assert res.iterations in tuple(c * steps for c in calls), res.iterations
 
 
