@@ -77,9 +77,9 @@ def _boxes_clear(p0, p1, problem: Problem, margin: float, screen: int) -> jnp.nd
     if screen <= 0 or screen >= problem.box_lo.shape[0]:
         return full(*operands)
     near, rest = geometry.nearest_boxes(p0, p1, problem.box_lo, problem.box_hi, problem.box_mask, screen)
-    near_ok = near - problem.radius >= margin  # [N]
-    unsure = jnp.all(near_ok) & jnp.any(rest - problem.radius < margin)  # boxes left out may touch a robot
-    return jnp.all(near_ok) & jnp.where(unsure, only_if(unsure, full, *operands), True)
+    near_ok = jnp.all(near - problem.radius >= margin)
+    unsure = near_ok & jnp.any(rest - problem.radius < margin)  # boxes left out may touch a robot
+    return near_ok & jnp.where(unsure, only_if(unsure, full, *operands), True)
 
 
 def goal_distance_sq(x: jnp.ndarray, goal: jnp.ndarray) -> jnp.ndarray:

@@ -130,8 +130,8 @@ def nearest_boxes(p0, p1, box_lo, box_hi, box_mask, k: int):
     The picks are k passes of a min over the boxes (XLA's sort does not vectorize under vmap).
     """
     length = jnp.linalg.norm(p1 - p0, axis=-1)  # [N]
-    gap = jnp.maximum(jnp.maximum(box_lo[None] - p0[:, None], p0[:, None] - box_hi[None]), 0.0)  # [N, M, 2]
-    bound = jnp.where(box_mask[None], jnp.sqrt(jnp.sum(gap * gap, axis=-1)) - length[:, None], jnp.inf)
+    start_d = jax.vmap(jax.vmap(point_box_distance, in_axes=(None, 0, 0)), in_axes=(0, None, None))(p0, box_lo, box_hi)
+    bound = jnp.where(box_mask[None], start_d - length[:, None], jnp.inf)  # [N, M]
     cols = jnp.arange(box_lo.shape[0])[None]
     picks = []
     for _ in range(k):
