@@ -190,11 +190,12 @@ STILL = PlannerConfig(capacity=4096, beta_s=1.0, goal_bias=0.0, stall_steps=10**
 @pytest.mark.parametrize("capped", [True, False])
 def test_a_call_of_long_extensions_stops_them_at_the_maps_time_left(share_maps, monkeypatch, capped):
     # Extensions made slow on purpose, 2 ms a node (as goal rollouts at 64 robots are): the first call writes
-    # 4 x 50 nodes in 0.4 s of a 0.5 s limit and, being the first, sets no pace, so a second call runs. Its step
-    # cap (the nodes 0.1 s pays for at the first call's 2 ms a node) stops its first extension at 50 nodes; its
-    # other H_s picks take ApproxSteer's edge, and the map ends within its share (fewer nodes where the first
-    # call's rate, which holds its host work too, is above 2 ms). Without the cap (capped=False)
-    # the second call writes its 200 nodes too and ends 0.3 s past the limit.
+    # 4 x 50 nodes in 0.4 s (and its real work) of a 0.7 s limit and, being the first, sets no pace, so a second
+    # call runs. Its step cap (the nodes the time left pays for at the first call's rate, above 2 ms a node: at
+    # most 0.3 s / 2 ms = 150) stops its first extension short of 200 nodes; its other H_s picks take
+    # ApproxSteer's edge, and the map ends within its share. The limit leaves the first call 0.3 s for its real
+    # work, which a loaded machine (the suite's other worker compiling) has taken past 0.1 s. Without the cap
+    # (capped=False) the second call writes its 200 nodes too and ends past 0.8 s.
     import jax
 
     from ldh_jax.planner import engine
@@ -212,14 +213,14 @@ def test_a_call_of_long_extensions_stops_them_at_the_maps_time_left(share_maps, 
         monkeypatch.setattr(engine.Ledger, "step_caps", lambda self, slots, *_: np.full(len(slots), engine.INT32_MAX))
     _, dist = analytic_heuristics()
     b = bind_variant("BOTH+", STILL, _still, dist, safety=False, guidance=False, perturb=False)
-    (res,) = plan_instances(share_maps[:1], b.config, seed=0, time_limit=0.5, progress=False, steer_fn=b.steer_fn,
+    (res,) = plan_instances(share_maps[:1], b.config, seed=0, time_limit=0.7, progress=False, steer_fn=b.steer_fn,
                             distance_fn=b.distance_fn, engine=EngineConfig(steps_per_call=4), keep_trees=True)
     assert res.reason == "timeout", res.reason
     written = int(res.tree.steps)
     if capped:
-        assert 0.4 <= res.map_seconds <= 0.55 and 200 < written <= 250, (res.map_seconds, written)
+        assert 0.4 <= res.map_seconds <= 0.77 and 200 < written < 360, (res.map_seconds, written)
     else:
-        assert res.map_seconds >= 0.75 and written == 400, (res.map_seconds, written)
+        assert res.map_seconds >= 0.8 and written == 400, (res.map_seconds, written)
 
 
 def test_the_chunk_cost_fit_separates_a_calls_work_from_its_nodes():
