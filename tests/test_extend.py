@@ -126,51 +126,6 @@ def test_inserted_segment_keeps_goal_list_and_norms_as_a_scan_gives_them(maps):
     np.testing.assert_array_equal(np.asarray(tree.norms), np.asarray(fresh.norms))
 
 
-def test_leading_map_computes_the_rows_in_use_a_block_at_a_time():
-    from ldh_jax.core.lazy import leading_map
-
-    xs = jnp.arange(2 * 10 * 3, dtype=jnp.float32).reshape(2, 10, 3) + 1.0
-
-    def fn(block):
-        return {"a": 2.0 * block, "b": block.sum(-1)}
-
-    out = jax.vmap(lambda x, n: leading_map(fn, x, n, 4))(xs, jnp.asarray([3, 9]))
-    # Map 0 uses 3 rows: one block of 4 computed, the rest zeros; map 1 uses 9: all three blocks (10 rows kept).
-    np.testing.assert_array_equal(np.asarray(out["a"][0, :4]), 2.0 * np.asarray(xs[0, :4]))
-    assert not np.any(np.asarray(out["a"][0, 4:])) and not np.any(np.asarray(out["b"][0, 4:]))
-    np.testing.assert_array_equal(np.asarray(out["a"][1]), 2.0 * np.asarray(xs[1]))
-    np.testing.assert_array_equal(np.asarray(out["b"][1]), np.asarray(xs[1].sum(-1)))
-    none = leading_map(fn, xs[0], jnp.asarray(0), 4)
-    assert none["a"].shape == (10, 3) and not np.any(np.asarray(none["a"]))
-
-
-def test_insert_segment_encodes_its_written_nodes_across_blocks():
-    # Segments longer than a block of ENCODE_BLOCK rows and shorter: every written node's cache row is its
-    # encoding, and the rows of the slots past the count stay empty.
-    from ldh_jax.planner.extend import ENCODE_BLOCK
-
-    problem = to_problem(make_instance([[1, 1, 0, 0]], [[3, 1, 0, 0]]))
-    rows = 2 * ENCODE_BLOCK + 3
-    tree = init_tree(problem.start, 4 * rows)
-    tree = tree.replace(distance_cache=jnp.zeros((4 * rows, 1, 2)))
-
-    def encode(states):
-        return {"distance_cache": 10.0 * states[..., :2] + 1.0}
-
-    key = jax.random.key(5)
-    for length in (ENCODE_BLOCK + 1, 0, 3, rows):
-        key, k = jax.random.split(key)
-        states = problem.start + jax.random.uniform(k, (rows,) + problem.start.shape)
-        seg = Segment(states, jnp.zeros((rows, 1, 2)), jnp.full((rows,), 0.1), jnp.asarray(length, jnp.int32),
-                      jnp.asarray(False))
-        tree, *_ = insert_segment(tree, seg, tree.count - 1, 0.0, 0.0, encode)
-    n = int(tree.count)
-    assert n == 1 + ENCODE_BLOCK + 1 + 3 + rows
-    np.testing.assert_allclose(np.asarray(tree.distance_cache[1:n]), 10.0 * np.asarray(tree.states[1:n, :, :2]) + 1.0,
-                               rtol=1e-6)
-    assert not np.any(np.asarray(tree.distance_cache[n:]))
-
-
 def test_insert_segment_stops_at_the_capacity():
     problem = to_problem(make_instance([[1, 1, 0, 0]], [[3, 1, 0, 0]]))
     tree = init_tree(problem.start, 8)

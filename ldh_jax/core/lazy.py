@@ -27,30 +27,3 @@ def only_if(pred, fn, *operands):
 
     _, out = jax.lax.while_loop(lambda c: c[0], body, (pred, zeros))
     return out
-
-
-def leading_map(fn, xs, count, block: int):
-    """``fn`` on the first ``count`` [] rows of ``xs`` (leading axis L) in blocks of ``block`` rows.
-
-    ``fn`` maps a block [block, ...] to a pytree of [block, ...] arrays; the result holds its rows
-    for the first ``count`` rows (rounded up to whole blocks) and zeros past them, in arrays of L
-    rows. The loop's trips are ceil(count / block), so the work follows the rows in use rather
-    than L (vmapped over maps, the most rows any map uses). For work whose rows past ``count``
-    are dropped, such as the encodings of a segment's padded nodes.
-    """
-    rows = xs.shape[0]
-    trips = -(-rows // block)
-    padded = jnp.concatenate([xs, jnp.zeros((trips * block - rows,) + xs.shape[1:], xs.dtype)]) if trips * block > rows else xs
-    shapes = jax.eval_shape(fn, padded[:block])
-    out = varying(jax.tree.map(lambda s: jnp.zeros((trips * block,) + s.shape[1:], s.dtype), shapes))
-
-    def body(c):
-        i, acc = c
-        part = fn(jax.lax.dynamic_slice_in_dim(padded, i * block, block))
-        acc = jax.tree.map(lambda a, p: jax.lax.dynamic_update_slice_in_dim(a, p, i * block, 0), acc, part)
-        return i + 1, acc
-
-    start = varying(jnp.zeros((), jnp.int32))
-    _, out = jax.lax.while_loop(lambda c: c[0] * block < count, body, (start, out))
-    return jax.tree.map(lambda a: a[:rows], out)
-

@@ -53,14 +53,13 @@ from ldh_jax.planner.ahead import search_columns
 from ldh_jax.planner.config import PlannerConfig
 from ldh_jax.planner.heuristics import head_call
 from ldh_jax.core.distributed import varying
-from ldh_jax.core.lazy import leading_map
+from ldh_jax.core.lazy import only_if
 from ldh_jax.planner.tree import Tree, table_column, table_fields
 from ldh_jax.instances.problem import Problem
 from ldh_jax.learned.policy import safe_control
 from ldh_jax.learned.types import SteerFn
 
 TRUNCATE_GRID = 8  # a rejected edge's prefixes tried: dt * j / TRUNCATE_GRID, j = 1 .. TRUNCATE_GRID - 1
-ENCODE_BLOCK = 16  # a segment's new nodes are encoded this many at a time (insert_segment)
 
 # (x [N, 4], u [N, 2], dt [], t []) -> (x' [N, 4], ok []): one joint edge checked exactly, from time t.
 EdgeCheck = Callable[[jax.Array, jax.Array, jax.Array, jax.Array], tuple[jax.Array, jax.Array]]
@@ -239,9 +238,7 @@ def insert_segment(tree: Tree, seg: Segment, parent, t0, cost0, encode: Optional
     out = {"table": table, "parents": tree.parents.at[slots].set(parents, mode="drop")}
     out.update({name: getattr(tree, name).at[slots].set(value, mode="drop") for name, value in fields.items()})
     if encode is not None:
-        # The written nodes only, a block at a time: a segment holds L = nodes_per_step rows (800 toward the goal)
-        # and most use a few of them.
-        rows = leading_map(encode, fields["states"], jnp.sum(valid), ENCODE_BLOCK)
+        rows = only_if(jnp.any(valid), encode, fields["states"])
         out.update({name: getattr(tree, name).at[slots].set(row, mode="drop") for name, row in rows.items()})
     tree = tree.replace(**out)
     if tree.goal_near is not None or tree.norms is not None:

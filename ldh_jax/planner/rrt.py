@@ -461,26 +461,15 @@ def run_chunk(
         (:func:`ldh_jax.planner.ahead.pass_rows`; None: ``ahead``, one per step).
     """
     axes = (0, 0, 0, 0, None, None, None, 0)
+    step = jax.vmap(expand, in_axes=axes)
+    step_ahead = jax.vmap(expand, in_axes=axes + ((0, None),))
     ahead = ahead_steps(trees, ahead, config.nodes_per_step)
     k = None if distance_fn is None else config.k_nearest
     learned = (steer_fn is not None, distance_fn is not None)
-    search = functools.partial(look_ahead, k=k, steps=ahead, learned=learned, rows=ahead_rows)
+    look = jax.vmap(functools.partial(look_ahead, k=k, steps=ahead, learned=learned, rows=ahead_rows),
+                    in_axes=(0, 0, 0, None))
 
     def chunk(trees, problems, keys, budgets, config, steer_fn, distance_fn, moving):
-        # With policy extensions, one map (per batch, or per device) runs unbatched, squeezed once around the
-        # loops: a while_loop or only_if then branches on the map's own predicate, and an extension's loop does not
-        # select its [L, N, 4] segment carry on every trip, as a vmapped loop with a batched predicate does. Heads
-        # are evaluated map by map either way (head_call), so a map's values are the same alone and in a batch.
-        # Without them (the paper's step) a single map stays vmapped: unbatched, XLA reads the inserted column
-        # back from the old table and the update, and copies the whole table on every step to keep it.
-        single = trees.count.shape[0] == 1 and config.extend_steps > 0
-        if single:
-            trees, problems, keys, budgets, moving = jax.tree.map(lambda a: a[0], (trees, problems, keys, budgets,
-                                                                                   moving))
-        mapped = (lambda fn, _: fn) if single else (lambda fn, in_axes: jax.vmap(fn, in_axes=in_axes))
-        step, step_ahead = mapped(expand, axes), mapped(expand, axes + ((0, None),))
-        look = mapped(search, (0, 0, 0, None))
-
         def one(t, found=None):
             args = (t, problems, keys, budgets, config, steer_fn, distance_fn, moving)
             return step(*args) if found is None else step_ahead(*args, found)
@@ -493,9 +482,7 @@ def run_chunk(
 
         if blocks:
             trees = jax.lax.fori_loop(0, blocks, block, trees)
-        if rest:
-            trees = jax.lax.fori_loop(0, rest, lambda _, t: one(t), trees)
-        return jax.tree.map(lambda a: a[None], trees) if single else trees
+        return jax.lax.fori_loop(0, rest, lambda _, t: one(t), trees) if rest else trees
 
     if mesh is not None:
         chunk = over_maps(chunk, mesh, replicated=(4, 5, 6))
