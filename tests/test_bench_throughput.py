@@ -129,3 +129,19 @@ def test_compile_markdown_sets_the_earlier_code_beside_and_refuses_other_trees()
     result["before"]["rows"][1]["max_nodes"] = 999  # other trees: not a comparison
     with pytest.raises(ValueError, match="same trees"):
         compile_markdown(result)
+
+
+def test_compile_repeats_keep_the_median_run_and_refuse_other_trees():
+    from experiments.bench.compile import compile_markdown, median_row
+
+    base = dict(N=64, variant="BOTH+", maps=1, iterations=86, solved=1, max_nodes=4578, kernels=2, wall_s=40.0)
+    runs = [dict(base, ms_per_iteration=ms, compile_s=c) for ms, c in ((57.3, 30.1), (47.9, 28.0), (49.8, 29.5))]
+    row = median_row(runs)
+    assert row["ms_per_iteration"] == 49.8 and row["compile_s"] == 29.5  # the median run, whole
+    assert row["ms_per_iteration_runs"] == [57.3, 47.9, 49.8] and row["compile_s_runs"] == [30.1, 28.0, 29.5]
+    assert median_row(runs[:2])["ms_per_iteration"] == 47.9  # an even count: the lower median
+    assert "ms_per_iteration_runs" not in median_row(runs[:1])  # one run: the row as it was
+    text = compile_markdown({"machine": "m", "rows": [row]})
+    assert "| 64 | BOTH+ | 2 | 29.5 | 49.800 (47.900–57.300, 3 runs) | 4578 |" in text
+    with pytest.raises(ValueError, match="different trees"):
+        median_row([runs[0], dict(runs[1], max_nodes=4000)])

@@ -1,6 +1,6 @@
 """What compilation costs per robot count: kernels, compile seconds and step time, before and after.
 
-``python -m experiments.bench.compile [--robots 4 8 16] [--density 0.1] --out DIR [--before FILE]``
+``python -m experiments.bench.compile [--robots 4 8 16] [--density 0.1] [--repeats R] --out DIR [--before FILE]``
 
 Each configuration (robot count, variant) runs in a fresh process with the persistent
 compilation cache off, so every kernel is compiled by XLA. It plans the same held-out maps
@@ -11,7 +11,9 @@ seconds per iteration (compilation apart) and the largest tree.
 
 One kernel serves every tree size of a capacity (the nearest searches loop over the live
 tiles, :mod:`ldh_jax.planner.nearest`), so a cell compiles one kernel per batch size and
-nearest-search mode. ``--before FILE``: a compile.json of earlier code (written by this
+nearest-search mode. ``--repeats R`` runs each configuration R times, each in a fresh process, and keeps
+the median run (its table cell gives the runs' range): on a shared machine one run's time is one sample, and
+runs of the same code at 64 and 128 robots were seen to spread by more than a change's effect. ``--before FILE``: a compile.json of earlier code (written by this
 benchmark there) whose rows the table sets beside these, matched by robot count, variant and density.
 """
 
@@ -77,7 +79,30 @@ def measure(n: int, variant: str, maps: int, iterations: int, density: float = 0
                 memory_estimate_gb=estimate / 1e9, peak_rss_gb=peak / 1e9)
 
 
-def run(robots, variants=VARIANTS, maps: int = 3, progress: bool = True, density: float = 0.1) -> list[dict]:
+def median_row(runs: list[dict]) -> dict:
+    """One configuration's row from its repeated runs: the run of median ms per iteration (the lower median of an
+    even count), with every run's ms per iteration and compile seconds beside it. The runs must have grown the
+    same trees (an iteration budget: the same iterations and largest tree), so only their times may differ."""
+    trees = {(r["iterations"], r["max_nodes"]) for r in runs}
+    if len(trees) != 1:
+        raise ValueError(f"repeated runs grew different trees: (iterations, largest tree) {sorted(trees)}")
+    ordered = sorted(runs, key=lambda r: r["ms_per_iteration"])
+    row = dict(ordered[(len(ordered) - 1) // 2])
+    if len(runs) > 1:
+        row["ms_per_iteration_runs"] = [r["ms_per_iteration"] for r in runs]
+        row["compile_s_runs"] = [r["compile_s"] for r in runs]
+    return row
+
+
+def _ms(row: dict) -> str:
+    """A row's ms per iteration, with the range of its repeated runs where it has several."""
+    runs = row.get("ms_per_iteration_runs")
+    text = f"{row['ms_per_iteration']:.3f}"
+    return text if not runs else f"{text} ({min(runs):.3f}–{max(runs):.3f}, {len(runs)} runs)"
+
+
+def run(robots, variants=VARIANTS, maps: int = 3, progress: bool = True, density: float = 0.1,
+        repeats: int = 1) -> list[dict]:
     rows = []
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     env["LDH_JAX_COMPILE_CACHE"] = "off"  # every kernel compiled by XLA
@@ -86,11 +111,14 @@ def run(robots, variants=VARIANTS, maps: int = 3, progress: bool = True, density
     for n in robots:
         for variant in variants:
             arg = json.dumps(dict(n=n, variant=variant, maps=maps, iterations=ITERATIONS.get(n, 8000), density=density))
-            done = subprocess.run([sys.executable, "-m", "experiments.bench.compile", "--worker", arg], env=env,
-                                  capture_output=True, text=True)
-            if done.returncode != 0:
-                raise RuntimeError(f"worker {arg} failed: {done.stderr.strip().splitlines()[-1:]}")
-            row = json.loads(done.stdout.strip().splitlines()[-1])
+            runs = []
+            for _ in range(repeats):  # each in a fresh process: one run's time is one sample of a noisy machine
+                done = subprocess.run([sys.executable, "-m", "experiments.bench.compile", "--worker", arg], env=env,
+                                      capture_output=True, text=True)
+                if done.returncode != 0:
+                    raise RuntimeError(f"worker {arg} failed: {done.stderr.strip().splitlines()[-1:]}")
+                runs.append(json.loads(done.stdout.strip().splitlines()[-1]))
+            row = median_row(runs)
             rows.append(row)
             print(f"{n:>3} {variant:>8} {row['kernels']:>7} {row['compile_s']:>9.1f} {row['ms_per_iteration']:>12.3f} "
                   f"{row['max_nodes']:>9} {row['solved']:>3}/{row['maps']} {row.get('peak_rss_gb', 0):>7.2f}", flush=True)
@@ -118,7 +146,7 @@ def compile_markdown(result: dict) -> str:
         lines = [head, "", "| robots | variant | kernels compiled | compile [s] | ms per iteration | largest tree |"
                  + (" memory estimate [GB] | peak RSS [GB] |" if mem else ""),
                  "|---|---|---|---|---|---|" + ("---|---|" if mem else "")]
-        lines += [f"| {r['N']} | {r['variant']} | {r['kernels']} | {r['compile_s']:.1f} | {r['ms_per_iteration']:.3f} | "
+        lines += [f"| {r['N']} | {r['variant']} | {r['kernels']} | {r['compile_s']:.1f} | {_ms(r)} | "
                   f"{r['max_nodes']} |" + (f" {r['memory_estimate_gb']:.2f} | {r['peak_rss_gb']:.2f} |" if mem else "")
                   for r in rows]
         return "\n".join(lines) + "\n"
@@ -130,7 +158,7 @@ def compile_markdown(result: dict) -> str:
         if b is None or b["max_nodes"] != r["max_nodes"]:
             raise ValueError(f"the before rows have no run of {r['N']} robots, {r['variant']} on the same trees")
         lines.append(f"| {r['N']} | {r['variant']} | {b['kernels']} | {r['kernels']} | {b['compile_s']:.1f} | "
-                     f"{r['compile_s']:.1f} | {b['ms_per_iteration']:.3f} | {r['ms_per_iteration']:.3f} | "
+                     f"{r['compile_s']:.1f} | {_ms(b)} | {_ms(r)} | "
                      f"{r['max_nodes']} |")
     return "\n".join(lines) + "\n"
 
@@ -142,6 +170,8 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), help="planner variants (learned heads)")
     ap.add_argument("--maps", type=int, default=3, help="maps per configuration (one batch)")
     ap.add_argument("--density", type=float, default=0.1, help="obstacle density of the maps (0.1 or 0.2)")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="runs of each configuration, each in a fresh process; the row is the median run's")
     ap.add_argument("--before", default=None, metavar="FILE",
                     help="a compile.json of earlier code, kept in the output beside these rows")
     ap.add_argument("--before-code", default=None, metavar="TEXT",
@@ -157,6 +187,8 @@ def main(argv=None) -> int:
         return 0
     if a.maps < 1:
         raise InputError(None, "--maps", "need maps >= 1")
+    if a.repeats < 1:
+        raise InputError(None, "--repeats", "need repeats >= 1")
     if not 0.0 <= a.density < 1.0:
         raise InputError(None, "--density", "must lie in [0, 1)")
     before = None
@@ -169,7 +201,7 @@ def main(argv=None) -> int:
             _before_rows(before)
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise InputError(a.before, "rows", f"not a compile.json of this benchmark ({e})") from e
-    rows = run(a.robots, tuple(a.variants), a.maps, progress=not a.no_progress, density=a.density)
+    rows = run(a.robots, tuple(a.variants), a.maps, progress=not a.no_progress, density=a.density, repeats=a.repeats)
     if a.out:
         import jax
 
