@@ -13,8 +13,9 @@ One kernel serves every tree size of a capacity (the nearest searches loop over 
 tiles, :mod:`ldh_jax.planner.nearest`), so a cell compiles one kernel per batch size and
 nearest-search mode. ``--repeats R`` runs each configuration R times, each in a fresh process, and keeps
 the median run (its table cell gives the runs' range): on a shared machine one run's time is one sample, and
-runs of the same code at 64 and 128 robots were seen to spread by more than a change's effect. ``--before FILE``: a compile.json of earlier code (written by this
-benchmark there) whose rows the table sets beside these, matched by robot count, variant and density.
+runs of the same code at 64 and 128 robots were seen to spread by more than a change's effect.
+``--before FILE``: a compile.json of earlier code (written by this benchmark there) whose rows the table sets
+beside these, matched by robot count, variant and density.
 """
 
 from __future__ import annotations
