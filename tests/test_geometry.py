@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -48,6 +49,30 @@ def test_pair_distance_matches_dense_sampling(ax, ay, bx, by, cx, cy, dx, dy):
     step = np.linalg.norm((a1 - a0) - (b1 - b0)) / (SAMPLES - 1)
     assert exact <= dense + 1e-4
     assert dense - exact <= step + 1e-4
+
+
+@pytest.mark.parametrize("n", [2, 64, 128])
+def test_pair_clearance_is_the_one_pair_kernel_of_every_pair(n):
+    """The [N, N] matrix (one fused loop) against segment_pair_distance pair by pair, at the team sizes the
+    planner runs: within a few units of the last place (its products and sums may fuse into FMAs), exact on
+    the diagonal, symmetric, and exact where no pair moves relative to another (the start of the matrix is
+    then the distance of the starts)."""
+    rng = np.random.default_rng(n)
+    p0 = rng.uniform(0, 3 if n > 2 else 1, (n, 2)).astype(np.float32)  # crowded: many pairs closing in-step
+    p1 = (p0 + rng.normal(0, 0.3, (n, 2))).astype(np.float32)
+    p1[:3] = p0[:3]  # robots that stand still, some pairs with no relative motion
+    radius = rng.uniform(0.1, 0.2, n).astype(np.float32)
+    got = np.asarray(jax.jit(geometry.pair_clearance)(p0, p1, radius))
+    one = jax.jit(jax.vmap(jax.vmap(geometry.segment_pair_distance, in_axes=(None, None, 0, 0)),
+                           in_axes=(0, 0, None, None)))
+    want = np.asarray(one(p0, p1, p0, p1)) - (radius[:, None] + radius[None, :])
+    off = ~np.eye(n, dtype=bool)
+    assert np.all(np.isinf(got[~off])) and np.all(np.isfinite(got[off]))
+    np.testing.assert_allclose(got[off], want[off], rtol=0, atol=4e-6)
+    np.testing.assert_array_equal(got, got.T)
+    still = np.asarray(jax.jit(geometry.pair_clearance)(p0, p0, radius))
+    dist = np.sqrt(((p0[:, None] - p0[None]) ** 2).sum(-1)) - (radius[:, None] + radius[None, :])
+    np.testing.assert_allclose(still[off], dist[off], rtol=1e-6, atol=1e-6)
 
 
 def test_segment_through_box_is_zero_and_parallel_edges():
