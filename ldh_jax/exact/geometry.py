@@ -20,7 +20,8 @@ import jax.numpy as jnp
 
 
 def point_box_distance(p: jnp.ndarray, lo: jnp.ndarray, hi: jnp.ndarray) -> jnp.ndarray:
-    """Euclidean distance from point ``p`` [2] to box [lo, hi] ([2] each); 0 inside."""
+    """Euclidean distance from point ``p`` [..., 2] to box [lo, hi] ([..., 2] each, leading axes broadcast); 0
+    inside."""
     return _point_box_xy(p[..., 0], p[..., 1], lo[..., 0], lo[..., 1], hi[..., 0], hi[..., 1])
 
 
@@ -52,7 +53,7 @@ def _sort6(v: list) -> list:
 
 
 def segment_box_distance(p0: jnp.ndarray, p1: jnp.ndarray, lo: jnp.ndarray, hi: jnp.ndarray) -> jnp.ndarray:
-    """Exact minimum distance from segment p0->p1 ([..., 2] each) to box [lo, hi] ([..., 2]; leading axes broadcast).
+    """Exact minimum distance from segment p0->p1 to box [lo, hi] ([..., 2] each, leading axes broadcast).
 
     The squared distance to a box is convex and piecewise quadratic in the segment
     parameter s, with breakpoints where the segment crosses the box's slab lines. On
