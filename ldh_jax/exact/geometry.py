@@ -117,10 +117,7 @@ def pair_clearance(p0, p1, radius):
     """[N, N] (closest approach - r_i - r_j) of the discs' relative linear motion, +inf on the diagonal
     (:func:`segment_pair_distance` of every pair, as one fused loop)."""
     n = p0.shape[0]
-    d = p1 - p0
-    q = [p0[:, None, c] - p0[None, :, c] for c in range(2)]  # a0 - b0
-    w = [d[:, None, c] - d[None, :, c] for c in range(2)]  # (a1 - a0) - (b1 - b0)
-    pair = _pair_xy(q[0], q[1], w[0], w[1]) - (radius[:, None] + radius[None, :])
+    pair = segment_pair_distance(p0[:, None], p1[:, None], p0[None], p1[None]) - (radius[:, None] + radius[None, :])
     return jnp.where(jnp.eye(n, dtype=bool), jnp.inf, pair)
 
 
